@@ -172,20 +172,21 @@ class Face:
         )
         return cls(layout, neutral, np.array(layout.normals), basis, jaw_weight, fapu)
 
-    def positions(self, actions: Mapping[str, np.ndarray]) -> np.ndarray:
+    def positions(self, actions: Mapping[str, np.ndarray], count: int = 1) -> np.ndarray:
         """Marker positions for action weights.
 
         Parameters
         ----------
-        actions : mapping of action name to (t,) float arrays
+        actions : mapping of action name to (count,) float arrays
             Missing actions are 0; weights are clipped to the action's range.
+        count : int
+            Number of instants t.
 
         Returns
         -------
         (t, n, 3) float64 positions in head coordinates, mm.
         """
-        t = next((np.shape(v)[0] for v in actions.values()), 1)
-        w = np.zeros((t, len(ACTIONS)))
+        w = np.zeros((count, len(ACTIONS)))
         for a, (name, (lo, hi)) in enumerate(ACTIONS.items()):
             if name in actions:
                 w[:, a] = np.clip(np.asarray(actions[name], dtype=np.float64), lo, hi)

@@ -1,0 +1,375 @@
+"""The built-in synthetic face: a seeded 3-D marker face seen by a pinhole camera, plus truth.
+
+``SynthTake`` renders any instant of a scenario (the real-time recorder's synthetic source uses
+it); ``synthesize`` writes a whole take as a session file plus ``take.truth.npz`` beside it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from facecap.errors import ParameterError
+from facecap.fap import faps_from_displacements, head_faps
+from facecap.layout import Layout, load_layout
+from facecap.synth.audio import AudioTrack
+from facecap.synth.face import Face
+from facecap.synth.render import Camera, Optics, Spots, add_spots, finish, skin_image
+from facecap.synth.scenarios import NEUTRAL_S, SCENARIOS, motion_for
+from facecap.synth.truth import TRUTH_FORMAT, GroundTruth, truth_path
+
+__all__ = ["SCENARIOS", "GroundTruth", "SynthParams", "SynthResult", "SynthTake", "synthesize"]
+
+#: Synthetic takes start at this Unix time (2026-01-01T00:00:00Z), so a seed fixes every byte
+#: of the frames and their timestamps.
+EPOCH_NS = 1_767_225_600_000_000_000
+AUDIO_BLOCK = 1024
+
+
+@dataclass(frozen=True)
+class SynthParams:
+    """Options of a synthetic take (all keyword-only in spirit; see `facecap synth --help`)."""
+
+    seconds: float = 10.0
+    seed: int = 0
+    fps: float = 30.0
+    width: int = 640
+    height: int = 480
+    bits: int = 8
+    exposure_ms: float = 8.0
+    jitter_ms: float = 0.3
+    motion_samples: int = 5
+    audio_rate_hz: int = 48_000
+    audio_channels: int = 1
+    audio_lead_ms: float = 20.0  # audio starts this much before the first frame
+    pixel_floor: int = 40
+    flash_s: float = 0.5
+    focal_px: float = 800.0
+    distance_mm: float = 460.0
+    optics: Optics = field(default_factory=Optics)
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("seconds", 1.0 <= self.seconds <= 86_400, "between 1 and 86400"),
+            ("fps", 1.0 <= self.fps <= 240.0, "between 1 and 240 (30, 60, 120 are typical)"),
+            ("width", 64 <= self.width <= 8192, "between 64 and 8192"),
+            ("height", 64 <= self.height <= 8192, "between 64 and 8192"),
+            ("bits", self.bits in (8, 16), "8 or 16"),
+            (
+                "exposure_ms",
+                self.fps > 0 and 0.0 < self.exposure_ms <= 1000.0 / self.fps,
+                "> 0 and ≤ the frame period",
+            ),
+            (
+                "jitter_ms",
+                self.fps > 0 and 0.0 <= self.jitter_ms < 250.0 / self.fps,
+                "≥ 0 and under a quarter period",
+            ),
+            ("motion_samples", 1 <= self.motion_samples <= 32, "between 1 and 32"),
+            ("audio_rate_hz", 8000 <= self.audio_rate_hz <= 48000, "between 8000 and 48000"),
+            ("audio_channels", self.audio_channels in (0, 1, 2), "0 (no audio), 1 or 2"),
+            (
+                "pixel_floor",
+                0 <= self.pixel_floor <= 255,
+                "between 0 and 255 (0 keeps every pixel)",
+            ),
+            (
+                "flash_s",
+                0.0 <= self.flash_s < min(self.seconds, NEUTRAL_S),
+                "inside the neutral start",
+            ),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ParameterError(
+                    f"synth option {name} = {getattr(self, name)!r} must be {want}"
+                )
+
+    @property
+    def camera(self) -> Camera:
+        return Camera(self.width, self.height, self.focal_px, self.distance_mm)
+
+    @property
+    def n_frames(self) -> int:
+        return round(self.seconds * self.fps)
+
+
+@dataclass(frozen=True)
+class FrameState:
+    """The scene at some instants: (t, n, 3) head and camera positions, (t, 3, 3) R, ..."""
+
+    xyz_head_mm: np.ndarray
+    xyz_cam_mm: np.ndarray
+    ypr_deg: np.ndarray
+    shift_mm: np.ndarray
+    r_cam: np.ndarray
+    t_cam_mm: np.ndarray
+
+
+class SynthTake:
+    """A synthetic take: render any instant, list its frame times, produce its ground truth.
+
+    Parameters
+    ----------
+    scenario : str
+        One of `SCENARIOS`.
+    params : SynthParams
+    layout : Layout, optional
+        Markers to wear (default layout if None). Markers the expression model does not know
+        move rigidly with the head.
+    """
+
+    def __init__(
+        self, scenario: str, params: SynthParams | None = None, layout: Layout | None = None
+    ):
+        self.scenario = scenario
+        self.params = p = params or SynthParams()
+        self.layout = layout or load_layout()
+        self.motion = motion_for(scenario, p.seed, p.seconds)
+        self.face = Face.build(self.layout, np.random.default_rng([p.seed, 1]))
+        self.camera = p.camera
+        self.flash_frame = round(p.flash_s * p.fps)
+        self.frame_times_s = self._frame_times()
+        self.audio = AudioTrack(
+            rate_hz=p.audio_rate_hz,
+            channels=max(p.audio_channels, 1),
+            start_s=-p.audio_lead_ms / 1000.0,
+            syllables=self.motion.syllables,
+            click_s=float(self.frame_times_s[self.flash_frame]),
+            seed=p.seed,
+        )
+        eyes = np.array([[32.0, 14.0, -12.0], [-32.0, 14.0, -12.0]])
+        self._glint_head_mm = eyes
+
+    def _frame_times(self) -> np.ndarray:
+        p = self.params
+        k = np.arange(p.n_frames)
+        jitter = np.random.default_rng([p.seed, 3]).normal(0.0, p.jitter_ms / 1000.0, p.n_frames)
+        return k / p.fps + np.clip(jitter, -3 * p.jitter_ms / 1000.0, 3 * p.jitter_ms / 1000.0)
+
+    def time_ns(self, t_s: np.ndarray | float) -> np.ndarray:
+        """Session timestamps (Unix ns) of take times `t_s` (s)."""
+        return EPOCH_NS + np.rint(np.asarray(t_s, dtype=np.float64) * 1e9).astype(np.int64)
+
+    def state(self, t_s: np.ndarray) -> FrameState:
+        """Marker positions and head pose at take times `t_s` (t,)."""
+        t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
+        xyz = self.face.positions(self.motion.action_weights(t), len(t))
+        ypr, shift = self.motion.pose(t)
+        r, tc = self.camera.head_to_camera(ypr, shift)
+        cam = np.einsum("tij,tnj->tni", r, xyz) + tc[:, None, :]
+        return FrameState(xyz, cam, ypr, shift, r, tc)
+
+    def visibility(self, s: FrameState) -> np.ndarray:
+        """(t, n) bool: faces the camera (within the hidden angle) and images inside the frame."""
+        normals = np.einsum("tij,nj->tni", s.r_cam, self.face.normals)
+        to_cam = -s.xyz_cam_mm / np.linalg.norm(s.xyz_cam_mm, axis=-1, keepdims=True)
+        cos = np.sum(normals * to_cam, axis=-1)
+        xy = self.camera.project(s.xyz_cam_mm)
+        inside = (xy[..., 0] >= 0) & (xy[..., 0] <= self.camera.width - 1)
+        inside &= (xy[..., 1] >= 0) & (xy[..., 1] <= self.camera.height - 1)
+        return (cos > np.cos(np.radians(self.params.optics.hidden_beyond_deg))) & inside
+
+    def render(self, t_s: float, index: int) -> np.ndarray:
+        """The camera frame (h, w) uint8 (or uint16) exposed around take time `t_s` (s).
+
+        `index` is the frame counter: it seeds the sensor noise and picks the sync-flash frame.
+        """
+        p, o, cam = self.params, self.params.optics, self.camera
+        ns = p.motion_samples
+        sub = t_s + (np.linspace(-0.5, 0.5, ns) if ns > 1 else np.zeros(1)) * p.exposure_ms / 1000.0
+        s_all = self.state(np.concatenate([[t_s], sub]))
+        mid = FrameState(*(getattr(s_all, f)[:1] for f in FrameState.__dataclass_fields__))
+        vis = self.visibility(mid)[0]
+        centres = np.swapaxes(cam.project(s_all.xyz_cam_mm[1:]), 0, 1)[vis]  # (m, s, 2)
+        z = mid.xyz_cam_mm[0, vis, 2]
+        normals = np.einsum("ij,nj->ni", mid.r_cam[0], self.face.normals[vis])
+        to_cam = -mid.xyz_cam_mm[0, vis] / np.linalg.norm(mid.xyz_cam_mm[0, vis], axis=-1)[:, None]
+        facing = np.clip(np.sum(normals * to_cam, axis=-1), 0.0, 1.0)
+        radius = 0.5 * o.marker_diameter_mm * cam.focal_px / z
+        sigma = o.edge_blur_px + o.defocus_px_per_mm * np.abs(z - p.distance_mm)
+        peak = o.marker_peak * (p.distance_mm / z) ** 2 * (0.4 + 0.6 * facing)
+        parts = [Spots(centres, radius, sigma, peak)]
+        if o.reflection:
+            shifted = centres + np.array([0.0, o.reflection_offset_px])
+            parts.append(
+                Spots(
+                    shifted,
+                    radius * 1.1,
+                    sigma + o.reflection_extra_blur_px,
+                    peak * o.reflection_gain,
+                )
+            )
+        rng = np.random.default_rng([p.seed, index, 2])
+        if o.glints:
+            parts.append(self._glints(mid, rng))
+        signal = skin_image(cam, *self._skin_ellipse(mid), level=o.skin_level)
+        add_spots(signal, Spots.concat(parts))
+        if index == self.flash_frame:
+            signal += o.flash_level
+        image = finish(signal, o, rng, p.bits)
+        if p.pixel_floor:
+            floor = p.pixel_floor if p.bits == 8 else p.pixel_floor * 257
+            image[image < floor] = 0
+        return image
+
+    def _skin_ellipse(self, s: FrameState) -> tuple[np.ndarray, np.ndarray, float]:
+        centre = s.r_cam[0] @ np.array([0.0, -5.0, -20.0]) + s.t_cam_mm[0]
+        px_per_mm = self.camera.focal_px / centre[2]
+        return (
+            self.camera.project(centre),
+            np.array([80.0, 115.0]) * px_per_mm,
+            float(-s.ypr_deg[0, 2]),
+        )
+
+    def _glints(self, s: FrameState, rng: np.random.Generator) -> Spots:
+        """Corneal glints (always, when the eyes face the camera) and a rare skin glint."""
+        pts = self._glint_head_mm
+        if rng.random() < 0.1:
+            pts = np.vstack(
+                [
+                    pts,
+                    self.face.neutral_mm[rng.integers(len(self.face.neutral_mm))]
+                    + rng.normal(0, 8.0, 3),
+                ]
+            )
+        cam = s.r_cam[0] @ pts.T + s.t_cam_mm[0][:, None]
+        xy = self.camera.project(cam.T)[:, None, :]
+        n = len(pts)
+        return Spots(xy, np.full(n, 0.7), np.full(n, 0.5), np.full(n, 255.0))
+
+    def truth(self) -> GroundTruth:
+        """Ground truth at every frame time of the take."""
+        p, t = self.params, self.frame_times_s
+        s = self.state(t)
+        neutral = self.state(np.zeros(1))
+        neutral_r, neutral_t = neutral.r_cam[0], neutral.t_cam_mm[0]
+        neutral_cam = np.einsum("ij,tnj->tni", neutral_r, s.xyz_head_mm) + neutral_t
+        disp = s.xyz_head_mm - self.face.neutral_mm[None]
+        faps, values = faps_from_displacements(disp, self.layout, self.face.fapu)
+        numbers = np.array([f.number for f in faps] + [48, 49, 50])
+        values = np.concatenate([values, head_faps(s.ypr_deg)], axis=1)
+        order = np.argsort(numbers)
+        meta = {
+            "format": TRUTH_FORMAT,
+            "scenario": self.scenario,
+            "seed": p.seed,
+            "fps": p.fps,
+            "width": p.width,
+            "height": p.height,
+            "frames": p.n_frames,
+            "marker_names": list(self.layout.names),
+            "sections": [m.section for m in self.layout.markers],
+            "rigid": [bool(r) for r in self.layout.rigid],
+            "fapu_mm": self.face.fapu.to_dict(),
+            "flash_frame": self.flash_frame,
+            "flash_time_ns": int(self.time_ns(t[self.flash_frame])),
+            "click_time_ns": int(self.time_ns(self.audio.click_s or 0.0)),
+            "click_sample": self.audio.click_sample(),
+            "audio_start_ns": int(self.time_ns(self.audio.start_s)),
+            "audio_rate_hz": p.audio_rate_hz if p.audio_channels else 0,
+            "neutral_s": NEUTRAL_S,
+            "params": {k: v for k, v in asdict(p).items() if k != "optics"}
+            | {"optics": asdict(p.optics)},
+        }
+        return GroundTruth(
+            time_ns=self.time_ns(t),
+            image_xy_px=self.camera.project(s.xyz_cam_mm),
+            visible=self.visibility(s),
+            neutral_xy_px=self.camera.project(neutral_cam),
+            xyz_head_mm=s.xyz_head_mm,
+            disp_mm=disp,
+            xyz_cam_mm=s.xyz_cam_mm,
+            head_ypr_deg=s.ypr_deg,
+            head_shift_mm=s.shift_mm,
+            head_R=s.r_cam,
+            head_t_mm=s.t_cam_mm,
+            camera_matrix=self.camera.matrix,
+            neutral_mm=self.face.neutral_mm,
+            fap_numbers=numbers[order],
+            fap_values=values[:, order],
+            meta=meta,
+        )
+
+
+@dataclass(frozen=True)
+class SynthResult:
+    session_path: Path
+    truth_path: Path
+    frames: int
+    audio_samples: int
+    seconds_taken: float
+    bytes_written: int
+
+
+def synthesize(
+    scenario: str,
+    out: str | Path,
+    params: SynthParams | None = None,
+    *,
+    layout: Layout | None = None,
+    overwrite: bool = False,
+) -> SynthResult:
+    """Write a synthetic take: session file `out` and its ground truth beside it.
+
+    Frames and audio blocks are written in time order; the session's pixel floor, format and
+    metadata are those `facecap record` writes, with ``synth.*`` keys added.
+
+    Raises
+    ------
+    ParameterError
+        Unknown scenario or option out of range.
+    SessionError
+        `out` exists (without `overwrite`) or cannot be written.
+    """
+    from facecap.session import SessionMeta, SessionWriter
+
+    t_start = time.perf_counter()
+    take = SynthTake(scenario, params, layout)
+    p = take.params
+    out = Path(out)
+    tpath = truth_path(out)
+    meta = SessionMeta(
+        width=p.width,
+        height=p.height,
+        fps=p.fps,
+        video_source=f"synthetic:{scenario}",
+        audio_source="synthetic" if p.audio_channels else "none",
+        pixel_floor=p.pixel_floor,
+        audio_sample_rate_hz=p.audio_rate_hz if p.audio_channels else 0,
+        audio_channels=p.audio_channels,
+        subject=f"synthetic face, seed {p.seed}",
+        notes=SCENARIOS[scenario].description,
+        clock_origin_ns=EPOCH_NS,
+        extra={"synth.scenario": scenario, "synth.seed": str(p.seed), "synth.truth": tpath.name},
+    )
+    times_ns = take.time_ns(take.frame_times_s)
+    audio_t0 = int(take.time_ns(take.audio.start_s))
+    rate = p.audio_rate_hz
+    end_sample = round((p.seconds - take.audio.start_s) * rate) if p.audio_channels else 0
+    next_sample = 0
+    with SessionWriter(out, meta, overwrite=overwrite) as writer:
+        next_stats = int(times_ns[0]) + 1_000_000_000
+        for k, t in enumerate(take.frame_times_s):
+            tk = int(times_ns[k])
+            while next_sample < end_sample and audio_t0 + next_sample * 1_000_000_000 // rate <= tk:
+                n = min(AUDIO_BLOCK, end_sample - next_sample)
+                block = take.audio.samples(next_sample, n)[:, : p.audio_channels]
+                writer.write_audio(block, audio_t0 + next_sample * 1_000_000_000 // rate)
+                next_sample += n
+            writer.write_frame(take.render(float(t), k), tk, k)
+            if tk >= next_stats:
+                writer.write_stats(tk, {"frames": k + 1, "dropped": 0, "source": "synth"})
+                next_stats += 1_000_000_000
+        while next_sample < end_sample:
+            n = min(AUDIO_BLOCK, end_sample - next_sample)
+            block = take.audio.samples(next_sample, n)[:, : p.audio_channels]
+            writer.write_audio(block, audio_t0 + next_sample * 1_000_000_000 // rate)
+            next_sample += n
+    take.truth().save(tpath)
+    return SynthResult(
+        out, tpath, p.n_frames, next_sample, time.perf_counter() - t_start, out.stat().st_size
+    )
