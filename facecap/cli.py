@@ -118,6 +118,14 @@ def _say(ctx: click.Context, text: str) -> None:
     show_default=True,
     help="Audio channels (0: no audio).",
 )
+@click.option(
+    "--motion",
+    "motion_file",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Real mocap .npz (xyz_mm, marker_names, rate_hz) to drive the face, e.g. "
+    "shared/data/animface/CheeksMoCap.npz; the scenario still moves the head.",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -135,6 +143,7 @@ def synth(
     glints: bool,
     audio_rate: int,
     channels: int,
+    motion_file: str | None,
     overwrite: bool,
 ) -> None:
     """Write a synthetic take of SCENARIO and its ground truth.
@@ -168,6 +177,7 @@ def synth(
         audio_rate_hz=audio_rate,
         audio_channels=channels,
         optics=replace(Optics(), reflection=reflection, glints=glints),
+        motion_file=motion_file,
     )
     r = synthesize(scenario, output, params, overwrite=overwrite)
     _say(

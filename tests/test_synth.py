@@ -228,3 +228,24 @@ def test_bad_options_name_the_field(field, value):
 def test_unknown_scenario_lists_the_known_ones():
     with pytest.raises(ParameterError, match="turn30"):
         SynthTake("cartwheel", SHORT)
+
+
+SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data" / "animface"
+
+
+@pytest.mark.skipif(not (SHARED / "CheeksMoCap.npz").exists(), reason="needs ../shared/data")
+def test_real_mocap_drives_the_face_after_the_neutral_start():
+    p = replace(SHORT, seconds=12.0, motion_file=str(SHARED / "CheeksMoCap.npz"))
+    g = SynthTake("still", p).truth()
+    names = g.meta["marker_names"]
+    t = (g.time_ns - g.time_ns[0]) / 1e9
+    assert_allclose(g.disp_mm[t < NEUTRAL_S], 0.0, atol=1e-12)
+    corner = g.disp_mm[:, names.index("lip_corner_l")]
+    assert np.ptp(corner[:, 0]) > 8  # the smile in the capture widens the mouth
+    rigid = np.array(g.meta["rigid"])
+    assert_allclose(g.disp_mm[:, rigid], 0.0, atol=1e-12)
+
+
+def test_a_missing_motion_file_is_named():
+    with pytest.raises(ParameterError, match="nowhere.npz"):
+        SynthTake("still", replace(SHORT, motion_file="nowhere.npz"))

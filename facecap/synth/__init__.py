@@ -17,8 +17,9 @@ from facecap.fap import faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.synth.audio import AudioTrack
 from facecap.synth.face import Face
+from facecap.synth.mocap import MocapMotion
 from facecap.synth.render import Camera, Optics, Spots, add_spots, finish, skin_image
-from facecap.synth.scenarios import NEUTRAL_S, SCENARIOS, motion_for
+from facecap.synth.scenarios import NEUTRAL_S, RAMP_S, SCENARIOS, motion_for
 from facecap.synth.truth import TRUTH_FORMAT, GroundTruth, truth_path
 
 __all__ = ["SCENARIOS", "GroundTruth", "SynthParams", "SynthResult", "SynthTake", "synthesize"]
@@ -47,6 +48,7 @@ class SynthParams:
     audio_lead_ms: float = 20.0  # audio starts this much before the first frame
     pixel_floor: int = 40
     flash_s: float = 0.5
+    motion_file: str | None = None  # real mocap (.npz) to drive the face; see synth.mocap
     focal_px: float = 800.0
     distance_mm: float = 460.0
     optics: Optics = field(default_factory=Optics)
@@ -130,6 +132,11 @@ class SynthTake:
         self.layout = layout or load_layout()
         self.motion = motion_for(scenario, p.seed, p.seconds)
         self.face = Face.build(self.layout, np.random.default_rng([p.seed, 1]))
+        self.mocap = (
+            MocapMotion.load(p.motion_file, self.layout, NEUTRAL_S + RAMP_S)
+            if p.motion_file
+            else None
+        )
         self.camera = p.camera
         self.flash_frame = round(p.flash_s * p.fps)
         self.frame_times_s = self._frame_times()
@@ -158,6 +165,8 @@ class SynthTake:
         """Marker positions and head pose at take times `t_s` (t,)."""
         t = np.atleast_1d(np.asarray(t_s, dtype=np.float64))
         xyz = self.face.positions(self.motion.action_weights(t), len(t))
+        if self.mocap is not None:
+            xyz += self.mocap.displacement(t)
         ypr, shift = self.motion.pose(t)
         r, tc = self.camera.head_to_camera(ypr, shift)
         cam = np.einsum("tij,tnj->tni", r, xyz) + tc[:, None, :]
