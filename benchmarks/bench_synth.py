@@ -67,7 +67,7 @@ def main() -> None:
     )
     print()
     print(
-        "| scenario | floor | frames | synth s | of which render s | × real time | MB | MB/min "
+        "| scenario | floor | frames | synth s | render alone s | × real time | MB | MB/min "
         "| raw / file |"
     )
     print("|---|---|---|---|---|---|---|---|---|")

@@ -1,5 +1,6 @@
 """The synthetic face: determinism, ground-truth consistency, realism of geometry and motion."""
 
+import itertools
 from dataclasses import replace
 
 import numpy as np
@@ -27,16 +28,19 @@ def test_same_seed_same_frames_other_seed_other_frames():
         assert np.array_equal(a.render(t, k), b.render(t, k))
     assert np.array_equal(a.frame_times_s, b.frame_times_s)
     k = 80
-    assert not np.array_equal(a.render(float(a.frame_times_s[k]), k),
-                              c.render(float(c.frame_times_s[k]), k))
+    assert not np.array_equal(
+        a.render(float(a.frame_times_s[k]), k), c.render(float(c.frame_times_s[k]), k)
+    )
 
 
 def test_reprojecting_3d_truth_gives_2d_truth(truths):
     for name, g in truths.items():
         k = g.camera_matrix
         p = g.xyz_cam_mm
-        proj = np.stack([k[0, 0] * p[..., 0] / p[..., 2] + k[0, 2],
-                         k[1, 1] * p[..., 1] / p[..., 2] + k[1, 2]], axis=-1)
+        proj = np.stack(
+            [k[0, 0] * p[..., 0] / p[..., 2] + k[0, 2], k[1, 1] * p[..., 1] / p[..., 2] + k[1, 2]],
+            axis=-1,
+        )
         assert_allclose(proj, g.image_xy_px, atol=1e-9, err_msg=name)
         cam = np.einsum("tij,tnj->tni", g.head_R, g.xyz_head_mm) + g.head_t_mm[:, None]
         assert_allclose(cam, g.xyz_cam_mm, atol=1e-9, err_msg=name)
@@ -83,7 +87,7 @@ def test_sections_lie_below_each_other_in_the_neutral_image(truths):
     y = g.image_xy_px[0, :, 1]
     sections = g.meta["sections"]
     order = list(dict.fromkeys(sections))
-    for upper, lower in zip(order, order[1:], strict=False):
+    for upper, lower in itertools.pairwise(order):
         ys_u = [y[i] for i, s in enumerate(sections) if s == upper]
         ys_l = [y[i] for i, s in enumerate(sections) if s == lower]
         assert max(ys_u) < min(ys_l), (upper, lower)
@@ -138,8 +142,9 @@ def test_speech_moves_as_fast_as_real_speech():
     assert np.corrcoef(jaw, rms)[0, 1] > 0.7
 
 
-@pytest.mark.parametrize("name,axis,deg", [("turn45", 0, 45), ("nod", 1, 45), ("tilt", 2, 45),
-                                           ("turn15", 0, 15)])
+@pytest.mark.parametrize(
+    "name,axis,deg", [("turn45", 0, 45), ("nod", 1, 45), ("tilt", 2, 45), ("turn15", 0, 15)]
+)
 def test_head_rotation_reaches_the_scenario_angle(name, axis, deg):
     g = SynthTake(name, replace(SHORT, seconds=8.0)).truth()
     assert np.abs(g.head_ypr_deg[:, axis]).max() == pytest.approx(deg, abs=1.0)
@@ -181,10 +186,12 @@ def test_rendered_spot_centroid_is_the_truth_position():
     for k in (10, 70, 100):
         img = take.render(float(take.frame_times_s[k]), k).astype(float)
         for x, y in g.image_xy_px[k]:
-            xi, yi = int(round(x)), int(round(y))
+            xi, yi = round(x), round(y)
             win = img[yi - 7 : yi + 8, xi - 7 : xi + 8]
             yy, xx = np.mgrid[yi - 7 : yi + 8, xi - 7 : xi + 8]
-            errors.append(np.hypot((win * xx).sum() / win.sum() - x, (win * yy).sum() / win.sum() - y))
+            errors.append(
+                np.hypot((win * xx).sum() / win.sum() - x, (win * yy).sum() / win.sum() - y)
+            )
     assert np.sqrt(np.mean(np.square(errors))) < 0.02
 
 
@@ -205,8 +212,13 @@ def test_flash_frame_and_click_are_simultaneous():
 def test_audio_blocks_are_independent_of_how_they_are_cut():
     take = SynthTake("speech", SHORT)
     whole = take.audio.samples(0, 60000)
-    parts = np.concatenate([take.audio.samples(0, 1000), take.audio.samples(1000, 4500),
-                            take.audio.samples(5500, 54500)])
+    parts = np.concatenate(
+        [
+            take.audio.samples(0, 1000),
+            take.audio.samples(1000, 4500),
+            take.audio.samples(5500, 54500),
+        ]
+    )
     assert np.array_equal(whole, parts)
 
 
@@ -218,8 +230,10 @@ def test_sixteen_bit_and_high_frame_rates():
         assert img.dtype == np.uint16 and img.max() > 255 * 100
 
 
-@pytest.mark.parametrize("field,value", [("fps", 0.0), ("bits", 12), ("seconds", 0.2),
-                                         ("pixel_floor", 300), ("audio_channels", 3)])
+@pytest.mark.parametrize(
+    "field,value",
+    [("fps", 0.0), ("bits", 12), ("seconds", 0.2), ("pixel_floor", 300), ("audio_channels", 3)],
+)
 def test_bad_options_name_the_field(field, value):
     with pytest.raises(ParameterError, match=field):
         replace(SHORT, **{field: value})
@@ -247,5 +261,5 @@ def test_real_mocap_drives_the_face_after_the_neutral_start():
 
 
 def test_a_missing_motion_file_is_named():
-    with pytest.raises(ParameterError, match="nowhere.npz"):
+    with pytest.raises(ParameterError, match=r"nowhere\.npz"):
         SynthTake("still", replace(SHORT, motion_file="nowhere.npz"))
