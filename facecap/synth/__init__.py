@@ -246,8 +246,8 @@ class SynthTake:
                 ]
             )
         cam = s.r_cam[0] @ pts.T + s.t_cam_mm[0][:, None]
-        xy = self.camera.project(cam.T)[:, None, :]
         n = len(pts)
+        xy = np.repeat(self.camera.project(cam.T)[:, None, :], self.params.motion_samples, axis=1)
         return Spots(xy, np.full(n, 0.7), np.full(n, 0.5), np.full(n, 255.0))
 
     def truth(self) -> GroundTruth:
