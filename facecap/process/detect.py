@@ -1,0 +1,383 @@
+"""Finding marker centres in one frame.
+
+Two methods behind one interface (`find_markers`):
+
+- ``default``: pixels above `threshold` are grouped into blobs (8-connected); a blob is a marker
+  candidate when its size and brightness fit a marker (noise specks are too small or too dim,
+  glints too small for their brightness); a dimmer blob just below a brighter one, at the rig's
+  reflection offset, is that marker's second reflection and is dropped. Each kept blob's centre is
+  refined to sub-pixel precision by `refine`: an intensity-weighted centroid over a small window,
+  local background subtracted, above a fraction of the spot's own peak, re-centred until it holds.
+- ``seed``: the original design's algorithm (../shared/seed/): threshold to black and white, a
+  square of side `min_size` whose white density is ≥ `min_new_density` starts a point, the square
+  grows while its density stays ≥ `min_density`, moves to its centre of mass, and repeats until
+  the centre holds; a candidate inside a found point's claimed square (its size + 2·min_size,
+  ``InPoint``) is skipped.
+
+Intensities are in 8-bit units; 16-bit frames are scaled by 1/257 on the way in. Positions are
+(n, 2) float64 (x, y), pixel centres at integer coordinates; nothing found is ``np.empty((0, 2))``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import cv2
+import numpy as np
+
+from facecap.errors import ParameterError
+
+
+class Method(Enum):
+    DEFAULT = "default"
+    SEED = "seed"
+
+
+@dataclass(frozen=True)
+class DetectParams:
+    """Marker detection parameters (8-bit intensity units).
+
+    Attributes
+    ----------
+    method : Method
+        ``default`` or the original ``seed`` algorithm.
+    threshold : float
+        Pixels above it are "white" (the seed's value is 125).
+    min_area_px, max_area_px : int
+        Blob size range, in white pixels, of a marker.
+    min_peak : float
+        A marker's brightest pixel stands at least this far above its local background.
+    glint_peak : float
+        A blob this bright (or brighter) but smaller than `glint_max_area_px` is a glint.
+    glint_max_area_px : int
+    reflection_ratio : float
+        A blob whose flux is below this share of a brighter blob just above it, at the
+        reflection offset, is that blob's second reflection.
+    reflection_offset_px : (float, float) or None
+        Where a second reflection sits relative to its marker (dx, dy), when known; None
+        estimates it from the frame (the most common offset to a dimmer blob straight below).
+    window_half_px : int
+        Half size of the square window the sub-pixel centre is computed in.
+    peak_fraction : float
+        Only the part of a spot above this fraction of its height above background weighs in
+        its centre (keeps the neighbouring reflection and noise out).
+    min_size, min_new_density, min_density : seed method's square size and densities.
+    """
+
+    method: Method = Method.DEFAULT
+    threshold: float = 90.0
+    min_area_px: int = 6
+    max_area_px: int = 600
+    min_peak: float = 60.0
+    glint_peak: float = 250.0
+    glint_max_area_px: int = 8
+    reflection_ratio: float = 0.6
+    reflection_offset_px: tuple[float, float] | None = None
+    window_half_px: int = 6
+    peak_fraction: float = 0.35
+    min_size: int = 3
+    min_new_density: float = 1.0
+    min_density: float = 0.6
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.method, Method):
+            raise ParameterError(f"detect.method = {self.method!r}: use 'default' or 'seed'")
+        checks = [
+            ("threshold", 1 <= self.threshold <= 254, "between 1 and 254 (8-bit units)"),
+            ("min_area_px", 1 <= self.min_area_px <= self.max_area_px, "≥ 1 and ≤ max_area_px"),
+            ("min_peak", 0 <= self.min_peak <= 255, "between 0 and 255"),
+            ("reflection_ratio", 0 <= self.reflection_ratio <= 1, "between 0 and 1"),
+            ("window_half_px", 2 <= self.window_half_px <= 30, "between 2 and 30"),
+            ("peak_fraction", 0 <= self.peak_fraction < 1, "≥ 0 and < 1"),
+            ("min_size", 1 <= self.min_size <= 31, "between 1 and 31"),
+            ("min_new_density", 0 < self.min_new_density <= 1, "in (0, 1]"),
+            (
+                "min_density",
+                0 < self.min_density <= self.min_new_density,
+                "in (0, min_new_density]",
+            ),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ParameterError(f"detect.{name} = {getattr(self, name)!r} must be {want}")
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Marker candidates in a frame.
+
+    Attributes
+    ----------
+    xy : (n, 2) float64, sub-pixel centres.
+    peak : (n,) float64, brightest pixel above local background.
+    area_px : (n,) int64, white pixels in the blob.
+    flux : (n,) float64, summed intensity above the threshold.
+    rejected_xy : (m, 2) float64, blobs dropped as reflections, glints or specks (for plots).
+    """
+
+    xy: np.ndarray
+    peak: np.ndarray
+    area_px: np.ndarray
+    flux: np.ndarray
+    rejected_xy: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.xy)
+
+
+def as_8bit_float(image: np.ndarray) -> np.ndarray:
+    """(h, w) float32 in 8-bit units from a uint8 or uint16 frame."""
+    if image.dtype == np.uint8:
+        return image.astype(np.float32)
+    if image.dtype == np.uint16:
+        return image.astype(np.float32) * np.float32(1.0 / 257.0)
+    raise ParameterError(f"frames must be uint8 or uint16, got {image.dtype}")
+
+
+def refine(
+    image: np.ndarray,
+    guesses: np.ndarray,
+    *,
+    half: int = 6,
+    peak_fraction: float = 0.35,
+    others: np.ndarray | None = None,
+    iterations: int = 3,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sub-pixel centres of the spots near `guesses`.
+
+    Parameters
+    ----------
+    image : (h, w) uint8, uint16 or float frame; uint16 is read in 8-bit units (/257).
+    guesses : (n, 2) float, starting positions within about `half` px of the spots.
+    half : int
+        The window is (2·half + 1)² pixels around the current estimate.
+    peak_fraction : float
+        Weights are the intensity above background + peak_fraction·(peak − background).
+    others : (n, k, 2) float, optional
+        For each guess, the positions of up to k other spots (NaN for none): window pixels
+        nearer one of them than to the estimate are left out, so a close neighbour does not
+        pull the centre. See `nearest_others`.
+    iterations : int
+        Re-centre the window this many times.
+
+    Returns
+    -------
+    xy : (n, 2) float64 centres (the guess where the window holds no spot).
+    peak : (n,) float64 window maximum above the local background.
+    area : (n,) int64 pixels that weighed in.
+    """
+    g = np.asarray(guesses, dtype=np.float64)
+    n = len(g)
+    if n == 0:
+        return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
+    h, w = image.shape
+    scale = np.float32(1.0 / 257.0) if image.dtype == np.uint16 else 1.0
+    off = np.arange(-half, half + 1)
+    offf = off.astype(np.float32)
+    p = g.copy()
+    peak = np.zeros(n)
+    area = np.zeros(n, dtype=np.int64)
+    for _ in range(iterations):
+        cx = np.clip(np.rint(p[:, 0]).astype(np.int64), half, w - half - 1)
+        cy = np.clip(np.rint(p[:, 1]).astype(np.int64), half, h - half - 1)
+        win = image[cy[:, None, None] + off[None, :, None], cx[:, None, None] + off[None, None, :]]
+        win = win.astype(np.float32) * scale if scale != 1.0 else win.astype(np.float32)
+        border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]], 1)
+        bg = np.median(border, axis=1)
+        top = win.max(axis=(1, 2))
+        level = bg + peak_fraction * (top - bg)
+        wt = win - level[:, None, None]
+        if others is not None and others.shape[1]:
+            px = cx[:, None, None] + offf[None, None, :]  # (n, 1, s)
+            py = cy[:, None, None] + offf[None, :, None]  # (n, s, 1)
+            own = (px - p[:, 0, None, None]) ** 2 + (py - p[:, 1, None, None]) ** 2
+            for j in range(others.shape[1]):
+                o = others[:, j]
+                d = (px - o[:, 0, None, None]) ** 2 + (py - o[:, 1, None, None]) ** 2
+                wt = np.where(d < own, 0.0, wt)  # NaN neighbours compare False: no effect
+        wt = np.maximum(wt, 0.0)
+        s = wt.sum(axis=(1, 2))
+        ok = s > 0
+        sx = (wt * offf[None, None, :]).sum(axis=(1, 2))
+        sy = (wt * offf[None, :, None]).sum(axis=(1, 2))
+        new = np.stack(
+            [
+                cx + np.where(ok, sx / np.where(ok, s, 1), 0.0),
+                cy + np.where(ok, sy / np.where(ok, s, 1), 0.0),
+            ],
+            axis=1,
+        )
+        p = np.where(ok[:, None], new, p)
+        peak = top - bg
+        area = (wt > 0).sum(axis=(1, 2))
+    return p, peak.astype(np.float64), area.astype(np.int64)
+
+
+def nearest_others(
+    points: np.ndarray, k: int = 4, eligible: np.ndarray | None = None
+) -> np.ndarray:
+    """For each of `points` (n, 2), its `k` nearest other points (among the `eligible` ones).
+
+    Returns (n, k, 2) float64, NaN where there are fewer than k others; a point is never its
+    own neighbour.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    pool = np.arange(len(pts)) if eligible is None else np.flatnonzero(eligible)
+    out = np.full((len(pts), k, 2), np.nan)
+    if len(pool) == 0:
+        return out
+    d = np.hypot(pts[:, None, 0] - pts[None, pool, 0], pts[:, None, 1] - pts[None, pool, 1])
+    d[pool, np.arange(len(pool))] = np.inf
+    kk = min(k, len(pool))
+    idx = np.argsort(d, axis=1)[:, :kk]
+    valid = np.take_along_axis(d, idx, axis=1) < np.inf
+    out[:, :kk] = np.where(valid[..., None], pts[pool[idx]], np.nan)
+    return out
+
+
+def _blobs(img8: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Connected white blobs: centroids (k, 2), areas (k,), bounding boxes (k, 4)."""
+    mask = (img8 > threshold).astype(np.uint8)
+    _n, _, stats, cent = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    return cent[1:].astype(np.float64), stats[1:, cv2.CC_STAT_AREA].astype(np.int64), stats[1:, :4]
+
+
+def estimate_reflection_offset(
+    xy: np.ndarray, flux: np.ndarray, ratio: float
+) -> tuple[float, float] | None:
+    """The most common offset (dx, dy) from a blob to a dimmer one straight below it, or None.
+
+    A bent filter images every marker a second time at one fixed offset; among all pairs of a
+    blob and a dimmer blob below it (within 40 px, mostly vertical), that offset recurs.
+    """
+    if len(xy) < 4:
+        return None
+    d = xy[None, :, :] - xy[:, None, :]  # d[i, j] = xy[j] - xy[i]
+    dimmer = flux[None, :] < ratio * flux[:, None]
+    cand = dimmer & (d[..., 1] > 2) & (d[..., 1] < 40) & (np.abs(d[..., 0]) < 0.5 * d[..., 1])
+    i, j = np.nonzero(cand)
+    if len(i) < max(3, len(xy) // 4):
+        return None
+    offs = d[i, j]
+    # Mode by a 1-px histogram vote, then the mean of the offsets near it.
+    key = np.rint(offs).astype(np.int64)
+    uniq, counts = np.unique(key, axis=0, return_counts=True)
+    best = uniq[np.argmax(counts)]
+    near = np.all(np.abs(offs - best) <= 1.5, axis=1)
+    if near.sum() < max(3, len(xy) // 4):
+        return None
+    m = offs[near].mean(axis=0)
+    return float(m[0]), float(m[1])
+
+
+def find_markers(image: np.ndarray, params: DetectParams | None = None) -> Detections:
+    """Marker candidates in a whole frame (see the module docstring for both methods).
+
+    Parameters
+    ----------
+    image : (h, w) uint8 or uint16 frame.
+    params : DetectParams
+
+    Returns
+    -------
+    Detections, sorted by y then x.
+    """
+    p = params or DetectParams()
+    img = as_8bit_float(image)
+    if p.method is Method.SEED:
+        xy = find_markers_seed(img > p.threshold, p)
+        n = len(xy)
+        return Detections(
+            xy,
+            np.full(n, np.nan),
+            np.zeros(n, dtype=np.int64),
+            np.full(n, np.nan),
+            np.empty((0, 2)),
+        )
+    cent, area, _ = _blobs(img, p.threshold)
+    keep = area >= 1
+    if len(cent) == 0:
+        e = np.empty((0, 2))
+        return Detections(e, np.empty(0), np.empty(0, dtype=np.int64), np.empty(0), e)
+    xy, peak, _ = refine(
+        img, cent, half=p.window_half_px, peak_fraction=p.peak_fraction, others=nearest_others(cent)
+    )
+    flux = area * peak
+    glint = (peak >= p.glint_peak) & (area <= p.glint_max_area_px)
+    speck = (area < p.min_area_px) | (area > p.max_area_px) | (peak < p.min_peak)
+    keep = ~glint & ~speck
+    refl = np.zeros(len(xy), dtype=bool)
+    offset = p.reflection_offset_px or estimate_reflection_offset(
+        xy[keep], flux[keep], p.reflection_ratio
+    )
+    if offset is not None:
+        tol = max(1.5, 0.15 * float(np.hypot(*offset)))
+        for i in np.flatnonzero(keep):
+            src = xy[i] - np.asarray(offset)
+            d = np.hypot(*(xy - src).T)
+            parent = keep & (d <= tol) & (flux * p.reflection_ratio > flux[i])
+            refl[i] = bool(parent.any())
+    keep &= ~refl
+    order = np.lexsort((xy[keep, 0], xy[keep, 1]))
+    return Detections(
+        xy[keep][order], peak[keep][order], area[keep][order], flux[keep][order], xy[~keep]
+    )
+
+
+def find_markers_seed(white: np.ndarray, params: DetectParams | None = None) -> np.ndarray:
+    """The original design's point finder on a black-and-white frame.
+
+    Parameters
+    ----------
+    white : (h, w) bool, True where the thresholded frame is white.
+    params : DetectParams (min_size, min_new_density, min_density).
+
+    Returns
+    -------
+    (n, 2) float64 point centres (x, y), in the order the scan found them.
+    """
+    p = params or DetectParams(method=Method.SEED)
+    b = np.asarray(white, dtype=bool)
+    h, w = b.shape
+    ii = cv2.integral(b.astype(np.uint8))  # (h+1, w+1) summed-area table
+
+    def density(cx: float, cy: float, size: int) -> tuple[float, int, int, int, int]:
+        r = size // 2
+        x0, y0 = max(round(cx) - r, 0), max(round(cy) - r, 0)
+        x1, y1 = min(round(cx) + r + 1, w), min(round(cy) + r + 1, h)
+        cnt = ii[y1, x1] - ii[y0, x1] - ii[y1, x0] + ii[y0, x0]
+        return cnt / float(size * size), x0, y0, x1, y1
+
+    found: list[tuple[float, float, int]] = []  # (x, y, size)
+
+    def in_point(x: int, y: int) -> bool:
+        for fx, fy, fs in found:
+            half = (fs + 2 * p.min_size) / 2.0
+            if abs(x - fx) <= half and abs(y - fy) <= half:
+                return True
+        return False
+
+    ys, xs = np.nonzero(b)
+    for y, x in zip(ys.tolist(), xs.tolist(), strict=True):
+        if in_point(x, y) or density(x, y, p.min_size)[0] < p.min_new_density:
+            continue
+        cx, cy, size = float(x), float(y), p.min_size
+        for _ in range(50):
+            while size + 2 <= min(h, w) and density(cx, cy, size + 2)[0] >= p.min_density:
+                size += 2
+            _, x0, y0, x1, y1 = density(cx, cy, size)
+            sub = b[y0:y1, x0:x1]
+            m = sub.sum()
+            if m == 0:
+                break
+            yy, xx = np.nonzero(sub)
+            nx, ny = x0 + xx.mean(), y0 + yy.mean()
+            if abs(nx - cx) < 0.5 and abs(ny - cy) < 0.5:
+                cx, cy = nx, ny
+                break
+            cx, cy = nx, ny
+        found.append((cx, cy, size))
+    if not found:
+        return np.empty((0, 2))
+    return np.array([(x, y) for x, y, _ in found], dtype=np.float64)

@@ -1,0 +1,111 @@
+"""Writing processing outputs in the formats of DESIGN.md ("Processing outputs").
+
+``X.tracks.csv``: header ``frame,time,point,x,y,rx,ry,status``; one row per marker per video frame
+from the first processed (neutral) frame on. ``frame`` is the 0-based index among the session's
+video frames, ``time`` seconds since the session's first video frame, ``x,y`` image pixels (pixel
+centres at integer coordinates), empty when the marker is not found; ``rx,ry`` the same point with
+head motion removed, in pixels of the neutral view (empty until rectification runs, or when not
+found); ``status`` is ``tracked`` or ``lost`` (lost: not found in this frame — hidden, facing
+away, or out of the window; its x, y are empty).
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TextIO
+
+import numpy as np
+
+TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status"
+
+
+def _fmt(v: np.ndarray) -> np.ndarray:
+    """Numbers with 3 decimals (1/1000 px), empty strings for NaN."""
+    out = np.char.mod("%.3f", np.nan_to_num(v))
+    return np.where(np.isnan(v), "", out)
+
+
+class TracksWriter:
+    """Streams ``tracks.csv`` rows, a block of frames at a time (vectorized formatting).
+
+    Parameters
+    ----------
+    path : output file (written as given; callers write to a temporary name and rename).
+    names : marker names in layout order.
+    """
+
+    def __init__(self, path: str | Path, names: Sequence[str], block_frames: int = 512):
+        self._fh: TextIO = open(path, "w", newline="", encoding="utf-8")
+        self._fh.write(TRACKS_HEADER + "\n")
+        self._names = np.array(names)
+        self._block = block_frames
+        self._rows: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.frames = 0
+
+    def add(
+        self, frame: int, time_s: float, xy: np.ndarray, rxy: np.ndarray, found: np.ndarray
+    ) -> None:
+        """One frame: xy, rxy (n, 2) float (NaN where unknown), found (n,) bool."""
+        self._rows.append((frame, time_s, xy, rxy, found))
+        self.frames += 1
+        if len(self._rows) >= self._block:
+            self._flush()
+
+    def _flush(self) -> None:
+        if not self._rows:
+            return
+        n = len(self._names)
+        f = len(self._rows)
+        frame = np.repeat([r[0] for r in self._rows], n).astype(str)
+        time = np.repeat(np.char.mod("%.6f", [r[1] for r in self._rows]), n)
+        xy = np.concatenate([r[2] for r in self._rows])
+        rxy = np.concatenate([r[3] for r in self._rows])
+        found = np.concatenate([r[4] for r in self._rows])
+        status = np.where(found, "tracked", "lost")
+        cols = [
+            frame,
+            time,
+            np.tile(self._names, f),
+            _fmt(xy[:, 0]),
+            _fmt(xy[:, 1]),
+            _fmt(rxy[:, 0]),
+            _fmt(rxy[:, 1]),
+            status,
+        ]
+        buf = io.StringIO()
+        lines = cols[0]
+        for c in cols[1:]:
+            lines = np.char.add(np.char.add(lines, ","), c)
+        buf.write("\n".join(lines.tolist()))
+        buf.write("\n")
+        self._fh.write(buf.getvalue())
+        self._rows.clear()
+
+    def close(self) -> None:
+        self._flush()
+        self._fh.close()
+
+
+def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a tracks.csv back: arrays frame, time, point (str), x, y, rx, ry (NaN when empty),
+    status (str), one entry per row."""
+    import csv
+
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+
+    def num(key: str) -> np.ndarray:
+        return np.array([float(r[key]) if r[key] != "" else np.nan for r in rows])
+
+    return {
+        "frame": np.array([int(r["frame"]) for r in rows], dtype=np.int64),
+        "time": num("time"),
+        "point": np.array([r["point"] for r in rows]),
+        "x": num("x"),
+        "y": num("y"),
+        "rx": num("rx"),
+        "ry": num("ry"),
+        "status": np.array([r["status"] for r in rows]),
+    }

@@ -1,0 +1,265 @@
+"""Frame-to-frame marker tracking: small windows around predicted positions, no identity switches.
+
+Each frame, every marker's position is predicted from its last motion (a share of its last
+frame-to-frame step); a marker that is lost is predicted where the head pose (a homography of the
+reference markers, or a similarity of all tracked markers) carries its neutral position. Only the
+pixels above the threshold inside the face's bounding box are looked at. They are shared out
+among the markers as in the original design's half-distance rule — a pixel belongs to the marker
+whose prediction is nearest, and only within half the distance from that prediction to the nearest
+other marker's — and each marker's share is re-centred a few times (Lloyd iterations), which
+follows fast motion past the point where a fixed window would lose it, while a marker can never
+take a pixel that is nearer another marker: identities do not switch. The centre is then refined
+to sub-pixel precision (`detect.refine`). A marker with too few pixels, too dim, on top of another
+marker, or where another marker's second reflection falls, is reported lost for that frame and
+looked for again in the next. When more than half are lost, the whole frame is scanned and matched
+to the predictions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import cv2
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+from facecap.errors import ParameterError
+from facecap.layout import Layout
+from facecap.process.detect import DetectParams, find_markers, nearest_others, refine
+
+
+class Status(Enum):
+    TRACKED = "tracked"
+    LOST = "lost"
+
+
+@dataclass(frozen=True)
+class TrackParams:
+    """Tracking parameters.
+
+    Attributes
+    ----------
+    velocity_gain : float
+        Share of a marker's last step carried into its prediction.
+    reach_share : float
+        A marker may take pixels up to this share of the distance from its prediction to the
+        nearest other marker's (the original design's 0.5: no point moves more than half way to
+        another in one frame).
+    min_reach_px, max_reach_px : float
+        Bounds on that reach.
+    iterations : int
+        Re-centring rounds per frame.
+    min_pixels : int
+        A marker needs at least this many pixels above the threshold.
+    min_peak_share : float
+        ... and a peak at least this share of its peak in the neutral frame.
+    rescan_share : float
+        Scan the whole frame when more than this share of the markers is lost.
+    """
+
+    velocity_gain: float = 0.8
+    reach_share: float = 0.5
+    min_reach_px: float = 4.0
+    max_reach_px: float = 40.0
+    iterations: int = 3
+    min_pixels: int = 4
+    min_peak_share: float = 0.3
+    rescan_share: float = 0.5
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("velocity_gain", 0 <= self.velocity_gain <= 1.5, "between 0 and 1.5"),
+            ("reach_share", 0.1 <= self.reach_share <= 1.0, "between 0.1 and 1"),
+            ("min_reach_px", 1 <= self.min_reach_px <= self.max_reach_px, "≥ 1, ≤ max_reach_px"),
+            ("iterations", 1 <= self.iterations <= 10, "between 1 and 10"),
+            ("min_pixels", 1 <= self.min_pixels, "≥ 1"),
+            ("min_peak_share", 0 <= self.min_peak_share <= 1, "between 0 and 1"),
+            ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
+        ]
+        for name, ok, want in checks:
+            if not ok:
+                raise ParameterError(f"track.{name} = {getattr(self, name)!r} must be {want}")
+
+
+def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
+    """3×3 map from src to dst points: a homography from ≥ 4, a similarity from 2-3."""
+    if len(src) >= 4:
+        h, _ = cv2.findHomography(src, dst, 0)
+        if h is not None:
+            return h
+    if len(src) >= 2:
+        a, _ = cv2.estimateAffinePartial2D(src, dst)
+        if a is not None:
+            return np.vstack([a, [0.0, 0.0, 1.0]])
+    return None
+
+
+def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    q = pts @ h[:2, :2].T + h[:2, 2]
+    w = pts @ h[2, :2] + h[2, 2]
+    return q / w[:, None]
+
+
+class Tracker:
+    """Tracks a layout's markers from an identified neutral frame on.
+
+    Parameters
+    ----------
+    layout : Layout
+    neutral_xy : (n, 2) float, marker positions in the neutral frame (all found).
+    neutral_peak : (n,) float, their peaks above background (8-bit units).
+    detect, params : DetectParams, TrackParams
+    reflection_offset_px : (dx, dy) or None, the rig's second-reflection offset.
+    """
+
+    def __init__(
+        self,
+        layout: Layout,
+        neutral_xy: np.ndarray,
+        neutral_peak: np.ndarray,
+        detect: DetectParams,
+        params: TrackParams,
+        reflection_offset_px: tuple[float, float] | None = None,
+    ):
+        self.layout, self.detect, self.params = layout, detect, params
+        self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
+        self.neutral_peak = np.asarray(neutral_peak, dtype=np.float64).copy()
+        self.reflection = None if reflection_offset_px is None else np.asarray(reflection_offset_px)
+        self.xy = self.neutral_xy.copy()
+        self.step_xy = np.zeros_like(self.xy)
+        self.found = np.ones(len(layout), dtype=bool)
+        self.rigid = layout.rigid.copy()
+        d = np.hypot(*(self.neutral_xy[:, None] - self.neutral_xy[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        self.neutral_spacing = d.min(axis=1)
+        self.head = np.eye(3)  # neutral view → current image
+        self.rescans = 0
+
+    def _head_pose(self) -> np.ndarray:
+        use = self.found & self.rigid
+        if use.sum() < 4:
+            use = self.found
+        h = _homography_or_similarity(self.neutral_xy[use], self.xy[use])
+        return self.head if h is None else h
+
+    def predict(self) -> np.ndarray:
+        pred = self.xy + self.params.velocity_gain * self.step_xy
+        if not self.found.all():
+            lost = ~self.found
+            pred[lost] = _apply_h(self.head, self.neutral_xy[lost])
+        return pred
+
+    def step(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Track one frame.
+
+        Returns
+        -------
+        xy : (n, 2) float64 positions, NaN where lost.
+        found : (n,) bool.
+        """
+        p, dp = self.params, self.detect
+        pred = self.predict()
+        n = len(pred)
+        d = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        reach = np.clip(p.reach_share * d.min(axis=1), p.min_reach_px, p.max_reach_px)
+        h, w = image.shape
+        thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
+        x0 = int(max(np.floor((pred[:, 0] - reach).min()), 0))
+        y0 = int(max(np.floor((pred[:, 1] - reach).min()), 0))
+        x1 = int(min(np.ceil((pred[:, 0] + reach).max()) + 1, w))
+        y1 = int(min(np.ceil((pred[:, 1] + reach).max()) + 1, h))
+        centres = pred.copy()
+        count = np.zeros(n, dtype=np.int64)
+        if x1 > x0 and y1 > y0:
+            sub = image[y0:y1, x0:x1]
+            ys, xs = np.nonzero(sub > thr)
+            px = (xs + x0).astype(np.float64)
+            py = (ys + y0).astype(np.float64)
+            wt = sub[ys, xs].astype(np.float64) - thr
+            r2 = reach**2
+            for _ in range(p.iterations):
+                d2 = (px[:, None] - centres[None, :, 0]) ** 2 + (
+                    py[:, None] - centres[None, :, 1]
+                ) ** 2
+                owner = np.argmin(d2, axis=1)
+                near = d2[np.arange(len(owner)), owner] <= r2[owner]
+                o, ww = owner[near], wt[near]
+                count = np.bincount(o, minlength=n)
+                s = np.bincount(o, weights=ww, minlength=n)
+                has = s > 0
+                sx = np.bincount(o, weights=ww * px[near], minlength=n)
+                sy = np.bincount(o, weights=ww * py[near], minlength=n)
+                centres[has, 0] = sx[has] / s[has]
+                centres[has, 1] = sy[has] / s[has]
+        found = count >= p.min_pixels
+        xy, peak, _ = refine(
+            image,
+            centres,
+            half=dp.window_half_px,
+            peak_fraction=dp.peak_fraction,
+            others=nearest_others(centres, 3, found),
+        )
+        found &= peak >= p.min_peak_share * self.neutral_peak
+        found &= peak >= dp.min_peak
+        found = self._resolve_conflicts(xy, peak, pred, found)
+        if (~found).mean() > p.rescan_share:
+            xy, found = self._rescan(image, pred, xy, found)
+        self.step_xy = np.where(found[:, None], xy - self.xy, 0.0)
+        self.xy = np.where(found[:, None], xy, pred)
+        self.found = found
+        self.head = self._head_pose()
+        return np.where(found[:, None], xy, np.nan), found
+
+    def _resolve_conflicts(
+        self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
+    ) -> np.ndarray:
+        """Two markers on one spot: keep the one predicted nearer. A spot where a brighter
+        marker's second reflection falls is that reflection, not a marker."""
+        found = found.copy()
+        idx = np.flatnonzero(found)
+        if len(idx) < 2:
+            return found
+        q = xy[idx]
+        d = np.hypot(*(q[:, None] - q[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        min_sep = 0.35 * np.minimum(
+            self.neutral_spacing[idx][:, None], self.neutral_spacing[idx][None]
+        )
+        ii, jj = np.nonzero(np.triu(d < np.maximum(min_sep, 3.0)))
+        for a, b in zip(idx[ii], idx[jj], strict=True):
+            if found[a] and found[b]:
+                loser = a if np.hypot(*(xy[a] - pred[a])) > np.hypot(*(xy[b] - pred[b])) else b
+                found[loser] = False
+        if self.reflection is not None:
+            src = xy - self.reflection  # where the marker casting such a reflection would be
+            for i in np.flatnonzero(found):
+                dist = np.hypot(*(xy[found] - src[i]).T)
+                bright = peak[found] * self.detect.reflection_ratio > peak[i]
+                if np.any((dist < 2.0) & bright):
+                    found[i] = False
+        return found
+
+    def _rescan(
+        self, image: np.ndarray, pred: np.ndarray, xy: np.ndarray, found: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Whole-frame detection, matched to the predictions by optimal assignment."""
+        self.rescans += 1
+        det = find_markers(image, self.detect)
+        if len(det) == 0:
+            return xy, found
+        tol = np.clip(
+            self.params.reach_share * self.neutral_spacing,
+            self.params.min_reach_px,
+            self.params.max_reach_px,
+        )
+        d2 = ((pred[:, None] - det.xy[None]) ** 2).sum(-1)
+        cost = np.hstack([d2, np.diag(tol**2) + np.where(np.eye(len(pred)), 0, np.inf)])
+        cost[~np.isfinite(cost)] = 1e18
+        rows, cols = linear_sum_assignment(cost)
+        xy, found = xy.copy(), np.zeros(len(pred), dtype=bool)
+        real = cols < len(det)
+        xy[rows[real]] = det.xy[cols[real]]
+        found[rows[real]] = True
+        return xy, found
