@@ -142,7 +142,7 @@ def refine(
     half: int = 6,
     peak_fraction: float = 0.35,
     others: np.ndarray | None = None,
-    iterations: int = 3,
+    iterations: int = 2,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel centres of the spots near `guesses`.
 
@@ -172,45 +172,60 @@ def refine(
     if n == 0:
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
     h, w = image.shape
-    scale = np.float32(1.0 / 257.0) if image.dtype == np.uint16 else 1.0
+    scale = np.float32(1.0 / 257.0) if image.dtype == np.uint16 else np.float32(1.0)
     off = np.arange(-half, half + 1)
     offf = off.astype(np.float32)
     p = g.copy()
-    peak = np.zeros(n)
-    area = np.zeros(n, dtype=np.int64)
+    # Only guesses with another spot within reach of their window need the neighbour mask.
+    masked = np.empty(0, dtype=np.int64)
+    if others is not None and others.shape[1]:
+        gap = np.nanmin(
+            np.hypot(others[..., 0] - g[:, None, 0], others[..., 1] - g[:, None, 1]),
+            axis=1,
+            initial=np.inf,
+        )
+        masked = np.flatnonzero(gap < 2.0 * half + 2.0)
     for _ in range(iterations):
         cx = np.clip(np.rint(p[:, 0]).astype(np.int64), half, w - half - 1)
         cy = np.clip(np.rint(p[:, 1]).astype(np.int64), half, h - half - 1)
         win = image[cy[:, None, None] + off[None, :, None], cx[:, None, None] + off[None, None, :]]
-        win = win.astype(np.float32) * scale if scale != 1.0 else win.astype(np.float32)
-        border = np.concatenate([win[:, 0, :], win[:, -1, :], win[:, 1:-1, 0], win[:, 1:-1, -1]], 1)
-        bg = np.median(border, axis=1)
-        top = win.max(axis=(1, 2))
-        level = bg + peak_fraction * (top - bg)
-        wt = win - level[:, None, None]
-        if others is not None and others.shape[1]:
-            px = cx[:, None, None] + offf[None, None, :]  # (n, 1, s)
-            py = cy[:, None, None] + offf[None, :, None]  # (n, s, 1)
-            own = (px - p[:, 0, None, None]) ** 2 + (py - p[:, 1, None, None]) ** 2
-            for j in range(others.shape[1]):
-                o = others[:, j]
-                d = (px - o[:, 0, None, None]) ** 2 + (py - o[:, 1, None, None]) ** 2
-                wt = np.where(d < own, 0.0, wt)  # NaN neighbours compare False: no effect
-        wt = np.maximum(wt, 0.0)
-        s = wt.sum(axis=(1, 2))
-        ok = s > 0
-        sx = (wt * offf[None, None, :]).sum(axis=(1, 2))
-        sy = (wt * offf[None, :, None]).sum(axis=(1, 2))
-        new = np.stack(
+        win = win.astype(np.float32) * scale
+        # Background: the dimmest side of the window (a neighbour may light one side).
+        sides = np.stack(
             [
-                cx + np.where(ok, sx / np.where(ok, s, 1), 0.0),
-                cy + np.where(ok, sy / np.where(ok, s, 1), 0.0),
+                win[:, 0, :].mean(1),
+                win[:, -1, :].mean(1),
+                win[:, :, 0].mean(1),
+                win[:, :, -1].mean(1),
             ],
             axis=1,
         )
-        p = np.where(ok[:, None], new, p)
+        bg = sides.min(axis=1)
+        top = win.max(axis=(1, 2))
+        level = bg + peak_fraction * (top - bg)
+        wt = np.maximum(win - level[:, None, None], 0.0)
+        if len(masked):
+            assert others is not None
+            m = masked
+            px = (cx[m, None, None] + offf[None, None, :]) - p[m, 0, None, None]  # rel. to estimate
+            py = (cy[m, None, None] + offf[None, :, None]) - p[m, 1, None, None]
+            own = px * px + py * py
+            keep = np.ones((len(m), len(off), len(off)), dtype=bool)
+            for j in range(others.shape[1]):
+                ox = others[m, j, 0, None, None] - p[m, 0, None, None]
+                oy = others[m, j, 1, None, None] - p[m, 1, None, None]
+                keep &= ~((px - ox) ** 2 + (py - oy) ** 2 < own)  # NaN compares False
+            wt[m] *= keep
+        colsum = wt.sum(axis=1)  # (n, s): weight per column (x)
+        rowsum = wt.sum(axis=2)  # (n, s): weight per row (y)
+        s_ = colsum.sum(axis=1)
+        ok = s_ > 0
+        safe = np.where(ok, s_, 1.0)
+        dx = colsum @ offf / safe
+        dy = rowsum @ offf / safe
+        p = np.where(ok[:, None], np.stack([cx + dx, cy + dy], axis=1), p)
         peak = top - bg
-        area = (wt > 0).sum(axis=(1, 2))
+    area = np.count_nonzero(wt, axis=(1, 2))
     return p, peak.astype(np.float64), area.astype(np.int64)
 
 

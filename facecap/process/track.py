@@ -56,16 +56,19 @@ class TrackParams:
         ... and a peak at least this share of its peak in the neutral frame.
     rescan_share : float
         Scan the whole frame when more than this share of the markers is lost.
+    merge_px : float
+        Two markers found closer than this are on one spot: only one keeps it.
     """
 
     velocity_gain: float = 0.8
     reach_share: float = 0.5
     min_reach_px: float = 4.0
     max_reach_px: float = 40.0
-    iterations: int = 3
+    iterations: int = 2
     min_pixels: int = 4
     min_peak_share: float = 0.3
     rescan_share: float = 0.5
+    merge_px: float = 3.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -76,10 +79,45 @@ class TrackParams:
             ("min_pixels", 1 <= self.min_pixels, "≥ 1"),
             ("min_peak_share", 0 <= self.min_peak_share <= 1, "between 0 and 1"),
             ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
+            ("merge_px", 0 < self.merge_px <= 20, "in (0, 20]"),
         ]
         for name, ok, want in checks:
             if not ok:
                 raise ParameterError(f"track.{name} = {getattr(self, name)!r} must be {want}")
+
+
+def _share_out(
+    px: np.ndarray,
+    py: np.ndarray,
+    wt: np.ndarray,
+    centres: np.ndarray,
+    r2: np.ndarray,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Share bright pixels out among markers and re-centre each on its share (Lloyd).
+
+    A pixel goes to the nearest centre, if within that centre's reach (`r2`, squared px).
+
+    Returns the new centres (m, 2), each marker's pixel count (m,), and which pixels were
+    taken (k,) bool.
+    """
+    m = len(centres)
+    centres = centres.copy()
+    count = np.zeros(m, dtype=np.int64)
+    near = np.zeros(len(px), dtype=bool)
+    for _ in range(iterations):
+        d2 = (px[:, None] - centres[None, :, 0]) ** 2 + (py[:, None] - centres[None, :, 1]) ** 2
+        owner = np.argmin(d2, axis=1)
+        near = np.take_along_axis(d2, owner[:, None], axis=1)[:, 0] <= r2[owner]
+        o, ww = owner[near], wt[near]
+        count = np.bincount(o, minlength=m)
+        s = np.bincount(o, weights=ww, minlength=m)
+        has = s > 0
+        sx = np.bincount(o, weights=ww * px[near], minlength=m)
+        sy = np.bincount(o, weights=ww * py[near], minlength=m)
+        centres[has, 0] = sx[has] / s[has]
+        centres[has, 1] = sy[has] / s[has]
+    return centres, count, near
 
 
 def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
@@ -134,6 +172,7 @@ class Tracker:
         np.fill_diagonal(d, np.inf)
         self.neutral_spacing = d.min(axis=1)
         self.head = np.eye(3)  # neutral view → current image
+        self.disp_neutral = np.zeros_like(self.xy)  # lost markers' last offset, neutral view
         self.rescans = 0
 
     def _head_pose(self) -> np.ndarray:
@@ -146,8 +185,9 @@ class Tracker:
     def predict(self) -> np.ndarray:
         pred = self.xy + self.params.velocity_gain * self.step_xy
         if not self.found.all():
+            self.head = self._head_pose()
             lost = ~self.found
-            pred[lost] = _apply_h(self.head, self.neutral_xy[lost])
+            pred[lost] = _apply_h(self.head, self.neutral_xy[lost] + self.disp_neutral[lost])
         return pred
 
     def step(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -170,30 +210,29 @@ class Tracker:
         y0 = int(max(np.floor((pred[:, 1] - reach).min()), 0))
         x1 = int(min(np.ceil((pred[:, 0] + reach).max()) + 1, w))
         y1 = int(min(np.ceil((pred[:, 1] + reach).max()) + 1, h))
-        centres = pred.copy()
+        centres = pred.astype(np.float32)
         count = np.zeros(n, dtype=np.int64)
         if x1 > x0 and y1 > y0:
-            sub = image[y0:y1, x0:x1]
+            # The coarse share-out looks at every other row and column: markers span ≥ 5 px.
+            sub = image[y0:y1:2, x0:x1:2]
             ys, xs = np.nonzero(sub > thr)
-            px = (xs + x0).astype(np.float64)
-            py = (ys + y0).astype(np.float64)
-            wt = sub[ys, xs].astype(np.float64) - thr
-            r2 = reach**2
-            for _ in range(p.iterations):
-                d2 = (px[:, None] - centres[None, :, 0]) ** 2 + (
-                    py[:, None] - centres[None, :, 1]
-                ) ** 2
-                owner = np.argmin(d2, axis=1)
-                near = d2[np.arange(len(owner)), owner] <= r2[owner]
-                o, ww = owner[near], wt[near]
-                count = np.bincount(o, minlength=n)
-                s = np.bincount(o, weights=ww, minlength=n)
-                has = s > 0
-                sx = np.bincount(o, weights=ww * px[near], minlength=n)
-                sy = np.bincount(o, weights=ww * py[near], minlength=n)
-                centres[has, 0] = sx[has] / s[has]
-                centres[has, 1] = sy[has] / s[has]
-        found = count >= p.min_pixels
+            px = (2 * xs + x0).astype(np.float32)
+            py = (2 * ys + y0).astype(np.float32)
+            wt = sub[ys, xs].astype(np.float32) - np.float32(thr)
+            r2 = (reach**2).astype(np.float32)
+            # Markers tracked last frame share the pixels first; those that were lost may only
+            # take what no tracked marker claims, so a re-appearing marker never steals a spot.
+            free = np.ones(len(px), dtype=bool)
+            for group in (np.flatnonzero(self.found), np.flatnonzero(~self.found)):
+                if len(group) == 0 or not free.any():
+                    continue
+                g_px, g_py, g_wt = px[free], py[free], wt[free]
+                c, k, claimed = _share_out(
+                    g_px, g_py, g_wt, centres[group], r2[group], p.iterations
+                )
+                centres[group], count[group] = c, k
+                free[np.flatnonzero(free)[claimed]] = False
+        found = 4 * count >= p.min_pixels  # each coarse pixel stands for 2×2
         xy, peak, _ = refine(
             image,
             centres,
@@ -207,31 +246,35 @@ class Tracker:
         if (~found).mean() > p.rescan_share:
             xy, found = self._rescan(image, pred, xy, found)
         self.step_xy = np.where(found[:, None], xy - self.xy, 0.0)
+        newly_lost = self.found & ~found
+        if newly_lost.any():
+            # Remember where it was relative to the face, to look for it there again.
+            inv = np.linalg.inv(self._head_pose())
+            self.disp_neutral[newly_lost] = (
+                _apply_h(inv, self.xy[newly_lost]) - self.neutral_xy[newly_lost]
+            )
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
-        self.head = self._head_pose()
         return np.where(found[:, None], xy, np.nan), found
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
     ) -> np.ndarray:
-        """Two markers on one spot: keep the one predicted nearer. A spot where a brighter
-        marker's second reflection falls is that reflection, not a marker."""
+        """Two markers on one spot: a marker tracked in the last frame wins over one that was
+        lost, then the one predicted nearer. A spot where a brighter marker's second reflection
+        falls is that reflection, not a marker."""
         found = found.copy()
         idx = np.flatnonzero(found)
         if len(idx) < 2:
             return found
         q = xy[idx]
         d = np.hypot(*(q[:, None] - q[None]).transpose(2, 0, 1))
-        np.fill_diagonal(d, np.inf)
-        min_sep = 0.35 * np.minimum(
-            self.neutral_spacing[idx][:, None], self.neutral_spacing[idx][None]
-        )
-        ii, jj = np.nonzero(np.triu(d < np.maximum(min_sep, 3.0)))
+        ii, jj = np.nonzero(np.triu(d < self.params.merge_px, k=1))
         for a, b in zip(idx[ii], idx[jj], strict=True):
             if found[a] and found[b]:
-                loser = a if np.hypot(*(xy[a] - pred[a])) > np.hypot(*(xy[b] - pred[b])) else b
-                found[loser] = False
+                key_a = (not self.found[a], float(np.hypot(*(xy[a] - pred[a]))))
+                key_b = (not self.found[b], float(np.hypot(*(xy[b] - pred[b]))))
+                found[a if key_a > key_b else b] = False
         if self.reflection is not None:
             src = xy - self.reflection  # where the marker casting such a reflection would be
             for i in np.flatnonzero(found):

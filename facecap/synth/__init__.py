@@ -28,6 +28,9 @@ __all__ = ["SCENARIOS", "GroundTruth", "SynthParams", "SynthResult", "SynthTake"
 #: of the frames and their timestamps.
 EPOCH_NS = 1_767_225_600_000_000_000
 AUDIO_BLOCK = 1024
+#: The nose as an occluder: a sphere in head coordinates (its front is the nose-tip marker).
+NOSE_CENTRE_MM = np.array([0.0, -14.0, 6.0])
+NOSE_RADIUS_MM = 14.0
 
 
 @dataclass(frozen=True)
@@ -173,14 +176,36 @@ class SynthTake:
         return FrameState(xyz, cam, ypr, shift, r, tc)
 
     def visibility(self, s: FrameState) -> np.ndarray:
-        """(t, n) bool: faces the camera (within the hidden angle) and images inside the frame."""
+        """(t, n) bool: the marker is seen.
+
+        Seen means: it faces the camera (within the hidden angle), its whole disc images inside
+        the frame, the nose does not stand between it and the camera, and no nearer marker's
+        disc overlaps its own (the nearer one covers it).
+        """
+        o = self.params.optics
+        cam = s.xyz_cam_mm
         normals = np.einsum("tij,nj->tni", s.r_cam, self.face.normals)
-        to_cam = -s.xyz_cam_mm / np.linalg.norm(s.xyz_cam_mm, axis=-1, keepdims=True)
-        cos = np.sum(normals * to_cam, axis=-1)
-        xy = self.camera.project(s.xyz_cam_mm)
-        inside = (xy[..., 0] >= 0) & (xy[..., 0] <= self.camera.width - 1)
-        inside &= (xy[..., 1] >= 0) & (xy[..., 1] <= self.camera.height - 1)
-        return (cos > np.cos(np.radians(self.params.optics.hidden_beyond_deg))) & inside
+        to_cam = -cam / np.linalg.norm(cam, axis=-1, keepdims=True)
+        facing = np.sum(normals * to_cam, axis=-1) > np.cos(np.radians(o.hidden_beyond_deg))
+        xy = self.camera.project(cam)
+        r = 0.5 * o.marker_diameter_mm * self.camera.focal_px / cam[..., 2]
+        inside = (xy[..., 0] >= r) & (xy[..., 0] <= self.camera.width - 1 - r)
+        inside &= (xy[..., 1] >= r) & (xy[..., 1] <= self.camera.height - 1 - r)
+        # The nose as a sphere: a marker behind it, on the line of sight, is covered.
+        c = np.einsum("tij,j->ti", s.r_cam, NOSE_CENTRE_MM) + s.t_cam_mm  # (t, 3)
+        rel = c[:, None, :] - cam  # marker → nose centre
+        ray = -cam  # marker → camera
+        u = np.clip(np.sum(rel * ray, -1) / np.sum(ray * ray, -1), 0.0, 1.0)
+        gap = np.linalg.norm(cam + u[..., None] * ray - c[:, None, :], axis=-1)
+        on_nose = np.linalg.norm(rel, axis=-1) < NOSE_RADIUS_MM + 3.0
+        free = (gap >= NOSE_RADIUS_MM) | on_nose
+        seen = facing & inside & free
+        # Discs that overlap: the farther marker is covered by the nearer.
+        d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=-1)
+        touch = d < r[:, :, None] + r[:, None, :]
+        nearer = cam[:, None, :, 2] < cam[:, :, None, 2]  # [t, i, j]: j is nearer than i
+        covered = np.any(touch & nearer & seen[:, None, :], axis=2)
+        return seen & ~covered
 
     def render(self, t_s: float, index: int) -> np.ndarray:
         """The camera frame (h, w) uint8 (or uint16) exposed around take time `t_s` (s).
