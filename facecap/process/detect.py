@@ -75,7 +75,7 @@ class DetectParams:
     reflection_ratio: float = 0.6
     reflection_offset_px: tuple[float, float] | None = None
     window_half_px: int = 6
-    peak_fraction: float = 0.35
+    peak_fraction: float = 0.4
     min_size: int = 3
     min_new_density: float = 1.0
     min_density: float = 0.6
@@ -259,30 +259,50 @@ def _blobs(img8: np.ndarray, threshold: float) -> tuple[np.ndarray, np.ndarray, 
 
 
 def estimate_reflection_offset(
-    xy: np.ndarray, flux: np.ndarray, ratio: float
+    image: np.ndarray,
+    xy: np.ndarray,
+    *,
+    max_px: int = 30,
+    min_ratio: float = 0.1,
+    max_ratio: float = 0.7,
 ) -> tuple[float, float] | None:
-    """The most common offset (dx, dy) from a blob to a dimmer one straight below it, or None.
+    """The rig's second-reflection offset (dx, dy) in px, measured below the markers, or None.
 
-    A bent filter images every marker a second time at one fixed offset; among all pairs of a
-    blob and a dimmer blob below it (within 40 px, mostly vertical), that offset recurs.
+    A bent filter images every marker a second time, dimmer, at one fixed offset straight
+    below. Under each marker the brightness falls off and then rises again to that reflection's
+    peak; where at least half the markers show such a peak at the same offset (±1.5 px), that is
+    the offset. Works whether or not the reflection is bright enough to form its own blob.
     """
-    if len(xy) < 4:
+    img = as_8bit_float(image)
+    h, w = img.shape
+    hits = []
+    for x, y in np.asarray(xy, dtype=np.float64):
+        xi, yi = int(round(x)), int(round(y))
+        if not (2 <= xi < w - 3 and 0 <= yi < h - max_px - 1):
+            continue
+        strip = img[yi : yi + max_px + 1, xi - 2 : xi + 3]
+        prof = strip.max(axis=1)
+        top = prof[0]
+        low = np.minimum.accumulate(prof)
+        rise = (prof - low) > max(5.0, 0.05 * top)
+        if not rise.any():
+            continue
+        k0 = int(np.argmax(rise))
+        k = k0 + int(np.argmax(prof[k0:]))
+        if not (min_ratio * top <= prof[k] <= max_ratio * top):
+            continue
+        row = strip[max(k - 2, 0) : k + 3]
+        cols = row.sum(axis=0)
+        dx = float((cols * np.arange(-2, 3)).sum() / max(cols.sum(), 1e-9)) + xi - x
+        hits.append((dx, k + yi - y))
+    if len(hits) < max(3, len(xy) // 2):
         return None
-    d = xy[None, :, :] - xy[:, None, :]  # d[i, j] = xy[j] - xy[i]
-    dimmer = flux[None, :] < ratio * flux[:, None]
-    cand = dimmer & (d[..., 1] > 2) & (d[..., 1] < 40) & (np.abs(d[..., 0]) < 0.5 * d[..., 1])
-    i, j = np.nonzero(cand)
-    if len(i) < max(3, len(xy) // 4):
+    hit = np.array(hits)
+    med = np.median(hit, axis=0)
+    agree = np.all(np.abs(hit - med) <= 1.5, axis=1)
+    if agree.sum() < max(3, len(xy) // 2):
         return None
-    offs = d[i, j]
-    # Mode by a 1-px histogram vote, then the mean of the offsets near it.
-    key = np.rint(offs).astype(np.int64)
-    uniq, counts = np.unique(key, axis=0, return_counts=True)
-    best = uniq[np.argmax(counts)]
-    near = np.all(np.abs(offs - best) <= 1.5, axis=1)
-    if near.sum() < max(3, len(xy) // 4):
-        return None
-    m = offs[near].mean(axis=0)
+    m = hit[agree].mean(axis=0)
     return float(m[0]), float(m[1])
 
 
@@ -323,9 +343,7 @@ def find_markers(image: np.ndarray, params: DetectParams | None = None) -> Detec
     speck = (area < p.min_area_px) | (area > p.max_area_px) | (peak < p.min_peak)
     keep = ~glint & ~speck
     refl = np.zeros(len(xy), dtype=bool)
-    offset = p.reflection_offset_px or estimate_reflection_offset(
-        xy[keep], flux[keep], p.reflection_ratio
-    )
+    offset = p.reflection_offset_px or estimate_reflection_offset(image, xy[keep])
     if offset is not None:
         tol = max(1.5, 0.15 * float(np.hypot(*offset)))
         for i in np.flatnonzero(keep):

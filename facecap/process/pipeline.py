@@ -94,6 +94,7 @@ class _Neutral:
     frame: Frame
     xy: np.ndarray  # (n, 2) in layout order
     peak: np.ndarray
+    diameter: np.ndarray
     reflection: tuple[float, float] | None
 
 
@@ -112,7 +113,7 @@ def find_neutral(
     found vs expected, the frame, and a PNG.
     """
     n = p.neutral
-    buffered: list[tuple[Frame, np.ndarray, np.ndarray, tuple[float, float] | None]] = []
+    buffered: list[tuple[Frame, np.ndarray, np.ndarray, np.ndarray, Any]] = []
     best: tuple[int, Frame, Detections, Any] | None = None
     t0: int | None = None
     for frame in frames:
@@ -133,21 +134,13 @@ def find_neutral(
                 break
             continue
         xy = det.xy[ident.index]
-        refl = (
-            estimate_reflection_offset(
-                np.vstack([det.xy, det.rejected_xy]),
-                np.concatenate([det.flux, np.zeros(len(det.rejected_xy))]),
-                p.detect.reflection_ratio,
-            )
-            if p.detect.reflection_offset_px is None
-            else p.detect.reflection_offset_px
-        )
+        refl = p.detect.reflection_offset_px or estimate_reflection_offset(frame.image, det.xy)
         if buffered and np.max(np.hypot(*(xy - buffered[0][1]).T)) > n.still_px:
             buffered.clear()
-        buffered.append((frame, xy, det.peak[ident.index], refl))
+        diameter = 2.0 * np.sqrt(det.area_px[ident.index] / np.pi)
+        buffered.append((frame, xy, det.peak[ident.index], diameter, refl))
         if n.frame is not None or n.time_s is not None or len(buffered) > n.still_frames:
-            f0, xy0, peak0, refl0 = buffered[0]
-            return _Neutral(f0, xy0, peak0, refl0), [b[0] for b in buffered[1:]], int(t0)
+            return _Neutral(*buffered[0]), [b[0] for b in buffered[1:]], int(t0)
     if best is None:
         raise IdentifyError(f"{path}: no video frames to initialize from")
     _found, frame, det, ident = best
@@ -196,7 +189,15 @@ def process_session(
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
         t_init = time.perf_counter() - started
-        tracker = Tracker(layout, neutral.xy, neutral.peak, p.detect, p.track, neutral.reflection)
+        tracker = Tracker(
+            layout,
+            neutral.xy,
+            neutral.peak,
+            neutral.diameter,
+            p.detect,
+            p.track,
+            neutral.reflection,
+        )
         writer = TracksWriter(tmp, layout.names)
         n = len(layout)
         found_count = np.zeros(n, dtype=np.int64)

@@ -56,8 +56,9 @@ class TrackParams:
         ... and a peak at least this share of its peak in the neutral frame.
     rescan_share : float
         Scan the whole frame when more than this share of the markers is lost.
-    merge_px : float
-        Two markers found closer than this are on one spot: only one keeps it.
+    merge_share : float
+        Two markers found closer than this share of their spot diameter are on one spot (one
+        covers the other): only one keeps it.
     """
 
     velocity_gain: float = 0.8
@@ -68,7 +69,7 @@ class TrackParams:
     min_pixels: int = 4
     min_peak_share: float = 0.3
     rescan_share: float = 0.5
-    merge_px: float = 3.0
+    merge_share: float = 0.8
 
     def __post_init__(self) -> None:
         checks = [
@@ -79,7 +80,7 @@ class TrackParams:
             ("min_pixels", 1 <= self.min_pixels, "≥ 1"),
             ("min_peak_share", 0 <= self.min_peak_share <= 1, "between 0 and 1"),
             ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
-            ("merge_px", 0 < self.merge_px <= 20, "in (0, 20]"),
+            ("merge_share", 0 < self.merge_share <= 2, "in (0, 2]"),
         ]
         for name, ok, want in checks:
             if not ok:
@@ -147,6 +148,7 @@ class Tracker:
     layout : Layout
     neutral_xy : (n, 2) float, marker positions in the neutral frame (all found).
     neutral_peak : (n,) float, their peaks above background (8-bit units).
+    neutral_diameter_px : (n,) float, their spot diameters.
     detect, params : DetectParams, TrackParams
     reflection_offset_px : (dx, dy) or None, the rig's second-reflection offset.
     """
@@ -156,6 +158,7 @@ class Tracker:
         layout: Layout,
         neutral_xy: np.ndarray,
         neutral_peak: np.ndarray,
+        neutral_diameter_px: np.ndarray,
         detect: DetectParams,
         params: TrackParams,
         reflection_offset_px: tuple[float, float] | None = None,
@@ -163,6 +166,7 @@ class Tracker:
         self.layout, self.detect, self.params = layout, detect, params
         self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
         self.neutral_peak = np.asarray(neutral_peak, dtype=np.float64).copy()
+        self.diameter = np.asarray(neutral_diameter_px, dtype=np.float64).copy()
         self.reflection = None if reflection_offset_px is None else np.asarray(reflection_offset_px)
         self.xy = self.neutral_xy.copy()
         self.step_xy = np.zeros_like(self.xy)
@@ -215,6 +219,8 @@ class Tracker:
         if x1 > x0 and y1 > y0:
             # The coarse share-out looks at every other row and column: markers span ≥ 5 px.
             sub = image[y0:y1:2, x0:x1:2]
+            # Above the face's own background: a sync flash or room light lifts the whole frame.
+            thr = thr + float(np.median(sub[::4, ::4]))
             ys, xs = np.nonzero(sub > thr)
             px = (2 * xs + x0).astype(np.float32)
             py = (2 * ys + y0).astype(np.float32)
@@ -238,8 +244,12 @@ class Tracker:
             centres,
             half=dp.window_half_px,
             peak_fraction=dp.peak_fraction,
-            others=nearest_others(centres, 3, found),
+            others=self._others(centres, found),
         )
+        # The fine centre stays on the spot the share-out found; if it wandered (a neighbour
+        # pulled it), the share-out's centre is the better one.
+        wandered = np.hypot(*(xy - centres).T) > 2.0
+        xy[wandered] = centres[wandered]
         found &= peak >= p.min_peak_share * self.neutral_peak
         found &= peak >= dp.min_peak
         found = self._resolve_conflicts(xy, peak, pred, found)
@@ -257,6 +267,18 @@ class Tracker:
         self.found = found
         return np.where(found[:, None], xy, np.nan), found
 
+    def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
+        """(n, k, 2) what else lights each marker's window: the nearest found markers and,
+        when the rig has one, the second reflections they (and the marker itself) cast."""
+        near = nearest_others(centres, 3, found)
+        if self.reflection is None:
+            return near
+        refl = centres[found] + self.reflection
+        d = np.hypot(centres[:, None, 0] - refl[None, :, 0], centres[:, None, 1] - refl[None, :, 1])
+        k = min(2, len(refl))
+        idx = np.argsort(d, axis=1)[:, :k]
+        return np.concatenate([near, refl[idx]], axis=1)
+
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
     ) -> np.ndarray:
@@ -269,9 +291,11 @@ class Tracker:
             return found
         q = xy[idx]
         d = np.hypot(*(q[:, None] - q[None]).transpose(2, 0, 1))
-        ii, jj = np.nonzero(np.triu(d < self.params.merge_px, k=1))
+        pair = 0.5 * (self.diameter[idx][:, None] + self.diameter[idx][None])
+        ii, jj = np.nonzero(np.triu(d < self.params.merge_share * pair, k=1))
         for a, b in zip(idx[ii], idx[jj], strict=True):
             if found[a] and found[b]:
+                # The covered marker is the one that jumped off its course onto the other.
                 key_a = (not self.found[a], float(np.hypot(*(xy[a] - pred[a]))))
                 key_b = (not self.found[b], float(np.hypot(*(xy[b] - pred[b]))))
                 found[a if key_a > key_b else b] = False
