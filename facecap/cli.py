@@ -202,5 +202,447 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     click.echo(json.dumps(summary.to_dict(), indent=2) if as_json else summary.to_text())
 
 
+@main.command()
+@click.argument("files", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder for the outputs (created if missing).",
+)
+@click.option(
+    "--method",
+    type=click.Choice(["default", "seed"]),
+    default="default",
+    show_default=True,
+    help="Marker finder: facecap's, or the original design's.",
+)
+@click.option(
+    "--threshold",
+    type=float,
+    default=None,
+    help="White-pixel threshold in 8-bit units [default: 90; seed method: 125].",
+)
+@click.option(
+    "--layout",
+    "layout_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Marker layout TOML (default: the built-in 23-marker layout).",
+)
+@click.option(
+    "--neutral-frame",
+    type=int,
+    default=None,
+    help="Initialize on this frame instead of the first still one.",
+)
+@click.option(
+    "--neutral-time",
+    type=float,
+    default=None,
+    help="Initialize on the first still frame from this time (s) on.",
+)
+@click.option("--image-topic", default=None, help="Image channel when the file has several.")
+@click.pass_context
+@_friendly
+def process(
+    ctx: click.Context,
+    files: tuple[Path, ...],
+    out_dir: Path,
+    method: str,
+    threshold: float | None,
+    layout_path: str | None,
+    neutral_frame: int | None,
+    neutral_time: float | None,
+    image_topic: str | None,
+) -> None:
+    """Find, identify and track the markers of session FILES; write OUT/X.tracks.csv and
+    OUT/X.report.json for each."""
+    from facecap.process.detect import DetectParams, Method
+    from facecap.process.pipeline import NeutralParams, ProcessParams, process_session
+
+    m = Method(method)
+    detect = DetectParams(method=m, threshold=threshold or (125.0 if m is Method.SEED else 90.0))
+    params = ProcessParams(
+        detect=detect,
+        layout_path=layout_path,
+        image_topic=image_topic,
+        neutral=NeutralParams(frame=neutral_frame, time_s=neutral_time),
+    )
+    for f in files:
+        r = process_session(f, out_dir, params)
+        _say(
+            ctx,
+            f"{f}: {r.frames} frames from neutral frame {r.neutral_frame}, "
+            f"{100 * r.tracked_share:.2f} % tracked, {r.frames / r.seconds:.0f} fps → "
+            f"{r.tracks_path}",
+        )
+
+
+# --- recording: record, import, frames, repair ------------------------------------------------
+
+
+def _usage(parse: Callable[[str], Any], value: str | None) -> Any:
+    """Parse an option value with a library parser; its error becomes a usage error (exit 2)."""
+    if value is None:
+        return None
+    try:
+        return parse(value)
+    except FacecapError as error:
+        raise click.BadParameter(str(error)) from None
+
+
+def _video_spec(ctx: click.Context, param: click.Parameter, value: str) -> Any:
+    from facecap.record.sources import parse_video_spec
+
+    return _usage(parse_video_spec, value)
+
+
+def _audio_spec(ctx: click.Context, param: click.Parameter, value: str) -> Any:
+    from facecap.record.sources import parse_audio_spec
+
+    return _usage(parse_audio_spec, value)
+
+
+def _roi(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    from facecap.record.storage import Roi
+
+    return _usage(Roi.parse, value)
+
+
+def _size(ctx: click.Context, param: click.Parameter, value: str | None) -> Any:
+    if value is None:
+        return None
+    try:
+        width, height = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"{value!r} is not WIDTHxHEIGHT, e.g. 640x480") from None
+    return width, height
+
+
+class _StatusLine:
+    """The recorder's status, refreshed in place on a terminal (a line a second elsewhere)."""
+
+    def __init__(self, quiet: bool) -> None:
+        self.quiet = quiet
+        self.tty = sys.stderr.isatty()
+        self.shown = False
+
+    def status(self, status: Any) -> None:
+        if self.quiet:
+            return
+        if self.tty:
+            click.echo(f"\r{status.line()}\x1b[K", nl=False, err=True)
+            self.shown = True
+        else:
+            click.echo(status.line(), err=True)
+
+    def event(self, line: str) -> None:
+        if not self.quiet:
+            click.echo(("\r\x1b[K" if self.shown else "") + line, err=True)
+            self.shown = False
+
+    def done(self) -> None:
+        if self.shown:
+            click.echo(err=True)
+            self.shown = False
+
+
+_COMPRESSIONS = click.Choice(["zstd", "lz4", "none"])
+_OUTPUT = click.Path(dir_okay=False, path_type=Path)
+
+
+@main.command()
+@click.option("-o", "--output", type=_OUTPUT, required=True, help="Session file to write.")
+@click.option(
+    "--source",
+    "video",
+    metavar="SPEC",
+    default="camera:0",
+    show_default=True,
+    callback=_video_spec,
+    help="camera:N, a device path or URL, file:VIDEO or synthetic:SCENARIO.",
+)
+@click.option(
+    "--audio",
+    metavar="SPEC",
+    default="mic",
+    show_default=True,
+    callback=_audio_spec,
+    help="mic, mic:DEVICE (the live extra), file:WAV, synthetic or none.",
+)
+@click.option(
+    "--duration",
+    type=click.FloatRange(min=0, min_open=True),
+    help="Seconds to record [default: until Ctrl-C, SIGTERM or the end of a file].",
+)
+@click.option(
+    "--size",
+    callback=_size,
+    help="WIDTHxHEIGHT to ask of the camera or render [synthetic: 640x480].",
+)
+@click.option(
+    "--fps",
+    type=click.FloatRange(1, 240),
+    help="Frame rate to ask of the camera (30, 60, 120), render, or pace a file at.",
+)
+@click.option(
+    "--audio-rate",
+    type=click.IntRange(8000, 48000),
+    help="Audio Hz [default: 48000, or a WAV's own].",
+)
+@click.option(
+    "--audio-channels",
+    type=click.IntRange(1, 2),
+    help="1 or 2 [default: 1, or a WAV's own].",
+)
+@click.option("--loop", is_flag=True, help="Restart file sources at their end.")
+@click.option(
+    "--floor",
+    "pixel_floor",
+    type=click.IntRange(0, 255),
+    default=40,
+    show_default=True,
+    help="Pixels below this are stored as 0 (0: lossless).",
+)
+@click.option("--roi", callback=_roi, help="Keep only X,Y,W,H (pixels) of each frame.")
+@click.option(
+    "--compression", type=_COMPRESSIONS, default="zstd", show_default=True, help="Chunks."
+)
+@click.option("--subject", default="", help="Who is recorded (stored in the metadata).")
+@click.option("--notes", default="", help="Free text stored in the metadata.")
+@click.option(
+    "--preview",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="Rewrite this PNG (or .jpg, .bmp) every second with the latest frame.",
+)
+@click.option(
+    "--min-free",
+    "min_free_mb",
+    type=click.FloatRange(min=0),
+    default=200.0,
+    show_default=True,
+    help="Stop cleanly when the disk has less free space (MB).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Synthetic face seed.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.pass_context
+@_friendly
+def record(
+    ctx: click.Context,
+    output: Path,
+    video: Any,
+    audio: Any,
+    duration: float | None,
+    size: tuple[int, int] | None,
+    fps: float | None,
+    audio_rate: int | None,
+    audio_channels: int | None,
+    loop: bool,
+    pixel_floor: int,
+    roi: Any,
+    compression: str,
+    subject: str,
+    notes: str,
+    preview: Path | None,
+    min_free_mb: float,
+    seed: int,
+    overwrite: bool,
+) -> None:
+    """Record video and audio, in real time, to a session file.
+
+    Ctrl-C (or SIGTERM) stops and finishes the file; pressing it again while the file is
+    being finished only reminds you that it is. Without a camera, --source file:VIDEO or
+    synthetic:speech, and --audio file:WAV or synthetic, stand in.
+    """
+    from facecap.record import RecordParams, SourceParams, record
+    from facecap.session import Compression
+
+    width, height = size if size else (None, None)
+    params = RecordParams(
+        output=output,
+        sources=SourceParams(
+            video=video,
+            audio=audio,
+            width=width,
+            height=height,
+            fps=fps,
+            audio_rate_hz=audio_rate,
+            audio_channels=audio_channels,
+            loop=loop,
+            seed=seed,
+        ),
+        duration_s=duration,
+        pixel_floor=pixel_floor,
+        roi=roi,
+        compression=Compression(compression),
+        subject=subject,
+        notes=notes,
+        overwrite=overwrite,
+        preview=preview,
+        min_free_mb=min_free_mb,
+    )
+    line = _StatusLine(ctx.obj.get("quiet", False))
+    try:
+        result = record(params, on_status=line.status, on_event=line.event)
+    finally:
+        line.done()
+    _say(ctx, result.summary())
+
+
+@main.command("import")
+@click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=_OUTPUT, required=True, help="Session file to write.")
+@click.option(
+    "--audio", "audio", type=click.Path(dir_okay=False, path_type=Path), help="Its WAV file."
+)
+@click.option(
+    "--fps",
+    type=click.FloatRange(min=0, min_open=True),
+    help="Frame rate to use [default: the container's].",
+)
+@click.option(
+    "--audio-offset",
+    "audio_offset_ms",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="The audio starts this many ms after the first frame (negative: before).",
+)
+@click.option(
+    "--floor",
+    "pixel_floor",
+    type=click.IntRange(0, 255),
+    default=40,
+    show_default=True,
+    help="Pixels below this are stored as 0 (0: lossless).",
+)
+@click.option("--roi", callback=_roi, help="Keep only X,Y,W,H (pixels) of each frame.")
+@click.option(
+    "--compression", type=_COMPRESSIONS, default="zstd", show_default=True, help="Chunks."
+)
+@click.option("--subject", default="", help="Who is recorded (stored in the metadata).")
+@click.option("--notes", default="", help="Free text stored in the metadata.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.pass_context
+@_friendly
+def import_(
+    ctx: click.Context,
+    video: Path,
+    output: Path,
+    audio: Path | None,
+    fps: float | None,
+    audio_offset_ms: float,
+    pixel_floor: int,
+    roi: Any,
+    compression: str,
+    subject: str,
+    notes: str,
+    overwrite: bool,
+) -> None:
+    """Import an archived VIDEO (AVI, MP4, ...) and its WAV into a session, at full speed.
+
+    Frame k is stamped k / fps, fps being the container's frame rate.
+    """
+    from facecap.record.importer import ImportParams, import_video
+    from facecap.session import Compression
+
+    params = ImportParams(
+        video=video,
+        output=output,
+        audio=audio,
+        fps=fps,
+        audio_offset_ms=audio_offset_ms,
+        pixel_floor=pixel_floor,
+        roi=roi,
+        compression=Compression(compression),
+        subject=subject,
+        notes=notes,
+        overwrite=overwrite,
+    )
+    _say(ctx, import_video(params).summary())
+
+
+@main.command()
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option(
+    "--out",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    help="Folder for the images (created if missing).",
+)
+@click.option(
+    "--format",
+    "image_format",
+    type=click.Choice(["png", "bmp"]),
+    default="png",
+    show_default=True,
+)
+@click.option("--start", type=click.IntRange(min=0), default=0, help="First frame index.")
+@click.option("--stop", type=click.IntRange(min=1), help="Stop before this frame index.")
+@click.option("--every", type=click.IntRange(min=1), default=1, help="Every n-th frame.")
+@click.option("--image-topic", help="Image channel to use when the file has several.")
+@click.option("--overwrite", is_flag=True, help="Replace images already in the folder.")
+@click.pass_context
+@_friendly
+def frames(
+    ctx: click.Context,
+    source: Path,
+    out_dir: Path,
+    image_format: str,
+    start: int,
+    stop: int | None,
+    every: int,
+    image_topic: str | None,
+    overwrite: bool,
+) -> None:
+    """Save the frames of SOURCE (a session, or any video) as images: frame_NNNNNN.png."""
+    from facecap.record.grabber import GrabParams, ImageFormat, grab_frames
+
+    params = GrabParams(
+        source=source,
+        out_dir=out_dir,
+        format=ImageFormat(image_format),
+        start=start,
+        stop=stop,
+        every=every,
+        overwrite=overwrite,
+        image_topic=image_topic,
+    )
+    _say(ctx, grab_frames(params).summary())
+
+
+@main.command()
+@click.argument("file", type=click.Path(path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    type=_OUTPUT,
+    help="The repaired file [default: FILE with .repaired.mcap].",
+)
+@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.pass_context
+@_friendly
+def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool) -> None:
+    """Rewrite a session cut short (a recorder killed) into a complete, indexed file.
+
+    Every complete chunk is kept; FILE is not changed.
+    """
+    from facecap.session import repair as repair_session
+
+    out = output or file.with_name(f"{file.stem}.repaired.mcap")
+    r = repair_session(file, out, overwrite=overwrite)
+    topics = ", ".join(f"{n} {topic}" for topic, n in sorted(r.messages.items()))
+    cut = (
+        f"; {r.bytes_dropped} bytes after its last complete chunk were lost"
+        if r.source_truncated
+        else "; it was complete"
+    )
+    _say(ctx, f"wrote {r.path} ({topics or 'no messages'}) from {r.source}{cut}")
+
+
 if __name__ == "__main__":
     main()

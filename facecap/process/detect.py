@@ -270,8 +270,9 @@ def estimate_reflection_offset(
 
     A bent filter images every marker a second time, dimmer, at one fixed offset straight
     below. Under each marker the brightness falls off and then rises again to that reflection's
-    peak; where at least half the markers show such a peak at the same offset (±1.5 px), that is
-    the offset. Works whether or not the reflection is bright enough to form its own blob.
+    peak; where at least a third of the spots (the reflections themselves are spots too when
+    bright enough) show such a peak at the same offset (±1.5 px), that is the offset. Works
+    whether or not the reflection is bright enough to form its own blob.
     """
     img = as_8bit_float(image)
     h, w = img.shape
@@ -295,12 +296,13 @@ def estimate_reflection_offset(
         cols = row.sum(axis=0)
         dx = float((cols * np.arange(-2, 3)).sum() / max(cols.sum(), 1e-9)) + xi - x
         hits.append((dx, k + yi - y))
-    if len(hits) < max(3, len(xy) // 2):
+    need = max(3, len(xy) // 3)
+    if len(hits) < need:
         return None
     hit = np.array(hits)
     med = np.median(hit, axis=0)
     agree = np.all(np.abs(hit - med) <= 1.5, axis=1)
-    if agree.sum() < max(3, len(xy) // 2):
+    if agree.sum() < need:
         return None
     m = hit[agree].mean(axis=0)
     return float(m[0]), float(m[1])

@@ -104,6 +104,11 @@ def sort_guess(points: np.ndarray, layout: Layout) -> np.ndarray | None:
 def _pca_starts(points: np.ndarray, tmpl: np.ndarray) -> list[np.ndarray]:
     """Similarity guesses from centroids, spreads and principal axes (two 180° choices)."""
     out = []
+    # Stray blobs far from the face (glints, lamps) would skew the spread: trim them first.
+    med = np.median(points, axis=0)
+    r = np.hypot(*(points - med).T)
+    core = points[r <= 2.5 * max(float(np.median(r)), 1e-9)]
+    points = core if len(core) >= 3 else points
     cp, ct = points.mean(0), tmpl.mean(0)
     sp, st = points - cp, tmpl - ct
     scale = np.sqrt((sp**2).sum(1).mean() / max((st**2).sum(1).mean(), 1e-12))

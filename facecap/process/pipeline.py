@@ -25,12 +25,13 @@ from facecap.layout import Layout, load_layout
 from facecap.process.detect import (
     Detections,
     DetectParams,
+    Method,
     estimate_reflection_offset,
     find_markers,
 )
 from facecap.process.export import TracksWriter
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
-from facecap.process.track import Tracker, TrackParams
+from facecap.process.track import SeedTracker, Tracker, TrackParams
 from facecap.session import Frame, open_session
 
 
@@ -54,7 +55,7 @@ class NeutralParams:
 
     frame: int | None = None
     time_s: float | None = None
-    still_px: float = 0.5
+    still_px: float = 1.0
     still_frames: int = 3
     search_s: float = 20.0
 
@@ -115,6 +116,7 @@ def find_neutral(
     n = p.neutral
     buffered: list[tuple[Frame, np.ndarray, np.ndarray, np.ndarray, Any]] = []
     best: tuple[int, Frame, Detections, Any] | None = None
+    looked = 0
     t0: int | None = None
     for frame in frames:
         t0 = frame.time_ns if t0 is None else t0
@@ -126,6 +128,7 @@ def find_neutral(
         if t > (n.time_s or 0.0) + n.search_s and n.frame is None:
             break
         det, ident = _identify_frame(frame, layout, p)
+        looked += 1
         if best is None or ident.found > best[0]:
             best = (ident.found, frame, det, ident)
         if not ident.complete:
@@ -148,7 +151,7 @@ def find_neutral(
     draw_found(frame.image, det.xy, ident, layout, str(png))
     what = "still and complete" if ident.complete else "complete"
     raise IdentifyError(
-        f"{path}: no {what} layout found in the first {n.search_s:g} s; best was frame "
+        f"{path}: no {what} layout in {looked} frame(s) searched; best was frame "
         f"{frame.index}: {describe_mismatch(ident, layout, len(det))} (expected "
         f"{len(layout)}); see {png}; tune --set detect.threshold or give --neutral-frame"
     )
@@ -189,14 +192,18 @@ def process_session(
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
         t_init = time.perf_counter() - started
-        tracker = Tracker(
-            layout,
-            neutral.xy,
-            neutral.peak,
-            neutral.diameter,
-            p.detect,
-            p.track,
-            neutral.reflection,
+        tracker: Tracker | SeedTracker = (
+            SeedTracker(neutral.xy, p.detect)
+            if p.detect.method is Method.SEED
+            else Tracker(
+                layout,
+                neutral.xy,
+                neutral.peak,
+                neutral.diameter,
+                p.detect,
+                p.track,
+                neutral.reflection,
+            )
         )
         writer = TracksWriter(tmp, layout.names)
         n = len(layout)

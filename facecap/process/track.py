@@ -330,3 +330,43 @@ class Tracker:
         xy[rows[real]] = det.xy[cols[real]]
         found[rows[real]] = True
         return xy, found
+
+
+class SeedTracker:
+    """The original design's tracker, kept for comparison (``--method seed``).
+
+    Each frame, the smallest distance between two points bounds the search square of every
+    point (no point may move more than half way to another in one frame); the point's centre is
+    found inside its square by the seed point finder; a point not found is not tracked in that
+    frame (it is looked for again around its last position).
+    """
+
+    def __init__(self, neutral_xy: np.ndarray, detect: DetectParams):
+        self.detect = detect
+        self.xy = np.asarray(neutral_xy, dtype=np.float64).copy()
+        self.rescans = 0
+
+    def step(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        from facecap.process.detect import as_8bit_float, find_markers_seed
+
+        d = np.hypot(*(self.xy[:, None] - self.xy[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        side = max(int(d.min()), self.detect.min_size + 2)
+        half = side // 2
+        img = as_8bit_float(image)
+        h, w = img.shape
+        found = np.zeros(len(self.xy), dtype=bool)
+        out = np.full_like(self.xy, np.nan)
+        for i, (x, y) in enumerate(self.xy):
+            x0, y0 = max(int(round(x)) - half, 0), max(int(round(y)) - half, 0)
+            x1, y1 = min(int(round(x)) + half + 1, w), min(int(round(y)) + half + 1, h)
+            if x1 <= x0 or y1 <= y0:
+                continue
+            pts = find_markers_seed(img[y0:y1, x0:x1] > self.detect.threshold, self.detect)
+            if len(pts):
+                pts = pts + np.array([x0, y0])
+                j = int(np.argmin(np.hypot(*(pts - (x, y)).T)))
+                out[i] = pts[j]
+                found[i] = True
+        self.xy = np.where(found[:, None], out, self.xy)
+        return out, found

@@ -1,0 +1,149 @@
+"""facecap process up to tracks: identities, lost markers, hidden markers, the tracks.csv format."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from facecap.cli import main
+from facecap.process.detect import DetectParams, Method
+from facecap.process.export import TRACKS_HEADER, read_tracks
+from facecap.process.identify import IdentifyError
+from facecap.process.pipeline import NeutralParams, ProcessParams, process_session
+from facecap.synth import GroundTruth, SynthParams, synthesize
+
+
+@pytest.fixture(scope="module")
+def takes(tmp_path_factory):
+    root = tmp_path_factory.mktemp("takes")
+    out = {}
+    for name, seconds in (("speech", 12.0), ("turn30", 8.0), ("still", 2.5)):
+        r = synthesize(name, root / f"{name}.mcap", SynthParams(seconds=seconds, seed=1234))
+        out[name] = (r.session_path, GroundTruth.load(r.truth_path))
+    return out
+
+
+def score(tracks_path, truth):
+    t = read_tracks(tracks_path)
+    m = len(truth.meta["marker_names"])
+    frames = t["frame"].reshape(-1, m)[:, 0]
+    x, y = t["x"].reshape(-1, m), t["y"].reshape(-1, m)
+    true = truth.image_xy_px[frames]
+    vis = truth.visible[frames]
+    found = ~np.isnan(x)
+    err = np.hypot(x - true[..., 0], y - true[..., 1])
+    # A reported point nearer another marker's true position than its own: identity switch.
+    d_all = np.hypot(x[..., None] - true[:, None, :, 0], y[..., None] - true[:, None, :, 1])
+    own = np.take_along_axis(d_all, np.arange(m)[None, :, None].repeat(len(x), 0), axis=2)[..., 0]
+    switches = found & (np.nanmin(np.where(np.eye(m, dtype=bool)[None], np.inf, d_all), 2) < own)
+    return {
+        "rms": float(np.sqrt(np.mean(err[found & vis] ** 2))),
+        "lost": float((vis & ~found).sum() / vis.sum()),
+        "on_hidden": int((found & ~vis).sum()),
+        "switches": int(switches.sum()),
+        "frames": frames,
+        "status": t["status"].reshape(-1, m),
+    }
+
+
+@pytest.mark.parametrize("name", ["speech", "turn30"])
+def test_tracking_keeps_identities_and_finds_visible_markers(takes, tmp_path, name):
+    path, truth = takes[name]
+    res = process_session(path, tmp_path)
+    s = score(res.tracks_path, truth)
+    assert res.neutral_frame == 0
+    assert s["switches"] == 0
+    assert s["on_hidden"] == 0
+    assert s["lost"] <= 0.005
+    assert s["rms"] < 0.06
+    assert res.frames == len(truth.time_ns)
+
+
+def test_speech_is_fast_yet_tracked_at_30_fps(takes):
+    _, truth = takes["speech"]
+    step = np.hypot(*np.diff(truth.image_xy_px, axis=0).transpose(2, 0, 1))
+    names = truth.meta["marker_names"]
+    xy0 = truth.image_xy_px[0]
+    i = names.index("lip_lower_mid")
+    gap = np.delete(np.hypot(*(xy0 - xy0[i]).T), i).min()
+    # The lower lip moves more than half way to its nearest neighbour in one frame ...
+    assert step[:, i].max() > 0.5 * gap
+    # ... and test_tracking_keeps_identities_and_finds_visible_markers tracks it anyway.
+
+
+def test_tracks_csv_follows_the_design_format(takes, tmp_path):
+    path, truth = takes["turn30"]
+    res = process_session(path, tmp_path)
+    lines = res.tracks_path.read_text().splitlines()
+    assert lines[0] == TRACKS_HEADER
+    m = len(truth.meta["marker_names"])
+    assert len(lines) - 1 == m * len(truth.time_ns)
+    t = read_tracks(res.tracks_path)
+    assert t["time"][0] == 0.0
+    assert np.allclose(
+        t["time"].reshape(-1, m)[:, 0], (truth.time_ns - truth.time_ns[0]) / 1e9, atol=1e-6
+    )
+    assert list(t["point"][:m]) == truth.meta["marker_names"]
+    assert set(t["status"]) <= {"tracked", "lost"}
+    lost = t["status"] == "lost"
+    assert np.all(np.isnan(t["x"][lost])) and np.all(~np.isnan(t["x"][~lost]))
+    assert np.all(np.isnan(t["rx"]))  # rectification lands in part 2
+    assert not list(tmp_path.glob("*.part"))
+    report = res.report
+    assert report["neutral_frame"] == 0 and len(report["input"]["sha256"]) == 64
+    assert report["parameters"]["detect"]["threshold"] == 90.0
+
+
+def test_a_given_neutral_frame_is_used(takes, tmp_path):
+    path, _ = takes["still"]
+    res = process_session(path, tmp_path, ProcessParams(neutral=NeutralParams(frame=20)))
+    assert res.neutral_frame == 20
+    assert read_tracks(res.tracks_path)["frame"][0] == 20
+
+
+def test_layout_not_found_names_frame_sections_and_writes_a_png(takes, tmp_path):
+    path, _ = takes["still"]
+    p = ProcessParams(detect=DetectParams(threshold=230.0), neutral=NeutralParams(search_s=0.5))
+    with pytest.raises(IdentifyError) as e:
+        process_session(path, tmp_path, p)
+    msg = str(e.value)
+    assert "still.mcap" in msg and "best was frame" in msg and "reference" in msg and "lip" in msg
+    assert "(expected 23)" in msg and "detect.threshold" in msg
+    assert (tmp_path / "still.identify.png").stat().st_size > 1000
+
+
+def test_sixteen_bit_sessions_track_like_eight_bit(tmp_path):
+    r = synthesize("speech", tmp_path / "s16.mcap", SynthParams(seconds=3.0, seed=5, bits=16))
+    s = score(process_session(r.session_path, tmp_path).tracks_path, GroundTruth.load(r.truth_path))
+    assert s["switches"] == 0 and s["lost"] == 0 and s["rms"] < 0.06
+
+
+def test_seed_method_tracks_a_still_face(takes, tmp_path):
+    path, truth = takes["still"]
+    p = ProcessParams(detect=DetectParams(method=Method.SEED, threshold=125.0))
+    s = score(process_session(path, tmp_path, p).tracks_path, truth)
+    assert s["switches"] == 0 and s["lost"] == 0 and s["rms"] < 0.5
+
+
+def test_cli_process_prints_one_line_per_take(takes, tmp_path):
+    path, _ = takes["still"]
+    r = CliRunner().invoke(main, ["process", str(path), "-o", str(tmp_path / "out")])
+    assert r.exit_code == 0, r.output
+    assert "still.mcap: 75 frames from neutral frame 0" in r.output
+    assert (tmp_path / "out" / "still.tracks.csv").exists()
+
+
+def test_cli_process_errors_are_one_line(tmp_path):
+    r = CliRunner().invoke(main, ["process", str(tmp_path / "nope.mcap"), "-o", str(tmp_path)])
+    assert r.exit_code == 1
+    assert r.output.strip().count("\n") == 0 and "nope.mcap" in r.output
+
+
+def test_bad_track_parameters_name_the_key():
+    from facecap.errors import ParameterError
+    from facecap.process.track import TrackParams
+
+    with pytest.raises(ParameterError, match=r"track\.reach_share"):
+        TrackParams(reach_share=3.0)
+    assert replace(TrackParams(), velocity_gain=0.5).velocity_gain == 0.5
