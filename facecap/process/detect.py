@@ -74,7 +74,7 @@ class DetectParams:
     glint_max_area_px: int = 8
     reflection_ratio: float = 0.6
     reflection_offset_px: tuple[float, float] | None = None
-    window_half_px: int = 6
+    window_half_px: int = 5
     peak_fraction: float = 0.4
     min_size: int = 3
     min_new_density: float = 1.0
@@ -177,56 +177,59 @@ def refine(
     offf = off.astype(np.float32)
     p = g.copy()
     # Only guesses with another spot within reach of their window need the neighbour mask.
-    masked = np.empty(0, dtype=np.int64)
+    masked = np.zeros(n, dtype=bool)
     if others is not None and others.shape[1]:
         gap = np.nanmin(
             np.hypot(others[..., 0] - g[:, None, 0], others[..., 1] - g[:, None, 1]),
             axis=1,
             initial=np.inf,
         )
-        masked = np.flatnonzero(gap < 2.0 * half + 2.0)
+        masked = gap < 2.0 * half + 2.0
+    todo = np.arange(n)
+    peak = np.zeros(n, dtype=np.float32)
+    area = np.zeros(n, dtype=np.int64)
     for _ in range(iterations):
-        cx = np.clip(np.rint(p[:, 0]).astype(np.int64), half, w - half - 1)
-        cy = np.clip(np.rint(p[:, 1]).astype(np.int64), half, h - half - 1)
+        q = p[todo]
+        cx = np.clip(np.rint(q[:, 0]).astype(np.int64), half, w - half - 1)
+        cy = np.clip(np.rint(q[:, 1]).astype(np.int64), half, h - half - 1)
         win = image[cy[:, None, None] + off[None, :, None], cx[:, None, None] + off[None, None, :]]
         win = win.astype(np.float32) * scale
         # Background: the dimmest side of the window (a neighbour may light one side).
-        sides = np.stack(
-            [
-                win[:, 0, :].mean(1),
-                win[:, -1, :].mean(1),
-                win[:, :, 0].mean(1),
-                win[:, :, -1].mean(1),
-            ],
-            axis=1,
+        bg = np.minimum(
+            np.minimum(win[:, 0, :].mean(1), win[:, -1, :].mean(1)),
+            np.minimum(win[:, :, 0].mean(1), win[:, :, -1].mean(1)),
         )
-        bg = sides.min(axis=1)
         top = win.max(axis=(1, 2))
         level = bg + peak_fraction * (top - bg)
         wt = np.maximum(win - level[:, None, None], 0.0)
-        if len(masked):
+        m = np.flatnonzero(masked[todo])
+        if len(m):
             assert others is not None
-            m = masked
-            px = (cx[m, None, None] + offf[None, None, :]) - p[m, 0, None, None]  # rel. to estimate
-            py = (cy[m, None, None] + offf[None, :, None]) - p[m, 1, None, None]
+            om = others[todo[m]]
+            px = (cx[m, None, None] + offf[None, None, :]) - q[m, 0, None, None]  # rel. to estimate
+            py = (cy[m, None, None] + offf[None, :, None]) - q[m, 1, None, None]
             own = px * px + py * py
             keep = np.ones((len(m), len(off), len(off)), dtype=bool)
-            for j in range(others.shape[1]):
-                ox = others[m, j, 0, None, None] - p[m, 0, None, None]
-                oy = others[m, j, 1, None, None] - p[m, 1, None, None]
+            for j in range(om.shape[1]):
+                ox = om[:, j, 0, None, None] - q[m, 0, None, None]
+                oy = om[:, j, 1, None, None] - q[m, 1, None, None]
                 keep &= ~((px - ox) ** 2 + (py - oy) ** 2 < own)  # NaN compares False
             wt[m] *= keep
-        colsum = wt.sum(axis=1)  # (n, s): weight per column (x)
-        rowsum = wt.sum(axis=2)  # (n, s): weight per row (y)
+        colsum = wt.sum(axis=1)  # (k, s): weight per column (x)
+        rowsum = wt.sum(axis=2)  # (k, s): weight per row (y)
         s_ = colsum.sum(axis=1)
         ok = s_ > 0
         safe = np.where(ok, s_, 1.0)
-        dx = colsum @ offf / safe
-        dy = rowsum @ offf / safe
-        p = np.where(ok[:, None], np.stack([cx + dx, cy + dy], axis=1), p)
-        peak = top - bg
-    area = np.count_nonzero(wt, axis=(1, 2))
-    return p, peak.astype(np.float64), area.astype(np.int64)
+        new = np.stack([cx + colsum @ offf / safe, cy + rowsum @ offf / safe], axis=1)
+        p[todo] = np.where(ok[:, None], new, q)
+        peak[todo] = top - bg
+        area[todo] = np.count_nonzero(wt, axis=(1, 2))
+        # Only spots whose window would move need another round.
+        moved = (np.rint(p[todo, 0]) != cx) | (np.rint(p[todo, 1]) != cy)
+        todo = todo[moved & ok]
+        if len(todo) == 0:
+            break
+    return p, peak.astype(np.float64), area
 
 
 def nearest_others(

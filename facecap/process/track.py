@@ -26,7 +26,7 @@ from scipy.optimize import linear_sum_assignment
 
 from facecap.errors import ParameterError
 from facecap.layout import Layout
-from facecap.process.detect import DetectParams, find_markers, nearest_others, refine
+from facecap.process.detect import DetectParams, find_markers, refine
 
 
 class Status(Enum):
@@ -268,16 +268,21 @@ class Tracker:
         return np.where(found[:, None], xy, np.nan), found
 
     def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
-        """(n, k, 2) what else lights each marker's window: the nearest found markers and,
-        when the rig has one, the second reflections they (and the marker itself) cast."""
-        near = nearest_others(centres, 3, found)
-        if self.reflection is None:
-            return near
-        refl = centres[found] + self.reflection
-        d = np.hypot(centres[:, None, 0] - refl[None, :, 0], centres[:, None, 1] - refl[None, :, 1])
-        k = min(2, len(refl))
-        idx = np.argsort(d, axis=1)[:, :k]
-        return np.concatenate([near, refl[idx]], axis=1)
+        """(n, 3, 2) what else lights each marker's window: the nearest of the other found
+        markers and, when the rig has them, the second reflections those markers cast."""
+        pool = centres[found]
+        if self.reflection is not None:
+            pool = np.vstack([pool, pool + self.reflection])
+        own = np.flatnonzero(found)
+        d = np.hypot(centres[:, None, 0] - pool[None, :, 0], centres[:, None, 1] - pool[None, :, 1])
+        d[own, np.arange(len(own))] = np.inf  # a marker is not its own neighbour
+        k = min(3, len(pool))
+        out = np.full((len(centres), 3, 2), np.nan)
+        if k == 0:
+            return out
+        idx = np.argpartition(d, k - 1, axis=1)[:, :k] if len(pool) > k else np.argsort(d, 1)
+        out[:, :k] = pool[idx[:, :k]]
+        return out
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
@@ -300,12 +305,11 @@ class Tracker:
                 key_b = (not self.found[b], float(np.hypot(*(xy[b] - pred[b]))))
                 found[a if key_a > key_b else b] = False
         if self.reflection is not None:
-            src = xy - self.reflection  # where the marker casting such a reflection would be
-            for i in np.flatnonzero(found):
-                dist = np.hypot(*(xy[found] - src[i]).T)
-                bright = peak[found] * self.detect.reflection_ratio > peak[i]
-                if np.any((dist < 2.0) & bright):
-                    found[i] = False
+            # Where the marker casting a reflection onto each spot would be:
+            src = xy[idx] - self.reflection
+            d = np.hypot(src[:, None, 0] - q[None, :, 0], src[:, None, 1] - q[None, :, 1])
+            brighter = peak[idx][None, :] * self.detect.reflection_ratio > peak[idx][:, None]
+            found[idx[np.any((d < 2.0) & brighter, axis=1)]] = False
         return found
 
     def _rescan(

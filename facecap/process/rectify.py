@@ -1,0 +1,270 @@
+"""Removing head motion: every tracked point taken back to the neutral (initialization) view.
+
+Three methods (``--rectify``):
+
+- ``square`` — the original design's: the perspective transform (homography) that maps the four
+  reference markers to their neutral positions, applied to every point. Exact only for points on
+  the forehead plane: the nose, lips and chin sit 20-40 mm off it, so a turned head leaves a
+  parallax error as large as the lip motion itself.
+- ``multi`` — a least-squares homography over all of a layout's reference markers (normalized
+  DLT; a robust fit that survives one bad reference point). Same plane assumption.
+- ``pose3d`` (default) — the rigid head pose from the reference markers by PnP against their 3-D
+  model (the reference plate's known geometry); each moving marker's depth comes from the layout's
+  face-depth template and is then refined from the take's own head motion (the depth at which the
+  marker's rectified track moves least with the head: a triangulation across head poses); each
+  point is taken back to head coordinates on its local face surface (a plane facing forward at
+  that depth) and re-projected into the neutral view. One camera cannot see motion toward it
+  (lips rounding forward, the chin swinging back): that is the method's limit.
+
+Camera intrinsics come from ``facecap calibrate`` or a focal length from a field of view
+(default 43.6° horizontal: f = 800 px at 640 px wide, a 1/3" sensor behind a 6 mm lens).
+Head pose angles use MPEG-4's signs: yaw + toward the subject's left, pitch + nodding down,
+roll + tilting toward the subject's right.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import Enum
+
+import cv2
+import numpy as np
+
+from facecap.errors import ParameterError
+from facecap.layout import Layout
+
+#: Head coordinates → camera axes (x stays, y and z flip).
+HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
+
+
+class RectifyMethod(Enum):
+    SQUARE = "square"
+    MULTI = "multi"
+    POSE3D = "pose3d"
+
+
+@dataclass(frozen=True)
+class RectifyParams:
+    """Rectification parameters.
+
+    Attributes
+    ----------
+    method : RectifyMethod
+    focal_px : float or None
+        Camera focal length in pixels; None derives it from `hfov_deg` and the frame width.
+    hfov_deg : float
+        Horizontal field of view used when `focal_px` is None.
+    camera_matrix : tuple of 9 floats or None
+        Full intrinsics (row-major 3×3) from ``facecap calibrate``; overrides the two above.
+    refine_depth : bool
+        Refine each moving marker's depth from the take's head motion (pose3d).
+    depth_search_mm : float
+        How far (±) from the template depth the refinement looks.
+    """
+
+    method: RectifyMethod = RectifyMethod.POSE3D
+    focal_px: float | None = None
+    hfov_deg: float = 43.6
+    camera_matrix: tuple[float, ...] | None = None
+    refine_depth: bool = True
+    depth_search_mm: float = 15.0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.method, RectifyMethod):
+            raise ParameterError(f"rectify.method = {self.method!r}: use square, multi or pose3d")
+        if self.focal_px is not None and not 10 <= self.focal_px <= 100_000:
+            raise ParameterError(f"rectify.focal_px = {self.focal_px} must be 10-100000")
+        if not 5 <= self.hfov_deg <= 170:
+            raise ParameterError(f"rectify.hfov_deg = {self.hfov_deg} must be 5-170")
+        if self.camera_matrix is not None and len(self.camera_matrix) != 9:
+            raise ParameterError("rectify.camera_matrix must have 9 numbers (3×3, row-major)")
+        if not 0 <= self.depth_search_mm <= 60:
+            raise ParameterError(f"rectify.depth_search_mm = {self.depth_search_mm} must be 0-60")
+
+    def intrinsics(self, width: int, height: int) -> np.ndarray:
+        """3×3 K for frames of `width` × `height` (pixel centres at integers)."""
+        if self.camera_matrix is not None:
+            return np.asarray(self.camera_matrix, dtype=np.float64).reshape(3, 3)
+        f = self.focal_px or (width / 2.0) / np.tan(np.radians(self.hfov_deg) / 2.0)
+        return np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Rectified:
+    """A take with head motion removed.
+
+    Attributes
+    ----------
+    rxy_px : (F, n, 2) positions in the neutral view, px (NaN where unknown).
+    disp_mm : (F, n, 2) displacement from the neutral frame in head axes (x toward the
+        subject's left, y up), mm — what FAPs are computed from.
+    ypr_deg : (F, 3) head yaw, pitch, roll relative to the neutral frame (NaN where unknown).
+    shift_mm : (F, 3) head translation relative to the neutral frame, camera axes (pose3d).
+    px_per_mm : float, neutral-view scale at the reference markers.
+    depth_mm : (n,) marker depths used (head z, mm; pose3d), NaN otherwise.
+    """
+
+    rxy_px: np.ndarray
+    disp_mm: np.ndarray
+    ypr_deg: np.ndarray
+    shift_mm: np.ndarray
+    px_per_mm: float
+    depth_mm: np.ndarray
+
+
+def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> np.ndarray | None:
+    if len(src) < 4:
+        return None
+    if robust and len(src) >= 5:
+        h, _ = cv2.findHomography(src, dst, cv2.LMEDS)
+    else:
+        h, _ = cv2.findHomography(src, dst, 0)
+    return h
+
+
+def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    q = pts @ h[:2, :2].T + h[:2, 2]
+    return q / (pts @ h[2, :2] + h[2, 2])[:, None]
+
+
+def ypr_from_rotation(r: np.ndarray) -> np.ndarray:
+    """(…, 3) yaw, pitch, roll (degrees) of rotations (…, 3, 3) = Ry(yaw)·Rx(pitch)·Rz(roll)."""
+    pitch = np.arcsin(np.clip(-r[..., 1, 2], -1.0, 1.0))
+    yaw = np.arctan2(r[..., 0, 2], r[..., 2, 2])
+    roll = np.arctan2(r[..., 1, 0], r[..., 1, 1])
+    return np.degrees(np.stack([yaw, pitch, roll], axis=-1))
+
+
+def _reference_scale(layout: Layout, neutral: np.ndarray) -> float:
+    """Neutral-view px per mm, from the rigid markers' spacing against the layout's."""
+    rig = np.flatnonzero(layout.rigid)
+    if len(rig) < 2:
+        raise ParameterError(f"layout {layout.name!r} needs ≥ 2 rigid reference markers")
+    a, b = np.triu_indices(len(rig), 1)
+    mm = np.hypot(*(layout.xyz_mm[rig[a], :2] - layout.xyz_mm[rig[b], :2]).T)
+    px = np.hypot(*(neutral[rig[a]] - neutral[rig[b]]).T)
+    return float(np.sum(px * mm) / np.sum(mm * mm))
+
+
+def rectify(
+    xy: np.ndarray,
+    neutral_index: int,
+    layout: Layout,
+    params: RectifyParams,
+    image_size: tuple[int, int],
+) -> Rectified:
+    """Take every frame's points back to the neutral view.
+
+    Parameters
+    ----------
+    xy : (F, n, 2) tracked image positions, NaN where lost; frame `neutral_index` is complete.
+    neutral_index : int, row of `xy` that is the neutral frame.
+    layout : Layout (its rigid markers are the reference).
+    params : RectifyParams
+    image_size : (width, height) of the frames.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    neutral = xy[neutral_index]
+    scale = _reference_scale(layout, neutral)
+    if params.method is RectifyMethod.POSE3D:
+        return _rectify_pose3d(xy, neutral_index, layout, params, image_size, scale)
+    rig = np.flatnonzero(layout.rigid)
+    if params.method is RectifyMethod.SQUARE:
+        rig = rig[:4]
+    f_n = len(xy)
+    rxy = np.full_like(xy, np.nan)
+    for k in range(f_n):
+        ok = ~np.isnan(xy[k, rig, 0])
+        h = _homography(xy[k, rig[ok]], neutral[rig[ok]], params.method is RectifyMethod.MULTI)
+        if params.method is RectifyMethod.SQUARE and not ok.all():
+            h = None  # the original method needs all four corners
+        if h is not None:
+            rxy[k] = _apply_h(h, xy[k])
+    disp = (rxy - neutral) / scale
+    disp[..., 1] *= -1.0  # image y down → head y up
+    nan3 = np.full((f_n, 3), np.nan)
+    return Rectified(rxy, disp, nan3, nan3.copy(), scale, np.full(len(layout), np.nan))
+
+
+def _rectify_pose3d(
+    xy: np.ndarray,
+    neutral_index: int,
+    layout: Layout,
+    params: RectifyParams,
+    image_size: tuple[int, int],
+    scale: float,
+) -> Rectified:
+    k_mat = params.intrinsics(*image_size)
+    k_inv = np.linalg.inv(k_mat)
+    rig = np.flatnonzero(layout.rigid)
+    if len(rig) < 4:
+        raise ParameterError(
+            f"pose3d needs ≥ 4 rigid markers; layout {layout.name!r} has {len(rig)}"
+        )
+    model = layout.xyz_mm[rig]
+    planar = np.ptp(model[:, 2]) < 1e-6
+    f_n, n = xy.shape[:2]
+    rots = np.full((f_n, 3, 3), np.nan)
+    trans = np.full((f_n, 3), np.nan)
+    prev: tuple[np.ndarray, np.ndarray] | None = None
+    for k in range(f_n):
+        ok = ~np.isnan(xy[k, rig, 0])
+        if ok.sum() < 4:
+            continue
+        obj, img = model[ok], xy[k, rig[ok]]
+        flags = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, k_mat, None, flags=flags)
+        if not rvecs:
+            continue
+        best = 0
+        if prev is not None and len(rvecs) > 1:
+            # Planar targets have two poses that fit: keep the one nearest the last frame's.
+            best = int(np.argmin([np.linalg.norm(cv2.Rodrigues(rv)[0] - prev[0]) for rv in rvecs]))
+        r, _ = cv2.Rodrigues(rvecs[best])
+        rots[k], trans[k] = r, tvecs[best].ravel()
+        prev = (r, trans[k])
+    r0, t0 = rots[neutral_index], trans[neutral_index]
+    if np.isnan(r0).any():
+        raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
+    # Rays in head coordinates for every frame and marker.
+    homog = np.concatenate([xy, np.ones((f_n, n, 1))], axis=2)
+    d_cam = homog @ k_inv.T  # (F, n, 3)
+    d_head = np.einsum("fji,fnj->fni", rots, d_cam)  # Rᵀ·d
+    c_head = -np.einsum("fji,fj->fi", rots, trans)  # camera centre, head coordinates
+
+    def to_plane(z: np.ndarray) -> np.ndarray:
+        """(F, n, 3) where each ray meets the plane z_head = z (per marker)."""
+        s = (z[None, :] - c_head[:, None, 2]) / d_head[..., 2]
+        return c_head[:, None, :] + s[..., None] * d_head
+
+    def project0(x_head: np.ndarray) -> np.ndarray:
+        cam = x_head @ r0.T + t0
+        p = cam @ k_mat.T
+        return p[..., :2] / p[..., 2:3]
+
+    depth = layout.xyz_mm[:, 2].copy()
+    soft = np.flatnonzero(~layout.rigid)
+    if params.refine_depth and params.depth_search_mm > 0:
+        # The depth at which a marker's rectified track moves least as the head turns.
+        grid = np.linspace(-params.depth_search_mm, params.depth_search_mm, 61)
+        moved = np.nanmax(np.abs(ypr_from_rotation(rots @ r0.T)), axis=1) > 3.0
+        if moved.sum() >= 10:
+            for i in soft:
+                zs = depth[i] + grid
+                cost = []
+                for z in zs:
+                    zz = depth.copy()
+                    zz[i] = z
+                    r = project0(to_plane(zz)[:, i : i + 1])[:, 0]
+                    cost.append(np.nanvar(r[:, 0]) + np.nanvar(r[:, 1]))
+                depth[i] = zs[int(np.nanargmin(cost))]
+    head = to_plane(depth)
+    head[:, layout.rigid] = np.where(
+        np.isnan(xy[:, layout.rigid, :1]), np.nan, layout.xyz_mm[None, layout.rigid]
+    )
+    rxy = project0(head)
+    disp = head[..., :2] - head[neutral_index, :, :2]
+    rel = np.einsum("fij,kj->fik", HEAD_TO_CAMERA @ rots, (HEAD_TO_CAMERA @ r0))
+    ypr = ypr_from_rotation(rel)
+    shift = trans - t0
+    return Rectified(rxy, disp, ypr, shift, scale, depth)
