@@ -60,6 +60,10 @@ class RectifyParams:
         Refine each moving marker's depth from the take's head motion (pose3d).
     depth_search_mm : float
         How far (±) from the template depth the refinement looks.
+    pose_smoothing : int
+        Frames in the (quadratic Savitzky-Golay) window smoothing the head pose over time: a
+        head is a heavy rigid body, while four markers 30 mm apart give a noisy pitch and yaw.
+        0 or 1 turns it off.
     """
 
     method: RectifyMethod = RectifyMethod.POSE3D
@@ -68,6 +72,7 @@ class RectifyParams:
     camera_matrix: tuple[float, ...] | None = None
     refine_depth: bool = True
     depth_search_mm: float = 15.0
+    pose_smoothing: int = 7
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, RectifyMethod):
@@ -78,6 +83,8 @@ class RectifyParams:
             raise ParameterError(f"rectify.hfov_deg = {self.hfov_deg} must be 5-170")
         if self.camera_matrix is not None and len(self.camera_matrix) != 9:
             raise ParameterError("rectify.camera_matrix must have 9 numbers (3×3, row-major)")
+        if not 0 <= self.pose_smoothing <= 301:
+            raise ParameterError(f"rectify.pose_smoothing = {self.pose_smoothing} must be 0-301")
         if not 0 <= self.depth_search_mm <= 60:
             raise ParameterError(f"rectify.depth_search_mm = {self.depth_search_mm} must be 0-60")
 
@@ -102,6 +109,7 @@ class Rectified:
     shift_mm : (F, 3) head translation relative to the neutral frame, camera axes (pose3d).
     px_per_mm : float, neutral-view scale at the reference markers.
     depth_mm : (n,) marker depths used (head z, mm; pose3d), NaN otherwise.
+    neutral_mm : (n, 2) the markers' neutral positions in head axes (x left, y up), mm.
     """
 
     rxy_px: np.ndarray
@@ -110,6 +118,7 @@ class Rectified:
     shift_mm: np.ndarray
     px_per_mm: float
     depth_mm: np.ndarray
+    neutral_mm: np.ndarray
 
 
 def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> np.ndarray | None:
@@ -183,7 +192,34 @@ def rectify(
     disp = (rxy - neutral) / scale
     disp[..., 1] *= -1.0  # image y down → head y up
     nan3 = np.full((f_n, 3), np.nan)
-    return Rectified(rxy, disp, nan3, nan3.copy(), scale, np.full(len(layout), np.nan))
+    neutral_mm = (neutral - neutral[rig].mean(axis=0)) / scale * np.array([1.0, -1.0])
+    return Rectified(rxy, disp, nan3, nan3.copy(), scale, np.full(len(layout), np.nan), neutral_mm)
+
+
+def _smooth_pose(rots: np.ndarray, trans: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Savitzky-Golay smoothing of rotation vectors and translations, run by run of valid poses."""
+    from scipy.signal import savgol_filter
+
+    w = window | 1  # odd
+    rv = np.full((len(rots), 3), np.nan)
+    ok = ~np.isnan(rots[:, 0, 0])
+    if not ok.any():
+        return rots, trans
+    # Smooth rotations relative to one pose: head rotations stay far from the 180° where
+    # rotation vectors jump (the camera's own frame is 180° from the head's).
+    ref = rots[np.flatnonzero(ok)[0]]
+    for k in np.flatnonzero(ok):
+        rv[k] = cv2.Rodrigues(rots[k] @ ref.T)[0].ravel()
+    out_r, out_t = rots.copy(), trans.copy()
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2], edges[1::2], strict=True):
+        if b - a < w:
+            continue
+        rv[a:b] = savgol_filter(rv[a:b], w, 2, axis=0)
+        out_t[a:b] = savgol_filter(trans[a:b], w, 2, axis=0)
+        for k in range(a, b):
+            out_r[k] = cv2.Rodrigues(rv[k])[0] @ ref
+    return out_r, out_t
 
 
 def _rectify_pose3d(
@@ -223,6 +259,8 @@ def _rectify_pose3d(
         r, _ = cv2.Rodrigues(rvecs[best])
         rots[k], trans[k] = r, tvecs[best].ravel()
         prev = (r, trans[k])
+    if params.pose_smoothing > 2:
+        rots, trans = _smooth_pose(rots, trans, params.pose_smoothing)
     r0, t0 = rots[neutral_index], trans[neutral_index]
     if np.isnan(r0).any():
         raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
@@ -267,4 +305,4 @@ def _rectify_pose3d(
     rel = np.einsum("fij,kj->fik", HEAD_TO_CAMERA @ rots, (HEAD_TO_CAMERA @ r0))
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
-    return Rectified(rxy, disp, ypr, shift, scale, depth)
+    return Rectified(rxy, disp, ypr, shift, scale, depth, head[neutral_index, :, :2])
