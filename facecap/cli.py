@@ -644,5 +644,52 @@ def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool)
     _say(ctx, f"wrote {r.path} ({topics or 'no messages'}) from {r.source}{cut}")
 
 
+# --- calibration ------------------------------------------------------------------------------
+
+
+def _board(ctx: click.Context, param: click.Parameter, value: str) -> Any:
+    from facecap.process.calibrate import parse_board
+
+    return _usage(parse_board, value)
+
+
+@main.command()
+@click.argument("source", type=click.Path(path_type=Path))
+@click.option("-o", "--output", type=_OUTPUT, required=True, help="Camera file to write (JSON).")
+@click.option(
+    "--board",
+    default="9x6",
+    show_default=True,
+    callback=_board,
+    help="Inner corners, COLUMNSxROWS (a board of 10 × 7 squares is 9x6).",
+)
+@click.option(
+    "--square-mm",
+    type=click.FloatRange(min=0, min_open=True),
+    default=25.0,
+    show_default=True,
+    help="Side of one square, mm.",
+)
+@click.option(
+    "--max-frames",
+    type=click.IntRange(min=5),
+    default=40,
+    show_default=True,
+    help="Most board views to fit, spread over the take.",
+)
+@click.pass_context
+@_friendly
+def calibrate(
+    ctx: click.Context, source: Path, output: Path, board: Any, square_mm: float, max_frames: int
+) -> None:
+    """Measure the camera's intrinsics from SOURCE: a session, image folder or video of a
+    checkerboard held at several angles. `facecap process --camera OUTPUT` then uses them."""
+    from facecap.process.calibrate import calibrate as calibrate_camera
+
+    camera = calibrate_camera(source, board=board, square_mm=square_mm, max_frames=max_frames)
+    camera.save(output)
+    _say(ctx, f"{camera.summary()} → {output}")
+
+
 if __name__ == "__main__":
     main()
