@@ -180,10 +180,15 @@ class CameraModel:
 
         Notes
         -----
-        Only the 3×3 matrix is passed: rectification does not undistort points. The takes must
-        have this model's frame size (a take recorded with ``--roi`` shifts cx, cy by the crop).
+        The matrix and the distortion are passed: pose3d undistorts the points it uses. The takes
+        must have this model's frame size (a take recorded with ``--roi`` shifts cx, cy by the
+        crop).
         """
-        return RectifyParams(camera_matrix=tuple(self.camera_matrix.ravel().tolist()), **kw)
+        return RectifyParams(
+            camera_matrix=tuple(self.camera_matrix.ravel().tolist()),
+            dist_coeffs=tuple(self.dist_coeffs.ravel().tolist()),
+            **kw,
+        )
 
     def to_dict(self) -> dict[str, Any]:
         """The camera file's fields (module docstring), as JSON types."""

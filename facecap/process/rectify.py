@@ -56,6 +56,9 @@ class RectifyParams:
         Horizontal field of view used when `focal_px` is None.
     camera_matrix : tuple of 9 floats or None
         Full intrinsics (row-major 3×3) from ``facecap calibrate``; overrides the two above.
+    dist_coeffs : tuple of floats or None
+        Lens distortion (OpenCV's k1, k2, p1, p2[, k3]) from ``facecap calibrate``: points are
+        undistorted before pose3d uses them.
     refine_depth : bool
         Refine each moving marker's depth from the take's head motion (pose3d).
     depth_search_mm : float
@@ -70,6 +73,7 @@ class RectifyParams:
     focal_px: float | None = None
     hfov_deg: float = 43.6
     camera_matrix: tuple[float, ...] | None = None
+    dist_coeffs: tuple[float, ...] | None = None
     refine_depth: bool = True
     depth_search_mm: float = 15.0
     pose_smoothing: int = 7
@@ -212,13 +216,13 @@ def _smooth_pose(rots: np.ndarray, trans: np.ndarray, window: int) -> tuple[np.n
         rv[k] = cv2.Rodrigues(rots[k] @ ref.T)[0].ravel()
     out_r, out_t = rots.copy(), trans.copy()
     edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
         if b - a < w:
             continue
         rv[a:b] = savgol_filter(rv[a:b], w, 2, axis=0)
         out_t[a:b] = savgol_filter(trans[a:b], w, 2, axis=0)
-        for k in range(a, b):
-            out_r[k] = cv2.Rodrigues(rv[k])[0] @ ref
+        for j in range(a, b):
+            out_r[j] = cv2.Rodrigues(rv[j])[0] @ ref
     return out_r, out_t
 
 
@@ -231,6 +235,13 @@ def _rectify_pose3d(
     scale: float,
 ) -> Rectified:
     k_mat = params.intrinsics(*image_size)
+    if params.dist_coeffs is not None and np.any(params.dist_coeffs):
+        ok = ~np.isnan(xy[..., 0])
+        und = cv2.undistortPoints(
+            xy[ok].reshape(-1, 1, 2), k_mat, np.asarray(params.dist_coeffs), P=k_mat
+        )
+        xy = xy.copy()
+        xy[ok] = und.reshape(-1, 2)
     k_inv = np.linalg.inv(k_mat)
     rig = np.flatnonzero(layout.rigid)
     if len(rig) < 4:
