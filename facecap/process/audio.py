@@ -1,0 +1,321 @@
+"""The session's audio as a WAV aligned to the first video frame, and the A/V sync marks.
+
+:func:`export_wav` writes ``OUT/X.wav`` (DESIGN.md, "Processing outputs"): the audio at its
+recorded rate, sample 0 at the first video frame's time, so that FAP frame k at ``fps`` starts
+at sample ``round(k * rate / fps)``. :func:`find_click` and :func:`find_flash` locate the sync
+click in a WAV and the sync flash in the video, for the A/V sync checks.
+
+Audio timing follows the sample count: a block's position is where the samples before it end.
+Its timestamp overrides that only when it is later by more than a tolerance, which means blocks
+were lost (a recorder's queue overflowed): the hole is filled with zeros and counted, so that
+everything after it stays in sync.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TypeVar
+
+import numpy as np
+import soundfile
+
+from facecap.errors import FacecapError, SessionError
+from facecap.process.fapfile import atomic_output
+from facecap.session import AudioBlock, SessionReader, open_session
+
+__all__ = ["AudioExport", "SyncError", "export_wav", "find_click", "find_flash"]
+
+_NS = 1_000_000_000
+_ZEROS_CHUNK = 1 << 16  # frames of silence written at a time
+_FULL_SCALE = 32768
+_T = TypeVar("_T")
+
+
+class SyncError(FacecapError):
+    """No sync click (or flash) can be found; the message names the file."""
+
+
+@dataclass(frozen=True)
+class AudioExport:
+    """What :func:`export_wav` wrote.
+
+    Attributes
+    ----------
+    path : Path
+        The WAV file (16-bit PCM).
+    sample_rate_hz, channels : int
+        As recorded in the session.
+    samples : int
+        Sample frames in the WAV (per channel).
+    start_ns : int
+        Session time of WAV sample 0: the first video frame's time (or the one asked for).
+    padded_samples : int
+        Zeros written at the start because the audio began after ``start_ns``.
+    trimmed_samples : int
+        Audio samples before ``start_ns``, left out.
+    gaps : int
+        Holes between audio blocks (lost blocks) in the WAV, each filled with zeros.
+    gap_samples : int
+        Zeros written for them.
+    """
+
+    path: Path
+    sample_rate_hz: int
+    channels: int
+    samples: int
+    start_ns: int
+    padded_samples: int
+    trimmed_samples: int
+    gaps: int = 0
+    gap_samples: int = 0
+
+    @property
+    def duration_s(self) -> float:
+        """Length of the WAV in seconds."""
+        return self.samples / self.sample_rate_hz
+
+
+def _ns_to_samples(dt_ns: int, rate_hz: int) -> int:
+    """Samples in ``dt_ns`` at ``rate_hz``, rounded half up, in exact integer arithmetic."""
+    return (2 * dt_ns * rate_hz + _NS) // (2 * _NS)
+
+
+class _AlignedWriter:
+    """Writes an audio stream into a WAV, dropping its first ``skip`` samples (if > 0)."""
+
+    def __init__(self, wav: soundfile.SoundFile, channels: int, skip: int) -> None:
+        self.wav, self.channels, self.skip = wav, channels, max(skip, 0)
+        self.position = 0  # samples of the stream (audio and filled gaps) so far
+        self.written = self.gaps = self.gap_samples = 0
+
+    def pad(self, count: int) -> None:
+        """Write ``count`` samples of silence before the stream (the audio starts late)."""
+        for start in range(0, count, _ZEROS_CHUNK):
+            n = min(_ZEROS_CHUNK, count - start)
+            self.wav.write(np.zeros((n, self.channels), dtype=np.int16))
+            self.written += n
+
+    def fill_gap(self, count: int) -> None:
+        """Add ``count`` samples of silence to the stream, for lost blocks."""
+        kept = 0
+        for start in range(0, count, _ZEROS_CHUNK):
+            n = min(_ZEROS_CHUNK, count - start)
+            kept += self.samples(np.zeros((n, self.channels), dtype=np.int16))
+        if kept:
+            self.gaps += 1
+            self.gap_samples += kept
+
+    def samples(self, block: np.ndarray) -> int:
+        """Add a (n, channels) int16 block to the stream; return how many reach the WAV."""
+        drop = min(max(self.skip - self.position, 0), len(block))
+        self.position += len(block)
+        if drop < len(block):
+            self.wav.write(block[drop:])
+            self.written += len(block) - drop
+        return len(block) - drop
+
+
+@contextlib.contextmanager
+def _closing(items: Iterator[_T]) -> Iterator[Iterator[_T]]:
+    """Close a generator when done with it (the session's file handles go with it)."""
+    try:
+        yield items
+    finally:
+        close = getattr(items, "close", None)
+        if close is not None:
+            close()
+
+
+def _first_frame_ns(reader: SessionReader) -> int:
+    with _closing(reader.frames()) as frames:
+        frame = next(frames, None)
+    if frame is None:
+        raise SessionError(
+            f"{reader.path} has no video frames to align the audio to; pass first_frame_ns"
+        )
+    return frame.time_ns
+
+
+def _check_format(block: AudioBlock, rate_hz: int, channels: int, where: Path) -> None:
+    if block.sample_rate_hz != rate_hz or block.samples.shape[1] != channels:
+        raise SessionError(
+            f"audio block at {block.time_ns} ns in {where} is {block.sample_rate_hz} Hz x"
+            f"{block.samples.shape[1]}, the first was {rate_hz} Hz x{channels}; the audio "
+            "cannot be one WAV"
+        )
+
+
+def export_wav(
+    session_path: str | os.PathLike[str],
+    out_path: str | os.PathLike[str],
+    first_frame_ns: int | None = None,
+    *,
+    gap_tolerance_ns: int = 2_000_000,
+) -> AudioExport | None:
+    """Write the session's audio as a WAV whose first sample is at the first video frame.
+
+    The audio is streamed block by block (an hour-long take is never in memory) into a 16-bit
+    PCM WAV at the recorded rate and channel count, under a temporary name renamed at the end.
+    Samples before the start are dropped; if the audio starts after it, zeros are prepended.
+
+    Parameters
+    ----------
+    session_path : str or os.PathLike
+        The session MCAP.
+    out_path : str or os.PathLike
+        The WAV to write (replaced if it exists).
+    first_frame_ns : int, optional
+        Session time (ns) of WAV sample 0; by default the first video frame's time.
+    gap_tolerance_ns : int
+        A block whose timestamp is later than the end of the samples before it by more than
+        this is taken to follow lost blocks, and the hole is filled with zeros. Smaller
+        differences (and earlier timestamps) are timestamp jitter: the sample count wins.
+
+    Returns
+    -------
+    AudioExport or None
+        None when the session has no audio channel or no audio samples (nothing is written).
+
+    Raises
+    ------
+    SessionError
+        The session cannot be read, has no frames (and no ``first_frame_ns``), or its audio
+        changes rate or channel count.
+    ExportError
+        The WAV cannot be written.
+    """
+    source = Path(session_path)
+    with open_session(source) as reader:
+        if reader.audio_topic is None:
+            return None
+        start_ns = _first_frame_ns(reader) if first_frame_ns is None else int(first_frame_ns)
+        with _closing(reader.audio_blocks()) as blocks:
+            first = next(blocks, None)
+            if first is None:
+                return None
+            rate, channels = first.sample_rate_hz, first.samples.shape[1]
+            if rate <= 0:
+                raise SessionError(f"the audio in {source} has sample rate {rate} Hz")
+            skip = _ns_to_samples(start_ns - first.time_ns, rate)
+            with (
+                atomic_output(out_path) as tmp,
+                soundfile.SoundFile(
+                    tmp, "w", rate, channels, subtype="PCM_16", format="WAV"
+                ) as wav,
+            ):
+                out = _AlignedWriter(wav, channels, skip)
+                out.pad(-skip)
+                block: AudioBlock | None = first
+                while block is not None:
+                    _check_format(block, rate, channels, source)
+                    late = block.time_ns - (first.time_ns + out.position * _NS // rate)
+                    if late > gap_tolerance_ns:
+                        out.fill_gap(_ns_to_samples(late, rate))
+                    out.samples(block.samples)
+                    block = next(blocks, None)
+    return AudioExport(
+        path=Path(out_path),
+        sample_rate_hz=rate,
+        channels=channels,
+        samples=out.written,
+        start_ns=start_ns,
+        padded_samples=max(-skip, 0),
+        trimmed_samples=min(max(skip, 0), out.position),
+        gaps=out.gaps,
+        gap_samples=out.gap_samples,
+    )
+
+
+def find_click(wav_path: str | os.PathLike[str], *, threshold: float = 0.5) -> float:
+    """Time of the sync click in a WAV: its first sample beyond ``threshold`` of full scale.
+
+    Parameters
+    ----------
+    wav_path : str or os.PathLike
+        A WAV (e.g. from :func:`export_wav`); read in blocks, any channel counts.
+    threshold : float
+        Fraction of full scale (32768) that ``|sample|`` must exceed.
+
+    Returns
+    -------
+    float
+        Seconds from the WAV's first sample to the click's first sample.
+
+    Raises
+    ------
+    SyncError
+        The WAV cannot be read or no sample exceeds the threshold.
+    """
+    path = Path(wav_path)
+    level = threshold * _FULL_SCALE
+    try:
+        with soundfile.SoundFile(path) as wav:
+            rate, offset = wav.samplerate, 0
+            for block in wav.blocks(blocksize=_ZEROS_CHUNK, dtype="int16", always_2d=True):
+                loud = np.flatnonzero(np.any(np.abs(block.astype(np.int32)) > level, axis=1))
+                if len(loud):
+                    return (offset + int(loud[0])) / rate
+                offset += len(block)
+    except (soundfile.LibsndfileError, OSError) as error:
+        raise SyncError(f"cannot read {path} ({error})") from None
+    raise SyncError(
+        f"no sync click in {path}: no sample exceeds {threshold:g} of full scale; was the "
+        "clapper (or click) recorded?"
+    )
+
+
+def find_flash(
+    session_path: str | os.PathLike[str], *, max_seconds: float | None = None
+) -> tuple[int, int]:
+    """The sync-flash frame: the one whose mean brightness jumps most above its neighbours.
+
+    Parameters
+    ----------
+    session_path : str or os.PathLike
+        The session MCAP; frames are streamed (one mean per frame is kept).
+    max_seconds : float, optional
+        Look only at the first ``max_seconds`` of video (the flash is at the start of a take).
+
+    Returns
+    -------
+    frame_index : int
+        0-based index among the session's video frames.
+    time_ns : int
+        That frame's time, ns.
+
+    Raises
+    ------
+    SyncError
+        Fewer than two frames, or no frame stands out above the frame-to-frame variation
+        (the jump must be over 5 times its median).
+    SessionError
+        The session cannot be read.
+    """
+    path = Path(session_path)
+    means: list[float] = []
+    times: list[int] = []
+    indexes: list[int] = []
+    with open_session(path) as reader, _closing(reader.frames()) as frames:
+        for frame in frames:
+            if max_seconds is not None and times and frame.time_ns - times[0] > max_seconds * _NS:
+                break
+            means.append(float(frame.image.mean()))
+            times.append(frame.time_ns)
+            indexes.append(frame.index)
+    if len(means) < 2:
+        raise SyncError(f"{path} has {len(means)} frame(s); a flash needs neighbours")
+    m = np.asarray(means)
+    neighbours = np.maximum(np.r_[m[1], m[:-1]], np.r_[m[1:], m[-2]])
+    jump = m - neighbours
+    best = int(np.argmax(jump))
+    noise = float(np.median(np.abs(np.diff(m))))
+    if not jump[best] > 5.0 * noise:
+        raise SyncError(
+            f"no sync flash in {path}: the largest brightness jump ({jump[best]:.2f}) is not "
+            f"above the frame-to-frame variation ({noise:.2f})"
+        )
+    return indexes[best], times[best]
