@@ -126,6 +126,8 @@ def _say(ctx: click.Context, text: str) -> None:
     help="Real mocap .npz (xyz_mm, marker_names, rate_hz) to drive the face, e.g. "
     "shared/data/animface/CheeksMoCap.npz; the scenario still moves the head.",
 )
+@click.option("--layout", "layout_path", type=click.Path(dir_okay=False), default=None,
+              help="Marker layout TOML to wear (default: the built-in 23-marker layout).")
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -144,6 +146,7 @@ def synth(
     audio_rate: int,
     channels: int,
     motion_file: str | None,
+    layout_path: str | None,
     overwrite: bool,
 ) -> None:
     """Write a synthetic take of SCENARIO and its ground truth.
@@ -179,7 +182,10 @@ def synth(
         optics=replace(Optics(), reflection=reflection, glints=glints),
         motion_file=motion_file,
     )
-    r = synthesize(scenario, output, params, overwrite=overwrite)
+    from facecap.layout import load_layout
+
+    layout = load_layout(layout_path)
+    r = synthesize(scenario, output, params, layout=layout, overwrite=overwrite)
     _say(
         ctx,
         f"wrote {r.session_path} ({r.frames} frames, {r.bytes_written / 1e6:.1f} MB) and "
@@ -233,6 +239,35 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     help="Marker layout TOML (default: the built-in 23-marker layout).",
 )
 @click.option(
+    "--rectify",
+    "rectify_method",
+    type=click.Choice(["pose3d", "multi", "square"]),
+    default="pose3d",
+    show_default=True,
+    help="Head-motion removal: 3-D head pose, least-squares or 4-point homography.",
+)
+@click.option(
+    "--camera",
+    "camera_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Camera intrinsics from `facecap calibrate` (default: 43.6° field of view).",
+)
+@click.option("--focal-px", type=float, default=None, help="Focal length in px, if known.")
+@click.option(
+    "--fap-fps",
+    type=click.IntRange(1, 1000),
+    default=None,
+    help="Frame rate of the .fap file [default: the session's]; 25 for Greta.",
+)
+@click.option(
+    "--profile",
+    "profile_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Subject FAPU profile TOML in mm (es0_mm, ens0_mm, mns0_mm, irisd0_mm).",
+)
+@click.option(
     "--neutral-frame",
     type=int,
     default=None,
@@ -254,21 +289,36 @@ def process(
     method: str,
     threshold: float | None,
     layout_path: str | None,
+    rectify_method: str,
+    camera_path: str | None,
+    focal_px: float | None,
+    fap_fps: int | None,
+    profile_path: str | None,
     neutral_frame: int | None,
     neutral_time: float | None,
     image_topic: str | None,
 ) -> None:
-    """Find, identify and track the markers of session FILES; write OUT/X.tracks.csv and
-    OUT/X.report.json for each."""
+    """Find, identify and track the markers of session FILES, remove head motion, and write
+    OUT/X.fap, X.tracks.csv, X.wav and X.report.json for each."""
     from facecap.process.detect import DetectParams, Method
-    from facecap.process.pipeline import NeutralParams, ProcessParams, process_session
+    from facecap.process.pipeline import FapParams, NeutralParams, ProcessParams, process_session
+    from facecap.process.rectify import RectifyMethod, RectifyParams
 
     m = Method(method)
     detect = DetectParams(method=m, threshold=threshold or (125.0 if m is Method.SEED else 90.0))
+    rect = RectifyParams(method=RectifyMethod(rectify_method), focal_px=focal_px)
+    if camera_path is not None:
+        from dataclasses import replace
+
+        from facecap.process.calibrate import CameraModel
+
+        rect = replace(CameraModel.load(camera_path).rectify_params(), method=rect.method)
     params = ProcessParams(
         detect=detect,
+        rectify=rect,
         layout_path=layout_path,
         image_topic=image_topic,
+        fap=FapParams(fps=fap_fps, profile_path=profile_path),
         neutral=NeutralParams(frame=neutral_frame, time_s=neutral_time),
     )
     for f in files:
@@ -276,8 +326,8 @@ def process(
         _say(
             ctx,
             f"{f}: {r.frames} frames from neutral frame {r.neutral_frame}, "
-            f"{100 * r.tracked_share:.2f} % tracked, {r.frames / r.seconds:.0f} fps → "
-            f"{r.tracks_path}",
+            f"{100 * r.tracked_share:.2f} % tracked, {r.seconds:.1f} s → "
+            f"{out_dir}/{f.stem}.{{fap,tracks.csv,wav,report.json}}",
         )
 
 

@@ -88,7 +88,9 @@ def test_tracks_csv_follows_the_design_format(takes, tmp_path):
     assert set(t["status"]) <= {"tracked", "lost"}
     lost = t["status"] == "lost"
     assert np.all(np.isnan(t["x"][lost])) and np.all(~np.isnan(t["x"][~lost]))
-    assert np.all(np.isnan(t["rx"]))  # rectification lands in part 2
+    # Head motion removed: rx, ry exactly where x, y are, and the neutral frame maps to itself.
+    assert np.array_equal(np.isnan(t["rx"]), np.isnan(t["x"]))
+    assert np.allclose(t["rx"][:m], t["x"][:m], atol=0.02)
     assert not list(tmp_path.glob("*.part"))
     report = res.report
     assert report["neutral_frame"] == 0 and len(report["input"]["sha256"]) == 64
@@ -131,7 +133,8 @@ def test_cli_process_prints_one_line_per_take(takes, tmp_path):
     r = CliRunner().invoke(main, ["process", str(path), "-o", str(tmp_path / "out")])
     assert r.exit_code == 0, r.output
     assert "still.mcap: 75 frames from neutral frame 0" in r.output
-    assert (tmp_path / "out" / "still.tracks.csv").exists()
+    for ext in ("tracks.csv", "fap", "wav", "report.json"):
+        assert (tmp_path / "out" / f"still.{ext}").exists(), ext
 
 
 def test_cli_process_errors_are_one_line(tmp_path):

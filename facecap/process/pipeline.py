@@ -12,8 +12,9 @@ import hashlib
 import json
 import os
 import time
+import tomllib
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,7 @@ import numpy as np
 
 from facecap import __version__
 from facecap.errors import FacecapError, ParameterError
+from facecap.fap import FapuProfile, faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.process.detect import (
     Detections,
@@ -31,6 +33,7 @@ from facecap.process.detect import (
 )
 from facecap.process.export import TracksWriter
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
+from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
 from facecap.process.track import SeedTracker, Tracker, TrackParams
 from facecap.session import Frame, open_session
 
@@ -71,10 +74,37 @@ class NeutralParams:
 
 
 @dataclass(frozen=True)
+class FapParams:
+    """FAP export parameters.
+
+    Attributes
+    ----------
+    fps : int or None
+        Frame rate of the .fap file; None: the session's nominal rate. Greta plays at 25
+        whatever the header says: ``--fap-fps 25`` resamples.
+    profile_path : str or None
+        Subject profile TOML with the FAPU distances in mm (``es0_mm``, ``ens0_mm``, ``mns0_mm``,
+        ``irisd0_mm``, and ``mw0_mm`` to override the mouth width measured from the lip corners).
+        Missing keys take the defaults of `facecap.fap.FapuProfile`.
+    """
+
+    fps: int | None = None
+    profile_path: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.fps is not None and not 1 <= self.fps <= 1000:
+            raise ParameterError(f"fap.fps = {self.fps} must be 1-1000")
+
+
+@dataclass(frozen=True)
 class ProcessParams:
+    """Everything `process_session` can be told, one frozen dataclass per stage."""
+
     detect: DetectParams = field(default_factory=DetectParams)
     track: TrackParams = field(default_factory=TrackParams)
     neutral: NeutralParams = field(default_factory=NeutralParams)
+    rectify: RectifyParams = field(default_factory=RectifyParams)
+    fap: FapParams = field(default_factory=FapParams)
     layout_path: str | None = None
     image_topic: str | None = None
 
@@ -88,6 +118,8 @@ class ProcessResult:
     tracked_share: float
     seconds: float
     report: dict[str, Any]
+    fap_path: Path | None = None
+    wav_path: Path | None = None
 
 
 @dataclass
@@ -165,33 +197,34 @@ def _file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
-def process_session(
-    path: str | Path, out_dir: str | Path, params: ProcessParams | None = None
-) -> ProcessResult:
-    """Track the markers of session `path` and write ``OUT/X.tracks.csv`` and ``X.report.json``.
+@dataclass(frozen=True)
+class TrackedTake:
+    """Tracking result of a whole take, rows from the neutral frame on.
 
-    Raises
-    ------
-    SessionError : the session cannot be read.
-    IdentifyError : the layout is not found (the message names the frame and a PNG).
-    ParameterError : bad parameters.
+    frame (F,) session frame indices; time_s (F,) since the first video frame; xy (F, n, 2)
+    image px (NaN where lost); found (F, n) bool; first_ns: the first video frame's time.
     """
-    p = params or ProcessParams()
-    path, out = Path(path), Path(out_dir)
-    if not out.is_dir():
-        try:
-            out.mkdir(parents=True)
-        except OSError as e:
-            raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
-    layout = load_layout(p.layout_path)
+
+    frame: np.ndarray
+    time_s: np.ndarray
+    xy: np.ndarray
+    found: np.ndarray
+    first_ns: int
+    image_size: tuple[int, int]
+    nominal_fps: float
+    neutral: _Neutral
+    rescans: int
+    skipped: list[str]
+    seconds: float
+
+
+def track_session(path: Path, layout: Layout, p: ProcessParams, out: Path) -> TrackedTake:
+    """Find the neutral frame and track every marker through the take (streamed)."""
     started = time.perf_counter()
-    tracks = out / f"{path.stem}.tracks.csv"
-    report_path = out / f"{path.stem}.report.json"
-    tmp = tracks.with_name(tracks.name + ".part")
     with open_session(path, image_topic=p.image_topic) as session:
+        nominal = session.meta.fps if session.meta is not None else 0.0
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
-        t_init = time.perf_counter() - started
         tracker: Tracker | SeedTracker = (
             SeedTracker(neutral.xy, p.detect)
             if p.detect.method is Method.SEED
@@ -205,62 +238,195 @@ def process_session(
                 neutral.reflection,
             )
         )
-        writer = TracksWriter(tmp, layout.names)
-        n = len(layout)
-        found_count = np.zeros(n, dtype=np.int64)
-        nan2 = np.full((n, 2), np.nan)
-        bad_frames: list[str] = []
+        shape = neutral.frame.image.shape
+        index, times = [neutral.frame.index], [neutral.frame.time_ns]
+        xys, founds = [neutral.xy.astype(np.float32)], [np.ones(len(layout), dtype=bool)]
+        skipped: list[str] = []
+
+        def rest() -> Iterator[Frame]:
+            yield from pending
+            yield from frames
+
+        for frame in rest():
+            if frame.image.shape != shape:
+                skipped.append(f"frame {frame.index}: size {frame.image.shape}, not {shape}")
+                continue
+            xy, found = tracker.step(frame.image)
+            index.append(frame.index)
+            times.append(frame.time_ns)
+            xys.append(xy.astype(np.float32))
+            founds.append(found)
+    t = np.array(times, dtype=np.int64)
+    if not nominal and len(t) > 1:
+        nominal = float((len(t) - 1) / ((t[-1] - t[0]) / 1e9))
+    return TrackedTake(
+        frame=np.array(index, dtype=np.int64),
+        time_s=(t - t0) / 1e9,
+        xy=np.stack(xys).astype(np.float64),
+        found=np.stack(founds),
+        first_ns=t0,
+        image_size=(shape[1], shape[0]),
+        nominal_fps=nominal,
+        neutral=neutral,
+        rescans=tracker.rescans,
+        skipped=skipped,
+        seconds=time.perf_counter() - started,
+    )
+
+
+def fapu_profile(layout: Layout, neutral_mm: np.ndarray, path: str | None) -> FapuProfile:
+    """The subject's FAPU: MW0 from the neutral lip corners, the rest from `path` or defaults."""
+    values: dict[str, float] = {}
+    w3, w4 = layout.feature_point_weights("8.3"), layout.feature_point_weights("8.4")
+    if w3 is not None and w4 is not None:
+        values["mw0_mm"] = float(abs((w3 - w4) @ neutral_mm[:, 0]))
+    if path is not None:
         try:
-            writer.add(
-                neutral.frame.index,
-                (neutral.frame.time_ns - t0) / 1e9,
-                neutral.xy,
-                nan2,
-                np.ones(n, dtype=bool),
+            data = tomllib.loads(Path(path).read_text("utf-8"))
+        except FileNotFoundError:
+            raise ParameterError(f"subject profile {path} not found; check --profile") from None
+        except tomllib.TOMLDecodeError as e:
+            raise ParameterError(f"subject profile {path} is not valid TOML: {e}") from None
+        known = {f.name for f in fields(FapuProfile)}
+        bad = sorted(set(data) - known)
+        if bad:
+            raise ParameterError(
+                f"subject profile {path}: unknown key(s) {bad}; use {sorted(known)}"
             )
-            found_count += 1
-            frames_done = 1
+        values.update({k: float(v) for k, v in data.items()})
+    return FapuProfile(**values)
 
-            def rest() -> Iterator[Frame]:
-                yield from pending
-                yield from frames
 
-            for frame in rest():
-                if frame.image.shape != neutral.frame.image.shape:
-                    bad_frames.append(f"frame {frame.index}: size {frame.image.shape}")
-                    continue
-                xy, found = tracker.step(frame.image)
-                writer.add(frame.index, (frame.time_ns - t0) / 1e9, xy, nan2, found)
-                found_count += found
-                frames_done += 1
-        finally:
-            writer.close()
-        os.replace(tmp, tracks)
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def process_session(
+    path: str | Path, out_dir: str | Path, params: ProcessParams | None = None
+) -> ProcessResult:
+    """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.wav``, ``X.report.json``.
+
+    Raises
+    ------
+    SessionError : the session cannot be read.
+    IdentifyError : the layout is not found (the message names the frame and a PNG).
+    ParameterError : bad parameters.
+    """
+    from facecap.process.audio import export_wav
+    from facecap.process.fapfile import resample_faps, write_fap
+
+    p = params or ProcessParams()
+    path, out = Path(path), Path(out_dir)
+    if not out.is_dir():
+        try:
+            out.mkdir(parents=True)
+        except OSError as e:
+            raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
+    layout = load_layout(p.layout_path)
+    started = time.perf_counter()
+    take = track_session(path, layout, p, out)
+    t1 = time.perf_counter()
+    rect = rectify(take.xy, 0, layout, p.rectify, take.image_size)
+    profile = fapu_profile(layout, rect.neutral_mm, p.fap.profile_path)
+    faps, values = faps_from_displacements(rect.disp_mm, layout, profile)
+    numbers = [f.number for f in faps]
+    if p.rectify.method is RectifyMethod.POSE3D:
+        numbers += [48, 49, 50]
+        values = np.concatenate([values, head_faps(rect.ypr_deg)], axis=1)
+    order = np.argsort(numbers)
+    numbers = [numbers[i] for i in order]
+    values = values[:, order]
+    t2 = time.perf_counter()
+    stem = path.stem
+    tracks = out / f"{stem}.tracks.csv"
+    tmp = tracks.with_name(tracks.name + ".part")
+    writer = TracksWriter(tmp, layout.names)
+    try:
+        for k in range(len(take.frame)):
+            writer.add(
+                int(take.frame[k]), float(take.time_s[k]), take.xy[k], rect.rxy_px[k], take.found[k]
+            )
+    finally:
+        writer.close()
+    os.replace(tmp, tracks)
+    fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
+    # FAP frame k is at k / fps from the first video frame, like the WAV's sample k·rate/fps.
+    grid_times = np.concatenate([[0.0], take.time_s]) if take.time_s[0] > 0 else take.time_s
+    grid_values = (
+        np.vstack([np.full((1, values.shape[1]), np.nan), values]) if take.time_s[0] > 0 else values
+    )
+    fap_values, _ = resample_faps(grid_values, grid_times, fps_out)
+    fap_path = out / f"{stem}.fap"
+    write_fap(fap_path, stem, fps_out, numbers, fap_values)
+    wav_path = out / f"{stem}.wav"
+    audio = export_wav(path, wav_path, first_frame_ns=take.first_ns)
     seconds = time.perf_counter() - started
-    share = found_count / max(frames_done, 1)
+    share = take.found.mean(axis=0)
+    rig = layout.rigid
     report: dict[str, Any] = {
         "software_version": __version__,
         "input": {"path": str(path), "sha256": _file_hash(path)},
         "parameters": _params_dict(p),
         "layout": layout.name,
-        "neutral_frame": neutral.frame.index,
-        "reflection_offset_px": neutral.reflection,
-        "frames": frames_done,
-        "skipped_frames": bad_frames,
+        "neutral_frame": int(take.neutral.frame.index),
+        "frames": int(len(take.frame)),
+        "skipped_frames": take.skipped,
+        "reflection_offset_px": take.neutral.reflection,
         "tracked_share": {name: float(s) for name, s in zip(layout.names, share, strict=True)},
         "tracked_share_all": float(share.mean()),
-        "rescans": tracker.rescans,
+        "rescans": take.rescans,
+        "rectify": {
+            "method": p.rectify.method.value,
+            "px_per_mm": rect.px_per_mm,
+            "depth_mm": {
+                n: (None if np.isnan(d) else float(d))
+                for n, d in zip(layout.names, rect.depth_mm, strict=True)
+            },
+            "frames_without_pose": int(np.isnan(rect.rxy_px[:, rig][..., 0]).all(axis=1).sum()),
+            "head_yaw_pitch_roll_deg_range": (
+                [
+                    [float(np.nanmin(rect.ypr_deg[:, i])), float(np.nanmax(rect.ypr_deg[:, i]))]
+                    for i in range(3)
+                ]
+                if np.isfinite(rect.ypr_deg).any()
+                else None
+            ),
+        },
+        "fapu_mm": profile.to_dict(),
+        "faps": {"numbers": numbers, "fps": fps_out, "frames": int(len(fap_values))},
+        "audio": None
+        if audio is None
+        else {
+            "path": audio.path.name,
+            "sample_rate_hz": audio.sample_rate_hz,
+            "channels": audio.channels,
+            "samples": audio.samples,
+            "padded_samples": audio.padded_samples,
+            "trimmed_samples": audio.trimmed_samples,
+        },
+        "outputs": [fap_path.name, tracks.name] + ([audio.path.name] if audio else []),
         "timings_s": {
-            "initialize": t_init,
+            "track": t1 - started,
+            "rectify_and_faps": t2 - t1,
+            "export": seconds - (t2 - started),
             "total": seconds,
-            "fps": frames_done / max(seconds, 1e-9),
+            "track_fps": len(take.frame) / max(t1 - started, 1e-9),
         },
     }
-    tmp_r = report_path.with_name(report_path.name + ".part")
-    tmp_r.write_text(json.dumps(report, indent=2), encoding="utf-8")
-    os.replace(tmp_r, report_path)
+    report_path = out / f"{stem}.report.json"
+    _write_atomic(report_path, json.dumps(report, indent=2))
     return ProcessResult(
-        tracks, report_path, frames_done, neutral.frame.index, float(share.mean()), seconds, report
+        tracks,
+        report_path,
+        int(len(take.frame)),
+        int(take.neutral.frame.index),
+        float(share.mean()),
+        seconds,
+        report,
+        fap_path,
+        None if audio is None else audio.path,
     )
 
 
