@@ -21,5 +21,37 @@ class LayoutError(FacecapError):
     """A marker layout file is malformed."""
 
 
+class SourceError(FacecapError):
+    """A camera, microphone or media file cannot be opened, or stopped delivering."""
+
+
+class StorageError(SessionError):
+    """The operating system refused to write a session (disk full, I/O error).
+
+    Attributes
+    ----------
+    errno : int or None
+        The OS error number (``errno.ENOSPC`` for a full disk).
+    """
+
+    def __init__(self, message: str, errno: int | None = None) -> None:
+        super().__init__(message)
+        self.errno = errno
+
+
+class RecordError(FacecapError):
+    """A recording stopped early because of a fault; the file was finished as far as it goes.
+
+    Attributes
+    ----------
+    result : facecap.record.RecordResult or None
+        What was recorded before the fault.
+    """
+
+    def __init__(self, message: str, result: object = None) -> None:
+        super().__init__(message)
+        self.result = result
+
+
 class FacecapWarning(UserWarning):
     """Something was recovered from, but the user should know (e.g. a truncated file)."""
