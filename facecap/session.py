@@ -15,6 +15,7 @@ the MCAP ``log_time`` of a message is its capture time.
 import base64
 import dataclasses
 import enum
+import errno
 import io
 import json
 import math
@@ -23,27 +24,38 @@ import os
 import struct
 import warnings
 from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from types import SimpleNamespace, TracebackType
-from typing import Any, NamedTuple, Self
+from typing import IO, Any, NamedTuple, Self
 
 import cv2
 import numpy as np
 from foxglove_schemas_protobuf.RawAudio_pb2 import RawAudio
 from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.message import DecodeError
+from mcap.data_stream import RecordBuilder
 from mcap.exceptions import McapError
 from mcap.reader import FOOTER_SIZE, NonSeekingReader, SeekingReader
-from mcap.records import Channel, Footer, Message, Metadata, Schema
+from mcap.records import (
+    Attachment,
+    Channel,
+    DataEnd,
+    Footer,
+    Header,
+    Message,
+    Metadata,
+    Schema,
+)
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_protobuf.schema import register_schema
 
 from facecap import __version__
-from facecap.errors import FacecapWarning, ParameterError, SessionError
+from facecap.errors import FacecapWarning, ParameterError, SessionError, StorageError
 
 __all__ = [
     "AUDIO_TOPIC",
@@ -54,11 +66,14 @@ __all__ = [
     "AudioBlock",
     "Compression",
     "Frame",
+    "RepairResult",
     "SessionMeta",
     "SessionReader",
     "SessionSummary",
     "SessionWriter",
+    "create_file",
     "open_session",
+    "repair",
 ]
 
 FORMAT_VERSION = 1
@@ -286,6 +301,10 @@ class SessionWriter:
         Also ``os.fsync`` on every flush (survives power loss, costs a disk sync).
     overwrite : bool
         Replace an existing file instead of refusing.
+    opener : callable, optional
+        ``opener(path, overwrite)`` returns the binary stream to write; by default the file is
+        created (refusing an existing one unless ``overwrite``). A seam for tests that need a
+        disk that fills up.
 
     Attributes
     ----------
@@ -293,11 +312,17 @@ class SessionWriter:
         The metadata as written.
     frames_written : int
         Frames written so far.
+    failed : StorageError or None
+        The write error that broke this writer, if one did.
 
     Raises
     ------
     SessionError
         The file exists (and not ``overwrite``), or its folder is missing or not writable.
+    StorageError
+        The operating system refused a write (disk full, I/O error): then and on every later
+        write. :meth:`close` then ends the file after its last complete record, so it stays
+        readable (without an index: `repair` adds one).
     ParameterError
         ``chunk_size_bytes`` or ``flush_interval_ns`` is not > 0.
 
@@ -317,6 +342,7 @@ class SessionWriter:
         flush_interval_ns: int = 1_000_000_000,
         fsync: bool = False,
         overwrite: bool = False,
+        opener: Callable[[Path, bool], IO[bytes]] | None = None,
     ) -> None:
         if chunk_size_bytes <= 0:
             raise ParameterError(f"chunk_size_bytes must be > 0, got {chunk_size_bytes}")
@@ -330,25 +356,38 @@ class SessionWriter:
         self._last_flush_ns: int | None = None
         self._closed = False
         self._final_size = 0
-        self._file = _create(self.path, overwrite)
-        self._mcap = Writer(
-            self._file, chunk_size=chunk_size_bytes, compression=CompressionType[compression.name]
-        )
-        self._mcap.start(library=f"facecap/{__version__}; {LIBRARY_IDENTIFIER}")
-        self._image_channel = self._mcap.register_channel(
-            IMAGE_TOPIC, "protobuf", register_schema(self._mcap, RawImage)
-        )
-        self._audio_channel = (
-            self._mcap.register_channel(
-                AUDIO_TOPIC, "protobuf", register_schema(self._mcap, RawAudio)
-            )
-            if self.meta.audio_channels
-            else None
-        )
-        stats_schema = self._mcap.register_schema("facecap.Stats", "jsonschema", _STATS_SCHEMA)
-        self._stats_channel = self._mcap.register_channel(STATS_TOPIC, "json", stats_schema)
-        self._mcap.add_metadata(METADATA_NAME, self.meta.to_record())
-        self.flush()  # header and metadata on disk now, before the first frame
+        self.failed: StorageError | None = None
+        self._flushed_offset = 0  # file offset after the last flush: a record boundary
+        self._file = (opener or _create)(self.path, overwrite)
+        try:
+            with self._guard():
+                self._mcap = Writer(
+                    self._file,
+                    chunk_size=chunk_size_bytes,
+                    compression=CompressionType[compression.name],
+                )
+                self._mcap.start(library=f"facecap/{__version__}; {LIBRARY_IDENTIFIER}")
+                self._image_channel = self._mcap.register_channel(
+                    IMAGE_TOPIC, "protobuf", register_schema(self._mcap, RawImage)
+                )
+                self._audio_channel = (
+                    self._mcap.register_channel(
+                        AUDIO_TOPIC, "protobuf", register_schema(self._mcap, RawAudio)
+                    )
+                    if self.meta.audio_channels
+                    else None
+                )
+                stats_schema = self._mcap.register_schema(
+                    "facecap.Stats", "jsonschema", _STATS_SCHEMA
+                )
+                self._stats_channel = self._mcap.register_channel(STATS_TOPIC, "json", stats_schema)
+                self._mcap.add_metadata(METADATA_NAME, self.meta.to_record())
+                self.flush()  # header and metadata on disk now, before the first frame
+        except StorageError:
+            # Not even the header fits: leave no half-written file behind.
+            _close_quietly(self._file)
+            self.path.unlink(missing_ok=True)
+            raise
 
     @property
     def bytes_written(self) -> int:
@@ -399,11 +438,12 @@ class SessionWriter:
             data=image.astype("<u2" if bpp == 2 else np.uint8, copy=False).tobytes(),
         )
         message.timestamp.FromNanoseconds(time_ns)
-        self._mcap.add_message(
-            self._image_channel, time_ns, message.SerializeToString(), time_ns, sequence
-        )
-        self.frames_written += 1
-        self._maybe_flush(time_ns)
+        with self._guard():
+            self._mcap.add_message(
+                self._image_channel, time_ns, message.SerializeToString(), time_ns, sequence
+            )
+            self.frames_written += 1
+            self._maybe_flush(time_ns)
 
     def write_audio(self, samples: np.ndarray, time_ns: int) -> None:
         """Write one block of audio.
@@ -447,8 +487,11 @@ class SessionWriter:
             number_of_channels=channels,
         )
         message.timestamp.FromNanoseconds(time_ns)
-        self._mcap.add_message(self._audio_channel, time_ns, message.SerializeToString(), time_ns)
-        self._maybe_flush(time_ns)
+        with self._guard():
+            self._mcap.add_message(
+                self._audio_channel, time_ns, message.SerializeToString(), time_ns
+            )
+            self._maybe_flush(time_ns)
 
     def write_stats(self, time_ns: int, stats: Mapping[str, float | int | str]) -> None:
         """Write one recorder-health message (JSON object) on ``/facecap/stats``.
@@ -467,28 +510,68 @@ class SessionWriter:
             raise ParameterError(
                 f"stats must map names to finite numbers or strings ({error})"
             ) from None
-        self._mcap.add_message(self._stats_channel, time_ns, data, time_ns)
-        self._maybe_flush(time_ns)
+        with self._guard():
+            self._mcap.add_message(self._stats_channel, time_ns, data, time_ns)
+            self._maybe_flush(time_ns)
+
+    def write_metadata(self, name: str, values: Mapping[str, str]) -> None:
+        """Write one more metadata record (e.g. how a recording ended).
+
+        Raises
+        ------
+        ParameterError
+            ``name`` is the session record's (written once, first) or a value is not a string.
+        SessionError
+            The writer is closed.
+        """
+        self._check_writable(0)
+        if name == METADATA_NAME:
+            raise ParameterError(f"the {METADATA_NAME} record is written once, at the start")
+        record = dict(values)
+        if not all(isinstance(k, str) and isinstance(v, str) for k, v in record.items()):
+            raise ParameterError(f"metadata {name!r} must map str to str")
+        with self._guard():
+            self._mcap.add_metadata(name, record)
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS (and the disk, if ``fsync``)."""
-        self._mcap.flush()
-        if self._fsync:
-            os.fsync(self._file.fileno())
-
-    def close(self) -> None:
-        """Write the index and summary and close the file; a second call does nothing."""
-        if self._closed:
-            return
-        try:
-            self._mcap.finish()
-            self._file.flush()
+        with self._guard():
+            self._mcap.flush()
             if self._fsync:
                 os.fsync(self._file.fileno())
-            self._final_size = self._file.tell()
-        finally:
-            self._closed = True
-            self._file.close()
+            self._flushed_offset = self._file.tell()
+
+    def close(self) -> None:
+        """Write the index and summary and close the file; a second call does nothing.
+
+        After a write error (:attr:`failed`) the file is instead cut after its last complete
+        record and ended with an empty summary, so every complete chunk stays readable; if even
+        that cannot be written, it is left cut at a record boundary (read as truncated).
+        """
+        if self._closed:
+            return
+        self._closed = True
+        already_failed = self.failed is not None
+        if not already_failed:
+            try:
+                with self._guard():
+                    self._mcap.finish()
+                    self._file.flush()
+                    if self._fsync:
+                        os.fsync(self._file.fileno())
+                    self._final_size = self._file.tell()
+            except StorageError:
+                pass  # the disk filled while finishing: seal what is there, then say so
+            else:
+                return
+            finally:
+                if self.failed is None:
+                    self._file.close()
+        _close_quietly(self._file)
+        _seal(self.path, self._flushed_offset)
+        self._final_size = self.path.stat().st_size
+        if not already_failed and self.failed is not None:
+            raise self.failed
 
     def __enter__(self) -> Self:
         return self
@@ -504,8 +587,24 @@ class SessionWriter:
     def _check_writable(self, time_ns: int) -> None:
         if self._closed:
             raise SessionError(f"{self.path} is closed; open a new SessionWriter to write more")
+        if self.failed is not None:
+            raise StorageError(str(self.failed), self.failed.errno)
         if time_ns < 0:
             raise ParameterError(f"time_ns must be >= 0, got {time_ns}")
+
+    @contextmanager
+    def _guard(self) -> Iterator[None]:
+        """Turn an OS write error into a StorageError and remember it: the MCAP writer's state
+        is unknown after a failed write, so nothing more may be written."""
+        try:
+            yield
+        except OSError as error:
+            if error.errno == errno.ENOSPC:
+                message = f"disk full writing {self.path}; free space or write to another disk"
+            else:
+                message = f"cannot write {self.path} ({error.strerror or error})"
+            self.failed = StorageError(message, error.errno)
+            raise self.failed from None
 
     def _maybe_flush(self, time_ns: int) -> None:
         if self._last_flush_ns is None:
@@ -984,6 +1083,21 @@ def _utc_now() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
+def create_file(path: str | os.PathLike[str], overwrite: bool = False) -> IO[bytes]:
+    """Create a session file for writing, as :class:`SessionWriter` does by default.
+
+    A recorder calls it before opening its camera, so that a bad output path fails at once; it
+    then hands the stream to the writer (``opener=lambda path, overwrite: stream``).
+
+    Raises
+    ------
+    SessionError
+        The file exists (and not ``overwrite``), is a folder, or its folder is missing or not
+        writable.
+    """
+    return _create(Path(path), overwrite)
+
+
 def _create(path: Path, overwrite: bool) -> io.BufferedWriter:
     """Open ``path`` for writing, refusing an existing file unless ``overwrite``."""
     if not path.parent.is_dir():
@@ -1001,6 +1115,217 @@ def _create(path: Path, overwrite: bool) -> io.BufferedWriter:
             f"cannot create {path.name} in folder {path.parent} ({error.strerror}); "
             "choose a writable folder and a valid name"
         ) from None
+
+
+def _close_quietly(f: IO[bytes]) -> None:
+    """Close a stream whose last write failed; its unwritten buffer is lost either way."""
+    try:
+        f.close()
+    except OSError:
+        pass
+
+
+def _seal(path: Path, offset: int) -> bool:
+    """End a file whose writer failed: cut it after its last complete record at or after
+    ``offset`` (a record boundary) and append an empty summary, so that it reads as a finished,
+    unindexed MCAP. Returns False if even that could not be written; the file is then left cut
+    at the record boundary, which readers take as truncated."""
+    try:
+        with open(path, "r+b") as f:
+            f.seek(offset)
+            end = offset
+            try:
+                for record in StreamReader(f, skip_magic=True, emit_chunks=True).records:
+                    if isinstance(record, DataEnd | Footer):
+                        break
+                    end = f.tell()
+            except (McapError, struct.error):
+                pass  # the record the failed write left unfinished
+            f.truncate(end)
+            f.seek(end)
+            tail = RecordBuilder()
+            DataEnd(data_section_crc=0).write(tail)
+            Footer(summary_start=0, summary_offset_start=0, summary_crc=0).write(tail)
+            try:
+                f.write(tail.end() + MCAP0_MAGIC)
+                f.flush()
+                os.fsync(f.fileno())
+            except OSError:
+                f.truncate(end)
+                return False
+    except OSError:
+        return False
+    return True
+
+
+@dataclass(frozen=True)
+class RepairResult:
+    """What :func:`repair` wrote.
+
+    Attributes
+    ----------
+    path : Path
+        The repaired, indexed file.
+    source : Path
+        The file it was read from (never modified).
+    messages : dict[str, int]
+        Messages copied, per topic.
+    metadata : int
+        Metadata records copied (the ``facecap.repair`` record added is not counted).
+    source_truncated : bool
+        The source ended before its footer (a recorder killed mid-take).
+    bytes_dropped : int
+        Bytes of the source after its last complete record: the unfinished chunk, lost.
+    """
+
+    path: Path
+    source: Path
+    messages: dict[str, int]
+    metadata: int
+    source_truncated: bool
+    bytes_dropped: int
+
+
+def repair(
+    source: str | os.PathLike[str],
+    output: str | os.PathLike[str],
+    *,
+    overwrite: bool = False,
+    chunk_size_bytes: int = 1 << 20,
+    compression: Compression = Compression.ZSTD,
+) -> RepairResult:
+    """Rewrite every intact record of an MCAP file into a new, complete, indexed file.
+
+    For a session cut short (a recorder killed, a disk that filled): schemas, channels,
+    metadata, attachments and every message of every complete chunk are copied in file order;
+    the unfinished chunk at the cut is lost. A ``facecap.repair`` metadata record says what was
+    done. A complete file is simply rewritten (re-indexed).
+
+    Parameters
+    ----------
+    source : str or os.PathLike
+        The file to repair; only read.
+    output : str or os.PathLike
+        The file to write; must differ from ``source``.
+    overwrite : bool
+        Replace an existing ``output``.
+    chunk_size_bytes, compression
+        Chunking of the new file, as for :class:`SessionWriter`.
+
+    Raises
+    ------
+    SessionError
+        ``source`` is missing, not MCAP or cut inside its header; ``output`` is ``source``,
+        exists (without ``overwrite``) or cannot be created.
+    StorageError
+        Writing ``output`` failed (disk full, I/O error); the partial output is removed.
+    """
+    src, dst = Path(source), Path(output)
+    if dst.exists() and src.exists() and dst.resolve() == src.resolve():
+        raise SessionError(
+            f"repair writes a new file: pass an output other than {src} (-o take.repaired.mcap)"
+        )
+    f = _open_mcap(src)
+    with f:
+        records = StreamReader(f, skip_magic=True).records
+        try:
+            header = next(records)
+        except (McapError, struct.error, StopIteration):
+            header = None
+        if not isinstance(header, Header):
+            raise SessionError(f"{src} is truncated inside its header: nothing can be read from it")
+        out = _create(dst, overwrite)
+        try:
+            result = _copy_records(src, dst, f, header, records, out, chunk_size_bytes, compression)
+        except OSError as error:
+            _close_quietly(out)
+            dst.unlink(missing_ok=True)
+            raise StorageError(
+                f"cannot write {dst} ({error.strerror or error}); free space or choose another "
+                "folder",
+                error.errno,
+            ) from None
+        except BaseException:
+            _close_quietly(out)
+            dst.unlink(missing_ok=True)
+            raise
+    return result
+
+
+def _copy_records(
+    src: Path,
+    dst: Path,
+    f: IO[bytes],
+    header: Header,
+    records: Iterator[Any],
+    out: IO[bytes],
+    chunk_size_bytes: int,
+    compression: Compression,
+) -> RepairResult:
+    """The body of :func:`repair`: copy ``records`` (after the header) into ``out``."""
+    writer = Writer(out, chunk_size=chunk_size_bytes, compression=CompressionType[compression.name])
+    writer.start(profile=header.profile, library=f"facecap/{__version__} repair; {header.library}")
+    schema_ids: dict[int, int] = {}
+    channels: dict[int, tuple[int, str]] = {}  # source channel id -> (new id, topic)
+    counts: dict[str, int] = {}
+    metadata = 0
+    good_end = f.tell()
+    truncated = True
+    try:
+        for record in records:
+            if isinstance(record, Schema) and record.id not in schema_ids:
+                schema_ids[record.id] = writer.register_schema(
+                    record.name, record.encoding, record.data
+                )
+            elif isinstance(record, Channel) and record.id not in channels:
+                new_id = writer.register_channel(
+                    record.topic,
+                    record.message_encoding,
+                    schema_ids.get(record.schema_id, 0),
+                    dict(record.metadata),
+                )
+                channels[record.id] = (new_id, record.topic)
+            elif isinstance(record, Message):
+                if record.channel_id not in channels:
+                    continue  # a message whose channel record was lost: nothing can read it
+                new_id, topic = channels[record.channel_id]
+                writer.add_message(
+                    new_id, record.log_time, record.data, record.publish_time, record.sequence
+                )
+                counts[topic] = counts.get(topic, 0) + 1
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, dict(record.metadata))
+                metadata += 1
+            elif isinstance(record, Attachment):
+                writer.add_attachment(
+                    record.create_time,
+                    record.log_time,
+                    record.name,
+                    record.media_type,
+                    record.data,
+                )
+            elif isinstance(record, DataEnd | Footer):
+                truncated = False  # the summary after it repeats what was copied
+                break
+            good_end = f.tell()
+    except (McapError, struct.error):
+        pass  # the cut: every complete record before it is copied
+    size = f.seek(0, io.SEEK_END)
+    dropped = 0 if not truncated else size - good_end
+    writer.add_metadata(
+        "facecap.repair",
+        {
+            "source": src.name,
+            "created": _utc_now(),
+            "messages": str(sum(counts.values())),
+            "source_truncated": str(truncated).lower(),
+            "bytes_dropped": str(dropped),
+            "software_version": __version__,
+        },
+    )
+    writer.finish()
+    out.close()
+    return RepairResult(dst, src, counts, metadata, truncated, dropped)
 
 
 def _open_mcap(path: Path) -> io.BufferedReader:
