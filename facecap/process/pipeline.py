@@ -328,7 +328,7 @@ def process_session(
     started = time.perf_counter()
     take = track_session(path, layout, p, out)
     t1 = time.perf_counter()
-    rect = rectify(take.xy, 0, layout, p.rectify, take.image_size)
+    rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps or 30.0)
     profile = fapu_profile(layout, rect.neutral_mm, p.fap.profile_path)
     faps, values = faps_from_displacements(rect.disp_mm, layout, profile)
     numbers = [f.number for f in faps]

@@ -126,12 +126,24 @@ class Rectified:
 
 
 def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> np.ndarray | None:
+    """Least-squares homography (OpenCV's normalized DLT + refinement) mapping src onto dst.
+
+    `robust`: with 5 or more points, one point whose residual stands far out (over 1 px and 4×
+    the median) is dropped and the fit redone: a bad reference marker cannot bend the map.
+    (Random-sample methods are unsafe here: reference markers sit in rows, and four points
+    with three on a line give a degenerate map.)
+    """
     if len(src) < 4:
         return None
-    if robust and len(src) >= 5:
-        h, _ = cv2.findHomography(src, dst, cv2.LMEDS)
-    else:
-        h, _ = cv2.findHomography(src, dst, 0)
+    h, _ = cv2.findHomography(src, dst, 0)
+    if h is None or not robust or len(src) < 5:
+        return h
+    res = np.hypot(*(_apply_h(h, src) - dst).T)
+    worst = int(np.argmax(res))
+    if res[worst] > max(1.0, 4.0 * float(np.median(res))):
+        keep = np.arange(len(src)) != worst
+        h2, _ = cv2.findHomography(src[keep], dst[keep], 0)
+        return h if h2 is None else h2
     return h
 
 
@@ -165,6 +177,7 @@ def rectify(
     layout: Layout,
     params: RectifyParams,
     image_size: tuple[int, int],
+    fps: float = 30.0,
 ) -> Rectified:
     """Take every frame's points back to the neutral view.
 
@@ -175,12 +188,13 @@ def rectify(
     layout : Layout (its rigid markers are the reference).
     params : RectifyParams
     image_size : (width, height) of the frames.
+    fps : frame rate (pose3d's depth refinement low-passes over half a second).
     """
     xy = np.asarray(xy, dtype=np.float64)
     neutral = xy[neutral_index]
     scale = _reference_scale(layout, neutral)
     if params.method is RectifyMethod.POSE3D:
-        return _rectify_pose3d(xy, neutral_index, layout, params, image_size, scale)
+        return _rectify_pose3d(xy, neutral_index, layout, params, image_size, scale, fps)
     rig = np.flatnonzero(layout.rigid)
     if params.method is RectifyMethod.SQUARE:
         rig = rig[:4]
@@ -226,6 +240,50 @@ def _smooth_pose(rots: np.ndarray, trans: np.ndarray, window: int) -> tuple[np.n
     return out_r, out_t
 
 
+def _lowpass(v: np.ndarray, frames: int) -> np.ndarray:
+    """Moving average along axis 0 over `frames`, NaNs filled by interpolation first."""
+    from scipy.ndimage import uniform_filter1d
+
+    v = np.array(v, dtype=np.float64)
+    for c in range(v.shape[1]):
+        ok = ~np.isnan(v[:, c])
+        if ok.sum() < 2:
+            return np.full_like(v, np.nan)
+        if not ok.all():
+            v[~ok, c] = np.interp(np.flatnonzero(~ok), np.flatnonzero(ok), v[ok, c])
+    return uniform_filter1d(v, max(frames, 1), axis=0, mode="nearest")
+
+
+def _refine_depths(depth, soft, to_plane, project0, rel_rots, params, fps):  # type: ignore[no-untyped-def]
+    """Each moving marker's depth from the take's head motion (a triangulation across poses).
+
+    A depth error dz shifts the rectified point by about dz · a_k, where a_k (the parallax per
+    mm of depth) follows the head pose. Speech moves the lips at 3-6 Hz, heads turn at well
+    under 1 Hz: after a 0.5 s moving average, what of the rectified track still follows a_k is
+    the depth error, and a least-squares fit of the one on the other measures it.
+    """
+    angles = np.abs(ypr_from_rotation(rel_rots))
+    moved = np.any(np.nan_to_num(angles) > 3.0, axis=1)  # frames without a pose do not count
+    if moved.sum() < 10:
+        return depth  # the head hardly turned: nothing to triangulate from
+    frames = int(round(0.5 * fps))
+    out = depth.copy()
+    for i in soft:
+        zz = depth.copy()
+        r0 = project0(to_plane(zz)[:, i])
+        zz[i] += 1.0
+        a = project0(to_plane(zz)[:, i]) - r0  # parallax per mm of depth
+        lr, la = _lowpass(r0, frames), _lowpass(a, frames)
+        lr -= np.nanmean(lr, axis=0)
+        la -= np.nanmean(la, axis=0)
+        den = np.nansum(la * la)
+        if den <= 0:
+            continue
+        dz = -np.nansum(lr * la) / den
+        out[i] = depth[i] + float(np.clip(dz, -params.depth_search_mm, params.depth_search_mm))
+    return out
+
+
 def _rectify_pose3d(
     xy: np.ndarray,
     neutral_index: int,
@@ -233,6 +291,7 @@ def _rectify_pose3d(
     params: RectifyParams,
     image_size: tuple[int, int],
     scale: float,
+    fps: float,
 ) -> Rectified:
     k_mat = params.intrinsics(*image_size)
     if params.dist_coeffs is not None and np.any(params.dist_coeffs):
@@ -294,19 +353,7 @@ def _rectify_pose3d(
     depth = layout.xyz_mm[:, 2].copy()
     soft = np.flatnonzero(~layout.rigid)
     if params.refine_depth and params.depth_search_mm > 0:
-        # The depth at which a marker's rectified track moves least as the head turns.
-        grid = np.linspace(-params.depth_search_mm, params.depth_search_mm, 61)
-        moved = np.nanmax(np.abs(ypr_from_rotation(rots @ r0.T)), axis=1) > 3.0
-        if moved.sum() >= 10:
-            for i in soft:
-                zs = depth[i] + grid
-                cost = []
-                for z in zs:
-                    zz = depth.copy()
-                    zz[i] = z
-                    r = project0(to_plane(zz)[:, i : i + 1])[:, 0]
-                    cost.append(np.nanvar(r[:, 0]) + np.nanvar(r[:, 1]))
-                depth[i] = zs[int(np.nanargmin(cost))]
+        depth = _refine_depths(depth, soft, to_plane, project0, rots @ r0.T, params, fps)
     head = to_plane(depth)
     head[:, layout.rigid] = np.where(
         np.isnan(xy[:, layout.rigid, :1]), np.nan, layout.xyz_mm[None, layout.rigid]
