@@ -71,7 +71,7 @@ def tracks_rxy(path: Path, m: int) -> tuple[np.ndarray, np.ndarray]:
 
 def rectification_table(root: Path, seconds: float, seed: int) -> None:
     rows: dict[str, dict[str, list[list[float]]]] = {}
-    for scenario in ("turn15", "turn30", "turn45", "nod", "mixed"):
+    for scenario in ("turn15", "turn30", "turn45", "mixed"):
         for layout_path in (None, EXAMPLE):
             layout = load_layout(layout_path)
             tag = f"{scenario}{'-8ref' if layout_path else ''}"
@@ -110,8 +110,8 @@ def rectification_table(root: Path, seconds: float, seed: int) -> None:
                 )
     print("### Neutral-view position error RMS, mm, moving markers, by the frame's head angle")
     print(
-        f"(takes turn15, turn30, turn45, nod, mixed; {seconds:g} s each, seed {seed}; "
-        "tracked positions, not the truth's)"
+        f"(takes turn15, turn30, turn45, mixed; {seconds:g} s each, seed {seed}; from the "
+        "tracked positions in OUT/X.tracks.csv, not the truth's)"
     )
     print()
     print("| method | " + " | ".join(f"{lo}–{hi:g}°" for lo, hi in BINS) + " |")
