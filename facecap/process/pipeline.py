@@ -170,6 +170,11 @@ def find_neutral(
             continue
         xy = det.xy[ident.index]
         refl = p.detect.reflection_offset_px or estimate_reflection_offset(frame.image, det.xy)
+        if p.detect.method is Method.SEED:
+            # The original design initializes on the first frame it identifies: no stillness
+            # test (its binary centres jitter by tenths of a pixel anyway).
+            diameter = 2.0 * np.sqrt(np.maximum(det.area_px[ident.index], 1) / np.pi)
+            return _Neutral(frame, xy, det.peak[ident.index], diameter, refl), [], int(t0)
         if buffered and np.max(np.hypot(*(xy - buffered[0][1]).T)) > n.still_px:
             buffered.clear()
         diameter = 2.0 * np.sqrt(det.area_px[ident.index] / np.pi)

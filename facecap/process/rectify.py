@@ -24,6 +24,7 @@ roll + tilting toward the subject's right.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 
@@ -35,6 +36,10 @@ from facecap.layout import Layout
 
 #: Head coordinates → camera axes (x stays, y and z flip).
 HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
+#: pose3d refines marker depths from this much of the take's start (s) ...
+REFINE_SECONDS = 300.0
+#: ... and maps frames back onto the face in blocks of this many (bounded memory).
+BLOCK_FRAMES = 4096
 
 
 class RectifyMethod(Enum):
@@ -254,7 +259,15 @@ def _lowpass(v: np.ndarray, frames: int) -> np.ndarray:
     return uniform_filter1d(v, max(frames, 1), axis=0, mode="nearest")
 
 
-def _refine_depths(depth, soft, to_plane, project0, rel_rots, params, fps):  # type: ignore[no-untyped-def]
+def _refine_depths(
+    depth: np.ndarray,
+    soft: np.ndarray,
+    to_plane: Callable[[np.ndarray], np.ndarray],
+    project0: Callable[[np.ndarray], np.ndarray],
+    rel_rots: np.ndarray,
+    params: RectifyParams,
+    fps: float,
+) -> np.ndarray:
     """Each moving marker's depth from the take's head motion (a triangulation across poses).
 
     A depth error dz shifts the rectified point by about dz · a_k, where a_k (the parallax per
@@ -334,16 +347,15 @@ def _rectify_pose3d(
     r0, t0 = rots[neutral_index], trans[neutral_index]
     if np.isnan(r0).any():
         raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
-    # Rays in head coordinates for every frame and marker.
-    homog = np.concatenate([xy, np.ones((f_n, n, 1))], axis=2)
-    d_cam = homog @ k_inv.T  # (F, n, 3)
-    d_head = np.einsum("fji,fnj->fni", rots, d_cam)  # Rᵀ·d
     c_head = -np.einsum("fji,fj->fi", rots, trans)  # camera centre, head coordinates
 
-    def to_plane(z: np.ndarray) -> np.ndarray:
-        """(F, n, 3) where each ray meets the plane z_head = z (per marker)."""
-        s = (z[None, :] - c_head[:, None, 2]) / d_head[..., 2]
-        return c_head[:, None, :] + s[..., None] * d_head
+    def to_plane(z: np.ndarray, frames: slice = slice(None)) -> np.ndarray:
+        """(f, n, 3) where each frame's ray to each marker meets the plane z_head = z."""
+        f_xy, f_r, f_c = xy[frames], rots[frames], c_head[frames]
+        d_cam = np.concatenate([f_xy, np.ones((*f_xy.shape[:2], 1))], axis=2) @ k_inv.T
+        d_head = np.einsum("fji,fnj->fni", f_r, d_cam)  # Rᵀ·d
+        s = (z[None, :] - f_c[:, None, 2]) / d_head[..., 2]
+        return f_c[:, None, :] + s[..., None] * d_head
 
     def project0(x_head: np.ndarray) -> np.ndarray:
         cam = x_head @ r0.T + t0
@@ -353,14 +365,28 @@ def _rectify_pose3d(
     depth = layout.xyz_mm[:, 2].copy()
     soft = np.flatnonzero(~layout.rigid)
     if params.refine_depth and params.depth_search_mm > 0:
-        depth = _refine_depths(depth, soft, to_plane, project0, rots @ r0.T, params, fps)
-    head = to_plane(depth)
-    head[:, layout.rigid] = np.where(
-        np.isnan(xy[:, layout.rigid, :1]), np.nan, layout.xyz_mm[None, layout.rigid]
-    )
-    rxy = project0(head)
-    disp = head[..., :2] - head[neutral_index, :, :2]
+        # The first few minutes of head motion are plenty, and keep memory bounded.
+        span = slice(0, min(f_n, int(REFINE_SECONDS * fps)))
+
+        def plane_span(z: np.ndarray) -> np.ndarray:
+            return to_plane(z, span)
+
+        rel_span = rots[span] @ r0.T
+        depth = _refine_depths(depth, soft, plane_span, project0, rel_span, params, fps)
+    # Back onto the face and into the neutral view, a block of frames at a time.
+    rxy = np.full((f_n, n, 2), np.nan)
+    disp = np.full((f_n, n, 2), np.nan)
+    head0 = to_plane(depth, slice(neutral_index, neutral_index + 1))[0]
+    head0[layout.rigid] = layout.xyz_mm[layout.rigid]
+    for a in range(0, f_n, BLOCK_FRAMES):
+        block = slice(a, min(a + BLOCK_FRAMES, f_n))
+        head = to_plane(depth, block)
+        head[:, layout.rigid] = np.where(
+            np.isnan(xy[block, layout.rigid, :1]), np.nan, layout.xyz_mm[None, layout.rigid]
+        )
+        rxy[block] = project0(head)
+        disp[block] = head[..., :2] - head0[:, :2]
     rel = np.einsum("fij,kj->fik", HEAD_TO_CAMERA @ rots, (HEAD_TO_CAMERA @ r0))
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
-    return Rectified(rxy, disp, ypr, shift, scale, depth, head[neutral_index, :, :2])
+    return Rectified(rxy, disp, ypr, shift, scale, depth, head0[:, :2])

@@ -255,7 +255,9 @@ class Tracker:
         found = self._resolve_conflicts(xy, peak, pred, found)
         if (~found).mean() > p.rescan_share:
             xy, found = self._rescan(image, pred, xy, found)
-        self.step_xy = np.where(found[:, None], xy - self.xy, 0.0)
+        # A step is only measured between two sightings: a lost marker's stored position is a
+        # prediction, and a step from it would be a false velocity.
+        self.step_xy = np.where((found & self.found)[:, None], xy - self.xy, 0.0)
         newly_lost = self.found & ~found
         if newly_lost.any():
             # Remember where it was relative to the face, to look for it there again.
