@@ -68,10 +68,10 @@ class RectifyParams:
         Refine each moving marker's depth from the take's head motion (pose3d).
     depth_search_mm : float
         How far (±) from the template depth the refinement looks.
-    pose_smoothing : int
-        Frames in the (quadratic Savitzky-Golay) window smoothing the head pose over time: a
+    pose_smoothing_s : float
+        Length (s) of the quadratic Savitzky-Golay window smoothing the head pose over time: a
         head is a heavy rigid body, while four markers 30 mm apart give a noisy pitch and yaw.
-        0 or 1 turns it off.
+        0 turns it off.
     """
 
     method: RectifyMethod = RectifyMethod.POSE3D
@@ -81,7 +81,7 @@ class RectifyParams:
     dist_coeffs: tuple[float, ...] | None = None
     refine_depth: bool = True
     depth_search_mm: float = 15.0
-    pose_smoothing: int = 7
+    pose_smoothing_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, RectifyMethod):
@@ -92,8 +92,10 @@ class RectifyParams:
             raise ParameterError(f"rectify.hfov_deg = {self.hfov_deg} must be 5-170")
         if self.camera_matrix is not None and len(self.camera_matrix) != 9:
             raise ParameterError("rectify.camera_matrix must have 9 numbers (3×3, row-major)")
-        if not 0 <= self.pose_smoothing <= 301:
-            raise ParameterError(f"rectify.pose_smoothing = {self.pose_smoothing} must be 0-301")
+        if not 0 <= self.pose_smoothing_s <= 10:
+            raise ParameterError(
+                f"rectify.pose_smoothing_s = {self.pose_smoothing_s} must be 0-10 s"
+            )
         if not 0 <= self.depth_search_mm <= 60:
             raise ParameterError(f"rectify.depth_search_mm = {self.depth_search_mm} must be 0-60")
 
@@ -276,9 +278,11 @@ def _refine_depths(
     the depth error, and a least-squares fit of the one on the other measures it.
     """
     angles = np.abs(ypr_from_rotation(rel_rots))
-    moved = np.any(np.nan_to_num(angles) > 3.0, axis=1)  # frames without a pose do not count
-    if moved.sum() < 10:
-        return depth  # the head hardly turned: nothing to triangulate from
+    turned = np.any(np.nan_to_num(angles) > 8.0, axis=1)  # frames without a pose do not count
+    if turned.mean() < 0.1:
+        # The head hardly turned: the parallax is too small to tell depth from the lips' own
+        # motion, and the template depth is the better guess.
+        return depth
     frames = int(round(0.5 * fps))
     out = depth.copy()
     for i in soft:
@@ -342,8 +346,9 @@ def _rectify_pose3d(
         r, _ = cv2.Rodrigues(rvecs[best])
         rots[k], trans[k] = r, tvecs[best].ravel()
         prev = (r, trans[k])
-    if params.pose_smoothing > 2:
-        rots, trans = _smooth_pose(rots, trans, params.pose_smoothing)
+    window = int(round(params.pose_smoothing_s * fps))
+    if window > 2:
+        rots, trans = _smooth_pose(rots, trans, window)
     r0, t0 = rots[neutral_index], trans[neutral_index]
     if np.isnan(r0).any():
         raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
