@@ -351,3 +351,22 @@ def test_a_storage_error_that_is_not_a_full_disk(tmp_path):
 def test_record_params_name_the_option(changes, message):
     with pytest.raises(ParameterError, match=message):
         RecordParams("x.mcap", **changes)
+
+
+class _Glitchy(FakeCamera):
+    """Frame 5 comes at another size; frame 12 raises what a bug would."""
+
+    def image(self, k):
+        if k == 12:
+            raise RuntimeError("a bug in a driver binding")
+        return np.zeros((24, 32), np.uint8) if k == 5 else super().image(k)
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")
+def test_a_frame_of_another_size_is_dropped_and_a_crashing_source_stops_the_take(tmp_path):
+    out = tmp_path / "glitch.mcap"
+    with pytest.raises(RecordError, match="capture from fake:camera stopped unexpectedly") as e:
+        record(RecordParams(out), sources=Sources(_Glitchy(), None))
+    assert e.value.result.dropped == 1 and e.value.result.frames == 11
+    with open_session(out) as session:  # finished all the same
+        assert [f.sequence for f in session.frames()] == [0, 1, 2, 3, 4, 6, 7, 8, 9, 10, 11]

@@ -495,6 +495,7 @@ class _Recording:
         self.dropped = self.missed = 0
         self.first_index: int | None = None
         self.last_frame_ns = 0
+        self.video_done = False  # the video loop ended as it should (not by an exception)
         self.audio_start_ns: int | None = None
         self.audio_overruns = 0
         self.audio_ended = False
@@ -583,7 +584,7 @@ class _Recording:
                 f"{self.video.fps:g} fps{audio} to {self.params.output}; "
                 + ("Ctrl-C to stop" if self.end_ns is None else f"{self.params.duration_s:g} s")
             )
-            self._watch(threads, on_status, stop)
+            self._watch(threads, writer, on_status, stop)
             for thread in threads:
                 # A source silent for the stall timeout is stuck in read(): leave it behind.
                 thread.join(timeout=self.params.stall_timeout_s)
@@ -617,6 +618,7 @@ class _Recording:
     def _watch(
         self,
         threads: list[threading.Thread],
+        writer: threading.Thread,
         on_status: Callable[[RecordStatus], None] | None,
         stop: threading.Event | None,
     ) -> None:
@@ -628,6 +630,13 @@ class _Recording:
             overdue = self.end_ns is not None and now > self.end_ns + 2 * SECOND_NS
             if stop is not None and stop.is_set():
                 self._stop(StopReason.REQUESTED, "stop requested")
+            elif not writer.is_alive():  # a bug: its traceback is on stderr
+                self._stop(StopReason.WRITE_FAILED, "the writer thread stopped unexpectedly")
+            elif not threads[0].is_alive() and not self.video_done:
+                self._stop(
+                    StopReason.SOURCE_FAILED,
+                    f"capture from {self.video.spec} stopped unexpectedly",
+                )
             elif overdue or not any(t.is_alive() for t in threads):
                 self._stop(StopReason.DURATION, f"{self.params.duration_s:g} s recorded")
             elif now - self.last_frame_ns > stall_ns and threads[0].is_alive():
@@ -703,6 +712,9 @@ class _Recording:
                 elif last_index is not None:
                     self.missed += max(0, frame.index - last_index - 1)
                 last_index = frame.index
+                if frame.image.shape != (self.video.height, self.video.width):
+                    self.dropped += 1  # a camera that changed its format: keep the take going
+                    continue
                 image = self.params.roi.crop(frame.image) if self.params.roi else frame.image
                 if self.queue.qsize() >= self.video_cap:
                     self.dropped += 1  # the writer is behind: drop, never wait
@@ -710,6 +722,7 @@ class _Recording:
                 self.queue.put_nowait(
                     (_VIDEO, frame.index - self.first_index, frame.time_ns, image)
                 )
+            self.video_done = True
         finally:
             self.cpu_s["video"] = time.thread_time()
 

@@ -667,7 +667,12 @@ def read_frame(capture: cv2.VideoCapture, path: Path, shape: tuple[int, int]) ->
     SourceError
         The frame is not of ``shape`` (height, width), the size of the file's first frame.
     """
-    ok, image = capture.read()
+    try:
+        ok, image = capture.read()
+    except cv2.error as error:
+        raise SourceError(
+            f"{path}: a frame cannot be decoded ({error.msg}); the file is damaged"
+        ) from None
     if not ok or image is None:
         return None
     gray = to_gray(image)
@@ -943,12 +948,13 @@ class Camera:
             now = self._clock.now_ns()
             failing_since = failing_since or now
             if now - failing_since > CAMERA_GIVE_UP_S * 1e9:
-                raise SourceError(
-                    f"{self.spec} stopped delivering frames (unplugged?); the take was kept"
-                )
+                raise SourceError(f"{self.spec} stopped delivering frames (unplugged?)")
             time.sleep(0.01)
         time_ns = self._clock.now_ns()
-        ok, image = self._capture.retrieve()
+        try:
+            ok, image = self._capture.retrieve()
+        except cv2.error:
+            ok, image = False, None
         if not ok or image is None:
             raise SourceError(f"{self.spec} delivered a frame that cannot be decoded")
         index = 0
