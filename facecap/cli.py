@@ -299,7 +299,7 @@ def process(
     image_topic: str | None,
 ) -> None:
     """Find, identify and track the markers of session FILES, remove head motion, and write
-    OUT/X.fap, X.tracks.csv, X.wav and X.report.json for each."""
+    OUT/X.fap, X.tracks.csv, X.head.csv, X.wav and X.report.json for each."""
     from facecap.process.detect import DetectParams, Method
     from facecap.process.pipeline import FapParams, NeutralParams, ProcessParams, process_session
     from facecap.process.rectify import RectifyMethod, RectifyParams
@@ -327,7 +327,7 @@ def process(
             ctx,
             f"{f}: {r.frames} frames from neutral frame {r.neutral_frame}, "
             f"{100 * r.tracked_share:.2f} % tracked, {r.seconds:.1f} s → "
-            f"{out_dir}/{f.stem}.{{fap,tracks.csv,wav,report.json}}",
+            f"{out_dir}/{f.stem}.{{fap,tracks.csv,head.csv,wav,report.json}}",
         )
 
 

@@ -133,8 +133,10 @@ def test_cli_process_prints_one_line_per_take(takes, tmp_path):
     r = CliRunner().invoke(main, ["process", str(path), "-o", str(tmp_path / "out")])
     assert r.exit_code == 0, r.output
     assert "still.mcap: 75 frames from neutral frame 0" in r.output
-    for ext in ("tracks.csv", "fap", "wav", "report.json"):
+    for ext in ("tracks.csv", "fap", "wav", "report.json", "head.csv"):
         assert (tmp_path / "out" / f"still.{ext}").exists(), ext
+    head = (tmp_path / "out" / "still.head.csv").read_text().splitlines()
+    assert head[0] == "frame,time,yaw,pitch,roll,tx,ty,tz" and len(head) == 76
 
 
 def test_cli_process_errors_are_one_line(tmp_path):

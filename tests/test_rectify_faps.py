@@ -82,8 +82,10 @@ def test_pose3d_removes_head_turns_far_better_than_the_square(tracked):
         rect = rectify(take.xy, 0, LAYOUT, RectifyParams(method=method), take.image_size)
         e = np.hypot(*(rect.rxy_px - truth.neutral_xy_px[take.frame]).transpose(2, 0, 1))
         e = (e * mm_per_px)[:, soft]
-        errs[method] = [float(np.sqrt(np.nanmean(e[(angle >= lo) & (angle < hi)] ** 2)))
-                        for lo, hi in ((0, 10), (10, 20), (20, 31))]
+        errs[method] = [
+            float(np.sqrt(np.nanmean(e[(angle >= lo) & (angle < hi)] ** 2)))
+            for lo, hi in ((0, 10), (10, 20), (20, 31))
+        ]
     pose, square = errs[RectifyMethod.POSE3D], errs[RectifyMethod.SQUARE]
     assert pose[0] <= 0.3  # the bar within 10°
     assert all(p < 0.5 * s for p, s in zip(pose[1:], square[1:], strict=True))

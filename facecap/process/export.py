@@ -88,6 +88,33 @@ class TracksWriter:
         self._fh.close()
 
 
+HEAD_HEADER = "frame,time,yaw,pitch,roll,tx,ty,tz"
+
+
+def write_head_pose(
+    path: str | Path,
+    frame: np.ndarray,
+    time_s: np.ndarray,
+    ypr_deg: np.ndarray,
+    shift_mm: np.ndarray,
+) -> None:
+    """``X.head.csv``: the head pose per frame relative to the neutral frame.
+
+    Header ``frame,time,yaw,pitch,roll,tx,ty,tz``: degrees with MPEG-4's signs (yaw + toward the
+    subject's left, pitch + nodding down, roll + tilting toward the subject's right) and the
+    translation in mm, camera axes (x right, y down, z away from the camera); empty where the
+    reference markers gave no pose.
+    """
+    cols = [np.asarray(frame).astype(str), np.char.mod("%.6f", time_s)]
+    cols += [_fmt(np.asarray(ypr_deg)[:, i]) for i in range(3)]
+    cols += [_fmt(np.asarray(shift_mm)[:, i]) for i in range(3)]
+    lines = cols[0]
+    for c in cols[1:]:
+        lines = np.char.add(np.char.add(lines, ","), c)
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        fh.write(HEAD_HEADER + "\n" + "\n".join(lines.tolist()) + "\n")
+
+
 def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
     """Read a tracks.csv back: arrays frame, time, point (str), x, y, rx, ry (NaN when empty),
     status (str), one entry per row."""

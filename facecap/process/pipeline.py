@@ -31,7 +31,7 @@ from facecap.process.detect import (
     estimate_reflection_offset,
     find_markers,
 )
-from facecap.process.export import TracksWriter
+from facecap.process.export import TracksWriter, write_head_pose
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
 from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
 from facecap.process.track import SeedTracker, Tracker, TrackParams
@@ -356,6 +356,11 @@ def process_session(
     finally:
         writer.close()
     os.replace(tmp, tracks)
+    head_path = out / f"{stem}.head.csv"
+    if p.rectify.method is RectifyMethod.POSE3D:
+        tmp_h = head_path.with_name(head_path.name + ".part")
+        write_head_pose(tmp_h, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm)
+        os.replace(tmp_h, head_path)
     fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
     # FAP frame k is at k / fps from the first video frame, like the WAV's sample k·rate/fps.
     grid_times = np.concatenate([[0.0], take.time_s]) if take.time_s[0] > 0 else take.time_s
@@ -411,7 +416,9 @@ def process_session(
             "padded_samples": audio.padded_samples,
             "trimmed_samples": audio.trimmed_samples,
         },
-        "outputs": [fap_path.name, tracks.name] + ([audio.path.name] if audio else []),
+        "outputs": [fap_path.name, tracks.name]
+        + ([head_path.name] if p.rectify.method is RectifyMethod.POSE3D else [])
+        + ([audio.path.name] if audio else []),
         "timings_s": {
             "track": t1 - started,
             "rectify_and_faps": t2 - t1,
