@@ -55,3 +55,13 @@ class RecordError(FacecapError):
 
 class FacecapWarning(UserWarning):
     """Something was recovered from, but the user should know (e.g. a truncated file)."""
+
+
+def check_fields(obj: object, prefix: str, checks: list[tuple[str, bool, str]]) -> None:
+    """Raise ParameterError for the first failed check: "<prefix><field> = <value> must be <want>".
+
+    `checks` holds (field name, passed, what the value must be) for a parameter dataclass.
+    """
+    for name, ok, want in checks:
+        if not ok:
+            raise ParameterError(f"{prefix}{name} = {getattr(obj, name)!r} must be {want}")

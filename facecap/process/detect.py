@@ -26,7 +26,7 @@ from enum import Enum
 import cv2
 import numpy as np
 
-from facecap.errors import ParameterError
+from facecap.errors import ParameterError, check_fields
 
 
 class Method(Enum):
@@ -98,9 +98,7 @@ class DetectParams:
                 "in (0, min_new_density]",
             ),
         ]
-        for name, ok, want in checks:
-            if not ok:
-                raise ParameterError(f"detect.{name} = {getattr(self, name)!r} must be {want}")
+        check_fields(self, "detect.", checks)
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from facecap.errors import ParameterError
+from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
 
@@ -82,9 +82,7 @@ class TrackParams:
             ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
             ("merge_share", 0 < self.merge_share <= 2, "in (0, 2]"),
         ]
-        for name, ok, want in checks:
-            if not ok:
-                raise ParameterError(f"track.{name} = {getattr(self, name)!r} must be {want}")
+        check_fields(self, "track.", checks)
 
 
 def _share_out(

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from facecap.errors import ParameterError
+from facecap.errors import check_fields
 from facecap.fap import faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.synth.audio import AudioTrack
@@ -87,11 +87,7 @@ class SynthParams:
                 "inside the neutral start",
             ),
         ]
-        for name, ok, want in checks:
-            if not ok:
-                raise ParameterError(
-                    f"synth option {name} = {getattr(self, name)!r} must be {want}"
-                )
+        check_fields(self, "synth option ", checks)
 
     @property
     def camera(self) -> Camera:
