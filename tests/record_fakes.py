@@ -84,7 +84,7 @@ class FakeSoundCard:
         self._pacer: Pacer | None = None
 
     def start(self, clock: Clock, t0_ns: int) -> None:
-        self._pacer = Pacer(clock, self.block * 1e9 / self.sample_rate_hz, t0_ns, skip_late=False)
+        self._pacer = Pacer(clock, self.block * 1e9 / self.sample_rate_hz, t0_ns, buffer=None)
 
     def read(self) -> AudioChunk:
         assert self._pacer is not None

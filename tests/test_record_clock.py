@@ -50,9 +50,9 @@ def test_a_late_tick_does_not_move_the_next_deadline():
     assert ticks[4].late_ns == 0 and ticks[4].woke_ns == round(4 * PERIOD)
 
 
-def test_skip_late_jumps_to_the_latest_due_tick():
+def test_without_a_buffer_a_late_caller_gets_the_latest_due_tick():
     clock = FakeClock(0)
-    pacer = Pacer(clock, PERIOD, 0, skip_late=True)
+    pacer = Pacer(clock, PERIOD, 0, buffer=1)
     assert pacer.wait().index == 0
     clock.t = round(3.5 * PERIOD)  # the caller comes back 3.5 periods later
     tick = pacer.wait()
@@ -62,9 +62,21 @@ def test_skip_late_jumps_to_the_latest_due_tick():
     assert clock.t == round(4 * PERIOD)
 
 
-def test_without_skip_late_every_tick_is_delivered_late_ones_at_once():
+def test_a_buffer_of_four_delivers_what_it_holds_and_skips_the_rest():
     clock = FakeClock(0)
-    pacer = Pacer(clock, PERIOD, 0, skip_late=False)
+    pacer = Pacer(clock, PERIOD, 0, buffer=4)
+    pacer.wait()
+    clock.t = round(2.5 * PERIOD)  # ticks 1 and 2 are due: both still queued
+    assert [(t.index, t.skipped) for t in (pacer.wait(), pacer.wait())] == [(1, 0), (2, 0)]
+    assert pacer.wait().woke_ns == round(3 * PERIOD)  # caught up: it waits again
+    clock.t = round(9.5 * PERIOD)  # ticks 4..9 are due: the queue keeps the latest four
+    ticks = [pacer.wait() for _ in range(4)]
+    assert [(t.index, t.skipped) for t in ticks] == [(6, 2), (7, 0), (8, 0), (9, 0)]
+
+
+def test_without_a_limit_every_tick_is_delivered_late_ones_at_once():
+    clock = FakeClock(0)
+    pacer = Pacer(clock, PERIOD, 0, buffer=None)
     pacer.wait()
     clock.t = round(3.5 * PERIOD)
     ticks = [pacer.wait() for _ in range(3)]
@@ -85,6 +97,8 @@ def test_exactly_at_the_next_deadline_is_one_skip_not_a_catch_up():
 def test_bad_period(period):
     with pytest.raises(ParameterError, match="pacer period must be a finite number of ns > 0"):
         Pacer(FakeClock(), period, 0)
+    with pytest.raises(ParameterError, match="pacer buffer must be >= 1 tick or None, got 0"):
+        Pacer(FakeClock(), 1e6, 0, buffer=0)
 
 
 def test_clock_origin_maps_the_monotonic_clock_to_unix_time():

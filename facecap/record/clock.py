@@ -77,8 +77,8 @@ class Tick:
     woke_ns : int
         When the pacer returned it (>= ``deadline_ns``).
     skipped : int
-        Ticks passed over because the caller was later than a whole period (0 unless
-        ``skip_late``).
+        Ticks passed over because the caller came back later than the pacer's ``buffer``
+        allows.
     """
 
     index: int
@@ -103,11 +103,12 @@ class Pacer:
         deadline, not each period.
     t0_ns : int
         Deadline of tick 0.
-    skip_late : bool
-        When the caller comes back after the next tick is already due, jump to the latest due
-        tick and report the ticks passed over (what a free-running camera does: those frames
-        are lost). Otherwise deliver every tick, late ones at once (what a sound card does:
-        its samples are buffered).
+    buffer : int or None
+        How many ticks that are already due the pacer keeps for a caller that comes back late:
+        those are delivered at once, in order; older ones are skipped and reported. A camera
+        driver queues a few frames (V4L2: 4), so a late reader gets them and only loses what
+        overflows; ``1`` is a camera without a queue (only the latest due tick is delivered).
+        None keeps every tick (a sound card: its samples are all buffered).
     spin_ns : int
         See :meth:`Clock.sleep_until`.
 
@@ -123,7 +124,7 @@ class Pacer:
         period_ns: float,
         t0_ns: int,
         *,
-        skip_late: bool = True,
+        buffer: int | None = 1,
         spin_ns: int = DEFAULT_SPIN_NS,
     ) -> None:
         if not (math.isfinite(period_ns) and period_ns > 0):
@@ -131,7 +132,9 @@ class Pacer:
         self.clock = clock
         self.period_ns = period_ns
         self.t0_ns = t0_ns
-        self.skip_late = skip_late
+        if buffer is not None and buffer < 1:
+            raise ParameterError(f"pacer buffer must be >= 1 tick or None, got {buffer}")
+        self.buffer = buffer
         self.spin_ns = spin_ns
         self._next = 0
 
@@ -144,13 +147,15 @@ class Pacer:
         index = self._next
         skipped = 0
         now = self.clock.now_ns()
-        if self.skip_late and now >= self.deadline_ns(index + 1):
-            due = int((now - self.t0_ns) // self.period_ns)
+        if self.buffer is not None and now >= self.deadline_ns(index + self.buffer):
+            due = int((now - self.t0_ns) // self.period_ns)  # the latest tick already due
             while self.deadline_ns(due) > now:  # float rounding at the boundary
                 due -= 1
-            skipped, index = due - index, due
-            woke = now
-        else:
-            woke = self.clock.sleep_until(self.deadline_ns(index), spin_ns=self.spin_ns)
+            while self.deadline_ns(due + 1) <= now:
+                due += 1
+            oldest_kept = due - self.buffer + 1
+            skipped, index = oldest_kept - index, oldest_kept
+        deadline = self.deadline_ns(index)
+        woke = now if now >= deadline else self.clock.sleep_until(deadline, spin_ns=self.spin_ns)
         self._next = index + 1
-        return Tick(index, self.deadline_ns(index), woke, skipped)
+        return Tick(index, deadline, woke, skipped)

@@ -77,6 +77,8 @@ __all__ = [
 BLOCKS_PER_SECOND = 50
 #: A synthetic take without --duration is built this long (it ends the recording then).
 SYNTHETIC_TAKE_S = 4 * 3600.0
+#: Frames an emulated camera queues for a late reader, as a V4L2 driver does.
+CAMERA_BUFFER_FRAMES = 4
 #: A camera that fails this long in a row has stopped (unplugged).
 CAMERA_GIVE_UP_S = 1.0
 #: No microphone block for this long: the device has stopped.
@@ -451,6 +453,13 @@ class SyncFlash:
     time_ns: int | None = None
 
 
+def _camera_pacer(clock: Clock, fps: float, t0_ns: int) -> Pacer:
+    """The schedule of an emulated camera. Its frames are stamped with their deadlines (the
+    exposure instants), so waking a little late costs nothing but delivery time: it sleeps
+    without spinning, which would cost a few % of a core for no precision in the file."""
+    return Pacer(clock, 1e9 / fps, t0_ns, buffer=CAMERA_BUFFER_FRAMES, spin_ns=0)
+
+
 @contextmanager
 def _cpu_timer(owner: Any) -> Iterator[None]:
     """Add this thread's CPU time inside the block to ``owner.emulation_cpu_s``."""
@@ -466,8 +475,9 @@ class SyntheticVideo:
 
     The frame is rendered for that instant (take time = clock time since ``t0_ns``), stamped
     with it and delivered when the pacer wakes for it, plus the rendering time, like a camera's
-    readout. A tick the recorder was too late for is skipped, leaving a sequence gap, as a
-    free-running camera would. The take's end ends the recording.
+    readout. Like a camera driver it queues ``CAMERA_BUFFER_FRAMES``: a reader late by a few
+    frames gets them all (at once); frames beyond that are lost, leaving a sequence gap. The
+    take's end ends the recording.
     """
 
     def __init__(self, take: SynthTake, flash: SyncFlash | None = None) -> None:
@@ -495,7 +505,7 @@ class SyntheticVideo:
 
     def start(self, clock: Clock, t0_ns: int) -> None:
         self._t0_ns = t0_ns
-        self._pacer = Pacer(clock, 1e9 / self.fps, t0_ns, skip_late=True)
+        self._pacer = _camera_pacer(clock, self.fps, t0_ns)
         if self.flash is not None:
             self.flash.time_ns = self._pacer.deadline_ns(self.take.flash_frame)
 
@@ -549,7 +559,7 @@ class SyntheticAudio:
         period_ns = self.block * 1e9 / self.true_rate_hz
         # Tick k: the moment block k's last sample is recorded.
         self._pacer = Pacer(
-            clock, period_ns, self._start_ns + round(period_ns), skip_late=False, spin_ns=0
+            clock, period_ns, self._start_ns + round(period_ns), buffer=None, spin_ns=0
         )
 
     def _make_track(self) -> AudioTrack:
@@ -687,9 +697,9 @@ def read_frame(capture: cv2.VideoCapture, path: Path, shape: tuple[int, int]) ->
 class VideoFile:
     """A video file played as a camera: frame k at ``t0 + k / fps``, paced in real time.
 
-    Each frame is decoded before its deadline, so the stamp is the wake-up time; a tick the
-    recorder was too late for skips that file frame (a sequence gap). With ``loop`` the file
-    restarts at its end and the frame counter runs on.
+    Each frame is decoded before its deadline and stamped with it. Like a camera driver it
+    queues ``CAMERA_BUFFER_FRAMES`` for a late reader; a frame beyond that is skipped (a
+    sequence gap). With ``loop`` the file restarts at its end and the frame counter runs on.
     """
 
     def __init__(self, path: str | Path, *, fps: float | None = None, loop: bool = False) -> None:
@@ -709,7 +719,7 @@ class VideoFile:
         self._pacer: Pacer | None = None
 
     def start(self, clock: Clock, t0_ns: int) -> None:
-        self._pacer = Pacer(clock, 1e9 / self.fps, t0_ns, skip_late=True)
+        self._pacer = _camera_pacer(clock, self.fps, t0_ns)
 
     def read(self) -> VideoFrame | None:
         if self._pacer is None:
@@ -793,7 +803,7 @@ class WavFile:
         self._start_ns = t0_ns  # sample 0 with frame 0, as the two files were recorded
         period_ns = self.block * 1e9 / self.sample_rate_hz
         self._pacer = Pacer(
-            clock, period_ns, self._start_ns + round(period_ns), skip_late=False, spin_ns=0
+            clock, period_ns, self._start_ns + round(period_ns), buffer=None, spin_ns=0
         )
 
     def read(self) -> AudioChunk | None:

@@ -88,22 +88,23 @@ class Roi:
 
 
 def apply_floor(image: np.ndarray, floor: int) -> np.ndarray:
-    """A copy of ``image`` with every pixel below ``floor`` set to 0.
+    """``image`` with every pixel below ``floor`` set to 0 (a new array unless ``floor`` is 0).
 
     Parameters
     ----------
     image : np.ndarray, shape (h, w), uint8 or uint16
         Not modified (it may be a view of a source's buffer).
     floor : int
-        In 8-bit units, 0 to 255; scaled by 257 for uint16 images. 0 returns a plain copy.
+        In 8-bit units, 0 to 255; scaled by 257 for uint16 images.
 
     Returns
     -------
     np.ndarray
-        Same shape and dtype, C-contiguous.
+        Same shape and dtype, C-contiguous; ``image`` itself (no copy) when ``floor`` is 0
+        and it already is.
     """
     if floor <= 0:
-        return np.ascontiguousarray(image).copy()
+        return np.ascontiguousarray(image)
     if image.dtype == np.uint8:
         # THRESH_TOZERO keeps pixels > thresh: floor - 1 keeps those >= floor.
         _, out = cv2.threshold(np.ascontiguousarray(image), floor - 1, 0, cv2.THRESH_TOZERO)
