@@ -4,7 +4,7 @@
 from the first processed (neutral) frame on. ``frame`` is the 0-based index among the session's
 video frames, ``time`` seconds since the session's first video frame, ``x,y`` image pixels (pixel
 centres at integer coordinates), empty when the marker is not found; ``rx,ry`` the same point with
-head motion removed, in pixels of the neutral view (empty until rectification runs, or when not
+head motion removed, in pixels of the neutral view (empty when the head pose is unknown or when not
 found); ``status`` is ``tracked`` or ``lost`` (lost: not found in this frame — hidden, facing
 away, or out of the window; its x, y are empty).
 """

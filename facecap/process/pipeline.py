@@ -1,9 +1,10 @@
-"""``facecap process``: a session file in, point tracks (and, as stages land, FAPs) out.
+"""``facecap process``: a session file in; FAPs, point tracks, head pose, audio and a report out.
 
-Streams the session frame by frame (an hour-long take never loads into memory): finds the neutral
-frame (the first where the whole layout is identified with the face still, or the one asked
-for), then tracks every marker from there on, writing ``OUT/X.tracks.csv`` as it goes. Outputs are
-written under a temporary name and renamed when complete.
+Streams the session frame by frame (the video never loads into memory; the tracks of the whole
+take, about 0.5 KB a frame, are kept for rectification): finds the neutral frame (the first where
+the whole layout is identified with the face still, or the one asked for), tracks every marker
+from there on, removes head motion, computes FAPs and writes ``OUT/X.fap``, ``X.tracks.csv``,
+``X.head.csv``, ``X.wav`` and ``X.report.json``, each under a temporary name renamed when complete.
 """
 
 from __future__ import annotations
