@@ -8,7 +8,9 @@ later ticks.
 
 Each tick does 2 ms of work (as a frame grab would) before the next wait. Period error: the
 interval between two wake-ups minus the nominal period. Drift: how far the last tick woke from
-its place on the nominal schedule. CPU: the timer thread's CPU time over the wall time.
+its place on the nominal schedule. CPU: the timer thread's CPU time over the wall time. Steal:
+time the hypervisor took the virtual CPUs away during the pacer's run (Linux /proc/stat), the
+cause of the rare stalls no timer in the guest can avoid.
 
     python benchmarks/bench_timer.py [--seconds 20]
 """
@@ -16,6 +18,7 @@ its place on the nominal schedule. CPU: the timer thread's CPU time over the wal
 from __future__ import annotations
 
 import argparse
+import os
 import time
 
 import numpy as np
@@ -30,6 +33,16 @@ def _work() -> None:
     end = time.perf_counter() + WORK_S
     while time.perf_counter() < end:
         pass
+
+
+def steal_ms() -> float:
+    """CPU time stolen by the hypervisor so far, all CPUs (0 where not reported)."""
+    try:
+        with open("/proc/stat") as f:
+            fields = f.readline().split()
+    except OSError:
+        return 0.0
+    return int(fields[8]) * 1000 / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
 
 
 def pacer_run(period_ms: float, ticks: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -64,7 +77,9 @@ def main() -> None:
     rows = []
     for period_ms in PERIODS_MS:
         ticks = max(20, round(args.seconds * 1000 / period_ms))
+        stolen = steal_ms()
         woke, due, cpu = pacer_run(period_ms, ticks)
+        stolen = steal_ms() - stolen
         base = sleep_run(period_ms, ticks)
         period_ns = period_ms * 1e6
         err = np.abs(np.diff(woke) - period_ns) / 1e6
@@ -84,6 +99,7 @@ def main() -> None:
                 np.percentile(base_err, 99),
                 100 * np.percentile(base_err, 99) / period_ms,
                 base_drift,
+                stolen,
             )
         )
         print(f"  {period_ms} ms done", flush=True)
@@ -91,13 +107,14 @@ def main() -> None:
     print(
         "| period ms | ticks | mean error ms | p99 error ms | p99 / period | worst late ms "
         "| drift at end ms | timer CPU | sleep-loop p99 ms | sleep-loop p99 / period "
-        "| sleep-loop drift ms |"
+        "| sleep-loop drift ms | VM steal ms |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(
             f"| {r[0]} | {r[1]} | {r[2]:.3f} | {r[3]:.3f} | {r[4]:.2f} % | {r[5]:.2f} "
-            f"| {r[6]:+.3f} | {r[7]:.1f} % | {r[8]:.3f} | {r[9]:.1f} % | {r[10]:+.0f} |"
+            f"| {r[6]:+.3f} | {r[7]:.1f} % | {r[8]:.3f} | {r[9]:.1f} % | {r[10]:+.0f} "
+            f"| {r[11]:.0f} |"
         )
     r33 = next(r for r in rows if r[0] == 33)
     print()
