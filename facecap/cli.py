@@ -404,6 +404,29 @@ _COMPRESSIONS = click.Choice(["zstd", "lz4", "none"])
 _OUTPUT = click.Path(dir_okay=False, path_type=Path)
 
 
+def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
+    """What record and import keep of each frame, and the metadata they add."""
+    options = [
+        click.option(
+            "--floor",
+            "pixel_floor",
+            type=click.IntRange(0, 255),
+            default=40,
+            show_default=True,
+            help="Pixels below this are stored as 0 (0: lossless).",
+        ),
+        click.option("--roi", callback=_roi, help="Keep only X,Y,W,H (pixels) of each frame."),
+        click.option(
+            "--compression", type=_COMPRESSIONS, default="zstd", show_default=True, help="Chunks."
+        ),
+        click.option("--subject", default="", help="Who is recorded (stored in the metadata)."),
+        click.option("--notes", default="", help="Free text stored in the metadata."),
+    ]
+    for option in reversed(options):  # so --help lists them in this order
+        command = option(command)
+    return command
+
+
 @main.command()
 @click.option("-o", "--output", type=_OUTPUT, required=True, help="Session file to write.")
 @click.option(
@@ -449,20 +472,7 @@ _OUTPUT = click.Path(dir_okay=False, path_type=Path)
     help="1 or 2 [default: 1, or a WAV's own].",
 )
 @click.option("--loop", is_flag=True, help="Restart file sources at their end.")
-@click.option(
-    "--floor",
-    "pixel_floor",
-    type=click.IntRange(0, 255),
-    default=40,
-    show_default=True,
-    help="Pixels below this are stored as 0 (0: lossless).",
-)
-@click.option("--roi", callback=_roi, help="Keep only X,Y,W,H (pixels) of each frame.")
-@click.option(
-    "--compression", type=_COMPRESSIONS, default="zstd", show_default=True, help="Chunks."
-)
-@click.option("--subject", default="", help="Who is recorded (stored in the metadata).")
-@click.option("--notes", default="", help="Free text stored in the metadata.")
+@_storage_options
 @click.option(
     "--preview",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -561,20 +571,7 @@ def record(
     show_default=True,
     help="The audio starts this many ms after the first frame (negative: before).",
 )
-@click.option(
-    "--floor",
-    "pixel_floor",
-    type=click.IntRange(0, 255),
-    default=40,
-    show_default=True,
-    help="Pixels below this are stored as 0 (0: lossless).",
-)
-@click.option("--roi", callback=_roi, help="Keep only X,Y,W,H (pixels) of each frame.")
-@click.option(
-    "--compression", type=_COMPRESSIONS, default="zstd", show_default=True, help="Chunks."
-)
-@click.option("--subject", default="", help="Who is recorded (stored in the metadata).")
-@click.option("--notes", default="", help="Free text stored in the metadata.")
+@_storage_options
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
