@@ -59,6 +59,9 @@ class TrackParams:
     merge_share : float
         Two markers found closer than this share of their spot diameter are on one spot (one
         covers the other): only one keeps it.
+    merged_area_share : float
+        A marker whose pixels cover more than this share of its neutral spot's area is on two
+        spots run together and is reported lost until they part.
     """
 
     velocity_gain: float = 0.8
@@ -70,6 +73,7 @@ class TrackParams:
     min_peak_share: float = 0.3
     rescan_share: float = 0.5
     merge_share: float = 0.8
+    merged_area_share: float = 1.6
 
     def __post_init__(self) -> None:
         checks = [
@@ -81,6 +85,7 @@ class TrackParams:
             ("min_peak_share", 0 <= self.min_peak_share <= 1, "between 0 and 1"),
             ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
             ("merge_share", 0 < self.merge_share <= 2, "in (0, 2]"),
+            ("merged_area_share", 1 < self.merged_area_share, "> 1"),
         ]
         check_fields(self, "track.", checks)
 
@@ -132,6 +137,13 @@ def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | 
     return None
 
 
+def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """2×3 least-squares affine map from src to dst (k ≥ 3 points, (k, 2) each)."""
+    a = np.hstack([src, np.ones((len(src), 1))])
+    m, *_ = np.linalg.lstsq(a, dst, rcond=None)
+    return m.T
+
+
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     q = pts @ h[:2, :2].T + h[:2, 2]
     w = pts @ h[2, :2] + h[2, 2]
@@ -165,9 +177,11 @@ class Tracker:
         self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
         self.neutral_peak = np.asarray(neutral_peak, dtype=np.float64).copy()
         self.diameter = np.asarray(neutral_diameter_px, dtype=np.float64).copy()
+        self.area = np.pi / 4.0 * self.diameter**2
         self.reflection = None if reflection_offset_px is None else np.asarray(reflection_offset_px)
         self.xy = self.neutral_xy.copy()
         self.step_xy = np.zeros_like(self.xy)
+        self.resid_xy = np.zeros_like(self.xy)  # last step less the head's motion
         self.found = np.ones(len(layout), dtype=bool)
         self.rigid = layout.rigid.copy()
         d = np.hypot(*(self.neutral_xy[:, None] - self.neutral_xy[None]).transpose(2, 0, 1))
@@ -184,8 +198,30 @@ class Tracker:
         h = _homography_or_similarity(self.neutral_xy[use], self.xy[use])
         return self.head if h is None else h
 
-    def predict(self) -> np.ndarray:
-        pred = self.xy + self.params.velocity_gain * self.step_xy
+    def predict(self, image: np.ndarray | None = None) -> np.ndarray:
+        """Where each marker should be in `image`.
+
+        A marker tracked in the last frame is carried by its own last step; with `image`, the
+        reference markers are found first and the head motion they show since the last frame
+        carries the others, plus a share of their own (non-rigid) last step. A lost marker is
+        predicted where the head pose carries its last offset from the neutral position.
+        """
+        gain = self.params.velocity_gain
+        pred = self.xy + gain * self.step_xy
+        rig = np.flatnonzero(self.rigid & self.found)
+        if image is not None and len(rig) >= 3:
+            dp = self.detect
+            q, peak, _ = refine(
+                image, pred[rig], half=dp.window_half_px, peak_fraction=dp.peak_fraction
+            )
+            ok = (peak >= self.params.min_peak_share * self.neutral_peak[rig]) & (
+                np.hypot(*(q - pred[rig]).T) < self.params.max_reach_px
+            )
+            if ok.sum() >= 3:
+                a = _affine(self.xy[rig[ok]], q[ok])
+                carried = self.xy @ a[:, :2].T + a[:, 2]
+                pred = np.where(self.found[:, None], carried + gain * self.resid_xy, pred)
+                pred[rig[ok]] = q[ok]
         if not self.found.all():
             self.head = self._head_pose()
             lost = ~self.found
@@ -201,7 +237,7 @@ class Tracker:
         found : (n,) bool.
         """
         p, dp = self.params, self.detect
-        pred = self.predict()
+        pred = self.predict(image)
         n = len(pred)
         d = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
         np.fill_diagonal(d, np.inf)
@@ -236,7 +272,10 @@ class Tracker:
                 )
                 centres[group], count[group] = c, k
                 free[np.flatnonzero(free)[claimed]] = False
-        found = 4 * count >= p.min_pixels  # each coarse pixel stands for 2×2
+        # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
+        # two spots run together: neither centre can be measured until they part.
+        area = 4 * count
+        found = (area >= p.min_pixels) & (area <= p.merged_area_share * self.area)
         xy, peak, _ = refine(
             image,
             centres,
@@ -255,7 +294,16 @@ class Tracker:
             xy, found = self._rescan(image, pred, xy, found)
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
-        self.step_xy = np.where((found & self.found)[:, None], xy - self.xy, 0.0)
+        both = found & self.found
+        self.step_xy = np.where(both[:, None], xy - self.xy, 0.0)
+        rig = np.flatnonzero(both & self.rigid)
+        if len(rig) >= 3:
+            a = _affine(self.xy[rig], xy[rig])
+            self.resid_xy = np.where(
+                both[:, None], xy - (self.xy @ a[:, :2].T + a[:, 2]), 0.0
+            )
+        else:
+            self.resid_xy = self.step_xy
         newly_lost = self.found & ~found
         if newly_lost.any():
             # Remember where it was relative to the face, to look for it there again.
