@@ -101,6 +101,8 @@ FAP_TABLE: tuple[FapDef, ...] = (
 #: Head rotation FAPs (unit AU = 1e-5 rad): pitch + down, yaw + toward the subject's left,
 #: roll + toward the subject's right; the same signs as facecap's head pose angles.
 HEAD_FAPS: tuple[tuple[int, str], ...] = ((48, "head_pitch"), (49, "head_yaw"), (50, "head_roll"))
+#: Every FAP facecap writes, by number: its MPEG-4 name.
+FAP_NAMES: dict[int, str] = {f.number: f.name for f in FAP_TABLE} | dict(HEAD_FAPS)
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ import numpy as np
 
 from facecap import __version__
 from facecap.errors import FacecapError, ParameterError
-from facecap.fap import FapuProfile, faps_from_displacements, head_faps
+from facecap.fap import FAP_NAMES, FapuProfile, faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.process.detect import (
     Detections,
@@ -35,8 +35,9 @@ from facecap.process.detect import (
 from facecap.process.export import TracksWriter, write_head_pose
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
 from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
+from facecap.process.results import write_results
 from facecap.process.track import SeedTracker, Tracker, TrackParams
-from facecap.session import Frame, open_session
+from facecap.session import IMAGE_TOPIC, Frame, open_session
 
 
 @dataclass(frozen=True)
@@ -222,6 +223,7 @@ class TrackedTake:
     rescans: int
     skipped: list[str]
     seconds: float
+    image_topic: str = IMAGE_TOPIC
 
 
 def track_session(path: Path, layout: Layout, p: ProcessParams, out: Path) -> TrackedTake:
@@ -277,6 +279,7 @@ def track_session(path: Path, layout: Layout, p: ProcessParams, out: Path) -> Tr
         rescans=tracker.rescans,
         skipped=skipped,
         seconds=time.perf_counter() - started,
+        image_topic=session.image_topic,
     )
 
 
@@ -362,6 +365,22 @@ def process_session(
         tmp_h = head_path.with_name(head_path.name + ".part")
         write_head_pose(tmp_h, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm)
         os.replace(tmp_h, head_path)
+    results_path = out / f"{stem}.results.mcap"
+    write_results(
+        results_path,
+        names=layout.names,
+        frame=take.frame,
+        time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
+        xy_px=take.xy,
+        found=take.found,
+        rxy_px=rect.rxy_px,
+        fap_names=[FAP_NAMES[n] for n in numbers],
+        fap_values=values,
+        ypr_deg=rect.ypr_deg if p.rectify.method is RectifyMethod.POSE3D else None,
+        shift_mm=rect.shift_mm if p.rectify.method is RectifyMethod.POSE3D else None,
+        diameter_px=take.neutral.diameter,
+        metadata={"session": str(path), "image_topic": take.image_topic, "layout": layout.name},
+    )
     fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
     # FAP frame k is at k / fps from the first video frame, like the WAV's sample k·rate/fps.
     grid_times = np.concatenate([[0.0], take.time_s]) if take.time_s[0] > 0 else take.time_s
@@ -417,7 +436,7 @@ def process_session(
             "padded_samples": audio.padded_samples,
             "trimmed_samples": audio.trimmed_samples,
         },
-        "outputs": [fap_path.name, tracks.name]
+        "outputs": [fap_path.name, tracks.name, results_path.name]
         + ([head_path.name] if p.rectify.method is RectifyMethod.POSE3D else [])
         + ([audio.path.name] if audio else []),
         "timings_s": {

@@ -1,0 +1,142 @@
+"""What a person looks at: X.results.mcap (read back with mcap's own reader) and facecap report."""
+
+import json
+
+import numpy as np
+import pytest
+from foxglove_schemas_protobuf.ImageAnnotations_pb2 import ImageAnnotations
+from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
+from mcap.reader import make_reader
+
+from facecap.process.export import read_tracks
+from facecap.process.fapfile import read_fap, resample_faps, write_fap
+from facecap.process.pipeline import process_session
+from facecap.process.results import LOST_RGBA, TRACKED_RGBA, hold_last
+from facecap.synth import SynthParams, synthesize
+
+
+@pytest.fixture(scope="module")
+def take(tmp_path_factory):
+    """A 4 s head turn to 45°: some markers go behind the nose and are lost."""
+    root = tmp_path_factory.mktemp("view")
+    r = synthesize("turn45", root / "turn.mcap", SynthParams(seconds=4.0, seed=1234))
+    res = process_session(r.session_path, root / "out")
+    return r.session_path, root / "out", res
+
+
+def messages(path, topic):
+    with open(path, "rb") as f:
+        return [(m.log_time, m.data) for _, _, m in make_reader(f).iter_messages(topics=[topic])]
+
+
+def test_hold_last_keeps_the_last_found_position():
+    xy = np.array([[[1.0, 2.0]], [[np.nan, np.nan]], [[np.nan, np.nan]], [[5.0, 6.0]]])
+    found = ~np.isnan(xy[..., 0])
+    held = hold_last(xy, found)
+    assert held[:, 0].tolist() == [[1, 2], [1, 2], [1, 2], [5, 6]]
+    assert np.isnan(hold_last(xy[1:], found[1:])[0]).all()  # never seen yet: unknown
+
+
+def test_results_mcap_overlays_sit_on_the_tracks_at_the_image_timestamps(take):
+    session, out, res = take
+    results = out / "turn.results.mcap"
+    assert "turn.results.mcap" in res.report["outputs"]
+    t = read_tracks(res.tracks_path)
+    names = list(dict.fromkeys(t["point"]))
+    n = len(names)
+    status = t["status"].reshape(-1, n)
+    x, y = t["x"].reshape(-1, n), t["y"].reshape(-1, n)
+    assert (status == "lost").sum() > 20  # the take does lose markers
+
+    images = messages(session, "/camera/image")
+    stamps = []
+    for _, data in images:
+        image = RawImage()
+        image.ParseFromString(data)
+        stamps.append(image.timestamp.ToNanoseconds())
+    frames = t["frame"].reshape(-1, n)[:, 0]
+    markers = messages(results, "/facecap/markers")
+    labels = messages(results, "/facecap/labels")
+    assert len(markers) == len(labels) == len(frames)
+
+    lost_seen = 0
+    last = np.stack([x[0], y[0]], axis=1)
+    for k, ((log_time, data), (_, label_data)) in enumerate(zip(markers, labels, strict=True)):
+        stamp = stamps[frames[k]]
+        assert log_time == images[frames[k]][0] == stamp
+        m, lab = ImageAnnotations(), ImageAnnotations()
+        m.ParseFromString(data)
+        lab.ParseFromString(label_data)
+        assert m.timestamp.ToNanoseconds() == stamp
+        assert {c.timestamp.ToNanoseconds() for c in m.circles} == {stamp}
+        assert {a.timestamp.ToNanoseconds() for a in lab.texts} == {stamp}
+        assert [a.text.split()[0] for a in lab.texts] == names
+        lost = status[k] == "lost"
+        here = np.stack([x[k], y[k]], axis=1)
+        last = np.where(lost[:, None], last, here)
+        pos = np.array([[c.position.x, c.position.y] for c in m.circles])
+        # Foxglove's origin is the top-left pixel's corner: OpenCV's centres + 0.5; the tracks
+        # have 3 decimals.
+        np.testing.assert_allclose(pos, last + 0.5, atol=6e-4)
+        colours = [(c.outline_color.r, c.outline_color.g, c.outline_color.b) for c in m.circles]
+        expected = [LOST_RGBA[:3] if lo else TRACKED_RGBA[:3] for lo in lost]
+        np.testing.assert_allclose(colours, expected, atol=1e-6)
+        assert [a.text.endswith(" lost") for a in lab.texts] == lost.tolist()
+        crosses = [p for p in m.points]
+        if lost.any():
+            lost_seen += 1
+            assert len(crosses) == 1 and len(crosses[0].points) == 4 * lost.sum()
+            centres = np.array([[p.x, p.y] for p in crosses[0].points]).reshape(-1, 4, 2).mean(1)
+            np.testing.assert_allclose(centres, last[lost] + 0.5, atol=6e-4)
+        else:
+            assert not crosses
+    assert lost_seen == int((status == "lost").any(axis=1).sum())
+
+
+def test_results_mcap_faps_quality_rectified_and_head_match_the_other_outputs(take, tmp_path):
+    session, out, res = take
+    results = out / "turn.results.mcap"
+    t = read_tracks(res.tracks_path)
+    names = list(dict.fromkeys(t["point"]))
+    n = len(names)
+    frames = t["frame"].reshape(-1, n)[:, 0]
+
+    rect = [json.loads(d) for _, d in messages(results, "/facecap/rectified")]
+    assert [r["frame"] for r in rect] == frames.tolist()
+    rx, ry = t["rx"].reshape(-1, n), t["ry"].reshape(-1, n)
+    for k, r in enumerate(rect):
+        for i, name in enumerate(names):
+            if np.isnan(rx[k, i]):
+                assert r[name] is None
+            else:
+                assert r[name]["x"] == pytest.approx(rx[k, i], abs=1.1e-3)
+                assert r[name]["y"] == pytest.approx(ry[k, i], abs=1.1e-3)
+
+    quality = [json.loads(d) for _, d in messages(results, "/facecap/quality")]
+    status = t["status"].reshape(-1, n)
+    assert [q["tracked"] for q in quality] == (status == "tracked").sum(axis=1).tolist()
+    assert [q["lost_points"] for q in quality] == [
+        [m for m, s in zip(names, row, strict=True) if s == "lost"] for row in status
+    ]
+
+    # The per-frame FAPs, resampled and rounded as process does, are the .fap file exactly.
+    fap = read_fap(out / "turn.fap")
+    fap_messages = messages(results, "/facecap/faps")
+    faps = [json.loads(d) for _, d in fap_messages]
+    keys = [k for k in faps[0] if k != "frame"]
+    assert len(keys) == len(fap.numbers)
+    values = np.array([[np.nan if f[k] is None else f[k] for k in keys] for f in faps])
+    first_ns = messages(session, "/camera/image")[0][0]
+    times = (np.array([log_time for log_time, _ in fap_messages]) - first_ns) / 1e9
+    if times[0] > 0:
+        times = np.concatenate([[0.0], times])
+        values = np.vstack([np.full((1, values.shape[1]), np.nan), values])
+    grid, _ = resample_faps(values, times, fap.fps)
+    write_fap(tmp_path / "again.fap", "turn", fap.fps, fap.numbers.tolist(), grid)
+    assert np.array_equal(read_fap(tmp_path / "again.fap").values, fap.values)
+
+    head = np.genfromtxt(out / "turn.head.csv", delimiter=",", names=True)
+    pose = [json.loads(d) for _, d in messages(results, "/facecap/head")]
+    for key in ("yaw", "pitch", "roll", "tx", "ty", "tz"):
+        ours = np.array([np.nan if p[key] is None else p[key] for p in pose])
+        np.testing.assert_allclose(ours, head[key], atol=1.1e-3)
