@@ -22,51 +22,23 @@ from pathlib import Path
 
 import numpy as np
 
-from facecap.fap import FAP_TABLE, FapuProfile
 from facecap.layout import load_layout
 from facecap.process.audio import find_click
-from facecap.process.export import read_tracks
-from facecap.process.fapfile import read_fap
 from facecap.process.pipeline import ProcessParams, process_session
 from facecap.process.rectify import RectifyMethod, RectifyParams
 from facecap.synth import GroundTruth, SynthParams, synthesize
-from facecap.synth.render import rotation_matrix
+from facecap.synth.evaluate import (
+    ANGLE_BINS_DEG,
+    binned_rms,
+    fap_series,
+    head_angle_deg,
+    limit_xy,
+    neutral_error_mm,
+    read_track_arrays,
+    score_faps,
+)
 
-BINS = ((0, 10), (10, 20), (20, 30), (30, 45.5))
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "layouts" / "two-squares.toml"
-
-
-def angle_deg(ypr: np.ndarray) -> np.ndarray:
-    r = rotation_matrix(ypr)
-    return np.degrees(np.arccos(np.clip((np.trace(r, axis1=1, axis2=2) - 1) / 2, -1, 1)))
-
-
-def limit_xy(g: GroundTruth) -> np.ndarray:
-    """Neutral view from the true pose and true neutral depths, markers on their face plane."""
-    k, r, t = g.camera_matrix, g.head_R, g.head_t_mm
-    rays = np.concatenate([g.image_xy_px, np.ones((*g.image_xy_px.shape[:2], 1))], -1)
-    d = np.einsum("fji,fnj->fni", r, rays @ np.linalg.inv(k).T)
-    c = -np.einsum("fji,fj->fi", r, t)
-    s = (g.neutral_mm[None, :, 2] - c[:, None, 2]) / d[..., 2]
-    x = c[:, None] + s[..., None] * d
-    p = (x @ r[0].T + t[0]) @ k.T
-    out = p[..., :2] / p[..., 2:3]
-    out[~g.visible] = np.nan
-    return out
-
-
-def bin_rms(err_mm: np.ndarray, angle: np.ndarray) -> list[float]:
-    out = []
-    for lo, hi in BINS:
-        m = (angle >= lo) & (angle < hi)
-        e = err_mm[m]
-        out.append(float(np.sqrt(np.nanmean(e**2))) if m.any() and np.isfinite(e).any() else np.nan)
-    return out
-
-
-def tracks_rxy(path: Path, m: int) -> tuple[np.ndarray, np.ndarray]:
-    t = read_tracks(path)
-    return t["frame"].reshape(-1, m)[:, 0], np.stack([t["rx"], t["ry"]], -1).reshape(-1, m, 2)
 
 
 def rectification_table(root: Path, seconds: float, seed: int) -> None:
@@ -84,7 +56,6 @@ def rectification_table(root: Path, seconds: float, seed: int) -> None:
             )
             g = GroundTruth.load(r.truth_path)
             soft = ~layout.rigid
-            mm_per_px = g.xyz_cam_mm[0, :, 2] / g.camera_matrix[0, 0]
             methods = (
                 [RectifyMethod.MULTI, RectifyMethod.POSE3D]
                 if layout_path
@@ -96,17 +67,17 @@ def rectification_table(root: Path, seconds: float, seed: int) -> None:
                     layout_path=None if layout_path is None else str(layout_path),
                 )
                 res = process_session(r.session_path, root / f"out-{tag}-{method.value}", p)
-                frames, rxy = tracks_rxy(res.tracks_path, len(layout))
-                err = np.hypot(*(rxy - g.neutral_xy_px[frames]).transpose(2, 0, 1)) * mm_per_px
+                tracks = read_track_arrays(res.tracks_path, len(g.time_ns), len(layout))
+                start = int(tracks["start"])
+                err = neutral_error_mm(tracks["rxy"], g)[start:]
                 name = f"{method.value}{' (8 ref)' if layout_path else ''}"
                 rows.setdefault(name, {}).setdefault("all", []).append(
-                    [err[:, soft], angle_deg(g.head_ypr_deg[frames])]
+                    [err[:, soft], head_angle_deg(g.head_ypr_deg[start:])]
                 )
             if layout_path is None:
-                lim = limit_xy(g)
-                err = np.hypot(*(lim - g.neutral_xy_px).transpose(2, 0, 1)) * mm_per_px
+                err = neutral_error_mm(limit_xy(g), g)
                 rows.setdefault("one-camera limit", {}).setdefault("all", []).append(
-                    [err[:, soft], angle_deg(g.head_ypr_deg)]
+                    [err[:, soft], head_angle_deg(g.head_ypr_deg)]
                 )
     print("### Neutral-view position error RMS, mm, moving markers, by the frame's head angle")
     print(
@@ -114,13 +85,15 @@ def rectification_table(root: Path, seconds: float, seed: int) -> None:
         "tracked positions in OUT/X.tracks.csv, not the truth's)"
     )
     print()
-    print("| method | " + " | ".join(f"{lo}–{hi:g}°" for lo, hi in BINS) + " |")
-    print("|---|" + "---|" * len(BINS))
+    print(
+        "| method | " + " | ".join(f"{lo:g}–{min(hi, 45):g}°" for lo, hi in ANGLE_BINS_DEG) + " |"
+    )
+    print("|---|" + "---|" * len(ANGLE_BINS_DEG))
     table = {}
     for name, d in rows.items():
         err = np.concatenate([e for e, _ in d["all"]])
         ang = np.concatenate([a for _, a in d["all"]])
-        table[name] = bin_rms(err, ang)
+        table[name] = binned_rms(err, ang)
         print(f"| {name} | " + " | ".join(f"{v:.3f}" for v in table[name]) + " |")
     lim = table["one-camera limit"]
     bar = [1.25 * v + 0.1 for v in lim]
@@ -146,31 +119,21 @@ def fap_tables(root: Path, seconds: float, seed: int) -> None:
         )
         g = GroundTruth.load(r.truth_path)
         res = process_session(r.session_path, root / f"fap-out-{scenario}")
-        fap = read_fap(res.fap_path)
         report = json.loads(res.report_path.read_text())
-        ours_fapu = FapuProfile.from_dict(report["fapu_mm"])
-        true_fapu = FapuProfile.from_dict(g.meta["fapu_mm"])
-        n = min(len(fap.values), len(g.time_ns))
-        # The .fap is on a uniform grid from the first frame; the truth at the frames' times.
-        t_grid = np.arange(n) / fap.fps
-        t_true = (g.time_ns - g.time_ns[0]) / 1e9
-        moving, still = [], []
-        for j, number in enumerate(fap.numbers):
-            if number in (48, 49, 50):
-                continue
-            unit = next(f.unit for f in FAP_TABLE if f.number == number)
-            # Express ours in the true FAPU, so a FAPU difference is not counted as error.
-            ours = fap.values[:n, j] * ours_fapu.unit_mm(unit) / true_fapu.unit_mm(unit)
-            true = np.interp(t_grid, t_true, g.fap(int(number)))
-            (moving if np.ptp(true) > 1.0 else still).append((number, ours, true))
+        assert res.fap_path is not None
+        series = fap_series(res.fap_path, report["fapu_mm"], g)
+        scores = {f.number: f for f in score_faps(series)}
+        moving = [s for s in series if s[0] in scores]
+        still = [s for s in series if s[0] not in scores]
         if scenario == "speech":
             print("| FAP | truth range (FAPU) | correlation | RMS error / range |")
             print("|---|---|---|---|")
-            for number, ours, true in moving:
-                if number in (3, 5, 10, 11, 52, 53, 54, 57, 58, 59, 60):
-                    c = np.corrcoef(ours, true)[0, 1]
-                    e = np.sqrt(np.mean((ours - true) ** 2)) / np.ptp(true)
-                    print(f"| {number} | {np.ptp(true):.0f} | {c:.4f} | {100 * e:.1f} % |")
+            for number in (3, 5, 10, 11, 52, 53, 54, 57, 58, 59, 60):
+                f = scores[number]
+                print(
+                    f"| {number} | {f.range_fapu:.0f} | {f.correlation:.4f} "
+                    f"| {100 * f.rms_share:.1f} % |"
+                )
             print()
             print("Targets: correlation ≥ 0.98 and RMS error within 5 % of the range.")
             print()

@@ -36,10 +36,10 @@ import numpy as np
 
 from facecap.errors import FacecapError
 from facecap.process.detect import DetectParams, Method, find_markers
-from facecap.process.export import read_tracks
 from facecap.process.pipeline import NeutralParams, ProcessParams, process_session
 from facecap.session import open_session
 from facecap.synth import GroundTruth, SynthParams, synthesize
+from facecap.synth.evaluate import TrackingScore, read_track_arrays, score_tracking
 
 try:
     import pandas as pd
@@ -49,7 +49,6 @@ except ImportError:  # optional: the trackpy rows are skipped
 
 TAKES = ("still", "speech", "turn15", "turn30", "turn45")
 FAST_FPS = (60.0, 120.0)  # `speech` again: does tracking gain margin at higher frame rates?
-WRONG_PX = 3.0  # a reported point this far from its marker is wrong, not imprecise
 SEED_PARAMS = ProcessParams(detect=DetectParams(method=Method.SEED, threshold=125))
 
 # trackpy, tuned once on the `still` take (spot ~7 px across). locate's band-pass background is
@@ -113,10 +112,7 @@ def facecap_tracks(take: Take, out: Path, params: ProcessParams | None = None) -
         res = process_session(take.path, out, params)
     except FacecapError as e:
         return Tracks(None, note=str(e).split("; see ")[0].replace("|", "/"))
-    t = read_tracks(res.tracks_path)
-    xy = np.full((frames, n, 2), np.nan)
-    xy[t["frame"][::n]] = np.stack([t["x"], t["y"]], axis=1).reshape(-1, n, 2)
-    return Tracks(xy, res.neutral_frame)
+    return Tracks(read_track_arrays(res.tracks_path, frames, n)["xy"], res.neutral_frame)
 
 
 def nearest_visible(points: np.ndarray, truth: GroundTruth, frames: np.ndarray) -> np.ndarray:
@@ -182,29 +178,10 @@ def nn_tracks(frames: list[np.ndarray], truth: GroundTruth, start: int) -> Track
     return Tracks(xy, start)
 
 
-# --- scoring ----------------------------------------------------------------------------------
+# --- scoring (facecap.synth.evaluate) ------------------------------------------------------
 
 
-def score(xy: np.ndarray, truth: GroundTruth, start: int) -> dict[str, float]:
-    """Centre error RMS (px, on points < WRONG_PX off), wrong points, lost %, identity switches
-    (a point nearer another visible marker's truth than its own) and points on hidden markers."""
-    xy, gt, vis = xy[start:], truth.image_xy_px[start:], truth.visible[start:]
-    reported = ~np.isnan(xy[..., 0])
-    err = np.hypot(*(xy - gt).transpose(2, 0, 1))
-    other = np.hypot(*(xy[:, :, None] - gt[:, None, :]).transpose(3, 0, 1, 2))  # (F, i, j)
-    other = np.where(vis[:, None, :] & ~np.eye(vis.shape[1], dtype=bool), other, np.inf)
-    on = reported & vis
-    good = on & (err < WRONG_PX)
-    return {
-        "rms": float(np.sqrt(np.mean(err[good] ** 2))) if good.any() else np.nan,
-        "wrong": int(np.sum(on & (err >= WRONG_PX))),
-        "lost": 100.0 * float(np.sum(vis & ~reported)) / max(int(vis.sum()), 1),
-        "switches": int(np.sum(on & (other.min(axis=2) < err))),
-        "hidden": int(np.sum(reported & ~vis)),
-    }
-
-
-def accuracy(takes: list[Take], tmp: Path) -> list[tuple[str, str, str, dict | None, str]]:
+def accuracy(takes: list[Take], tmp: Path) -> list[tuple[str, str, str, TrackingScore | None, str]]:
     rows = []
     for take in takes:
         frames = load_frames(take.path)
@@ -223,13 +200,13 @@ def accuracy(takes: list[Take], tmp: Path) -> list[tuple[str, str, str, dict | N
             results["trackpy"] = trackpy_tracks(frames, take.truth, start)
         results["SimpleBlobDetector + NN"] = nn_tracks(frames, take.truth, start)
         for method, r in results.items():
-            s = None if r.xy is None else score(r.xy, take.truth, r.start)
+            s = None if r.xy is None else score_tracking(r.xy, take.truth, r.start)
             span = f"{r.start}-{len(frames) - 1}" if r.xy is not None else ""
             rows.append((take.name, method, span, s, r.note.replace(f"{tmp}/", "")))
     return rows
 
 
-def print_accuracy(rows: list[tuple[str, str, str, dict | None, str]]) -> None:
+def print_accuracy(rows: list[tuple[str, str, str, TrackingScore | None, str]]) -> None:
     print("| take | method | frames | RMS px | wrong ≥ 3 px | lost % | switches | on hidden |")
     print("|---|---|---|---|---|---|---|---|")
     print("| *target (issue 4)* | | | ≤ 0.025 | | ≤ 0.5 | 0 | 0 |")
@@ -238,8 +215,8 @@ def print_accuracy(rows: list[tuple[str, str, str, dict | None, str]]) -> None:
             print(f"| {take} | {method} | | did not initialize: {note} | | | | |")
             continue
         print(
-            f"| {take} | {method} | {span} | {s['rms']:.4f} | {s['wrong']} | {s['lost']:.2f} "
-            f"| {s['switches']} | {s['hidden']} |"
+            f"| {take} | {method} | {span} | {s.rms_px:.4f} | {s.wrong} | {s.lost_pct:.2f} "
+            f"| {s.switches} | {s.on_hidden} |"
         )
 
 
