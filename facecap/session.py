@@ -305,6 +305,10 @@ class SessionWriter:
         ``opener(path, overwrite)`` returns the binary stream to write; by default the file is
         created (refusing an existing one unless ``overwrite``). A seam for tests that need a
         disk that fills up.
+    mcap_writer : callable
+        Makes the ``mcap.writer.Writer``, called as ``mcap_writer(stream, chunk_size=...,
+        compression=...)``: a seam for a Writer that compresses chunks at another zstd level
+        (the recorder's, :func:`facecap.record.storage.mcap_writer`).
 
     Attributes
     ----------
@@ -343,6 +347,7 @@ class SessionWriter:
         fsync: bool = False,
         overwrite: bool = False,
         opener: Callable[[Path, bool], IO[bytes]] | None = None,
+        mcap_writer: Callable[..., Writer] = Writer,
     ) -> None:
         if chunk_size_bytes <= 0:
             raise ParameterError(f"chunk_size_bytes must be > 0, got {chunk_size_bytes}")
@@ -361,7 +366,7 @@ class SessionWriter:
         self._file = (opener or _create)(self.path, overwrite)
         try:
             with self._guard():
-                self._mcap = Writer(
+                self._mcap = mcap_writer(
                     self._file,
                     chunk_size=chunk_size_bytes,
                     compression=CompressionType[compression.name],

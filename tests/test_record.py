@@ -122,6 +122,7 @@ def test_floor_zero_is_lossless_and_roi_crops(tmp_path):
         assert (session.meta.width, session.meta.height) == (32, 24)
         assert session.meta.extra["roi"] == "8,4,32,24"
         assert session.meta.extra["source_width"] == "64"
+        assert session.meta.extra["compression_level"] == "1"  # zstd at its fastest
     with pytest.raises(ParameterError, match=r"--roi 40,0,32,24 reaches outside the 64x48 frames"):
         record(
             RecordParams(tmp_path / "x.mcap", roi=Roi(40, 0, 32, 24)),
@@ -346,6 +347,7 @@ def test_a_storage_error_that_is_not_a_full_disk(tmp_path):
         ({"pixel_floor": 300}, "--floor 300: must be 0 to 255"),
         ({"preview": "p.gif"}, "--preview p.gif: name an image file ending in .png"),
         ({"min_free_mb": -1}, "--min-free -1: must be >= 0 MB"),
+        ({"zstd_level": 0}, "zstd_level 0: must be 1 to 22"),
     ],
 )
 def test_record_params_name_the_option(changes, message):

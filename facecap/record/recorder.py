@@ -15,7 +15,8 @@ Threads, as in python-sounddevice's ``rec_unlimited.py``:
   sound card's clock against the recorder's (``drift_ppm``: positive when the card's clock runs
   fast); it is reported, not corrected;
 - a **writer** thread drains the queue into a :class:`~facecap.session.SessionWriter`: region
-  of interest, pixel floor, chunk compression, a flush at least once a second; once a second
+  of interest, pixel floor, chunk compression (zstd at its fastest level, 1, by default), a
+  flush at least once a second; once a second
   it also writes ``/facecap/stats``, the preview image and the status the caller shows;
 - the calling thread waits, watches for a stalled source, a duration reached, Ctrl-C or
   SIGTERM, then stops capture and lets the writer finish the file.
@@ -69,9 +70,12 @@ from facecap.record.sources import (
 )
 from facecap.record.storage import (
     PREVIEW_SUFFIXES,
+    ZSTD_LEVEL,
     Roi,
     apply_floor,
+    chunk_zstd_level,
     find_bright_spots,
+    mcap_writer,
     write_preview,
 )
 from facecap.session import Compression, SessionMeta, SessionWriter, create_file, open_session
@@ -145,6 +149,9 @@ class RecordParams:
         A source that delivers nothing for this long has stopped (>= 0.1).
     fsync : bool
         Also sync the file to the disk at every flush (survives a power cut).
+    zstd_level : int
+        Level of zstd chunk compression, 1 to 22: 1 (the default, zstd's fastest) keeps 99 % of
+        the default level 3's ratio on noisy frames for about 60 % of its CPU.
 
     Raises
     ------
@@ -167,6 +174,7 @@ class RecordParams:
     min_free_mb: float = 200.0
     stall_timeout_s: float = 2.0
     fsync: bool = True
+    zstd_level: int = ZSTD_LEVEL
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "output", Path(self.output))
@@ -190,6 +198,7 @@ class RecordParams:
             ("--queue", self.queue_s, 0.1 <= self.queue_s <= 60.0, "0.1 to 60 seconds"),
             ("--min-free", self.min_free_mb, self.min_free_mb >= 0, ">= 0 MB"),
             ("--stall-timeout", self.stall_timeout_s, self.stall_timeout_s >= 0.1, ">= 0.1 s"),
+            ("zstd_level", self.zstd_level, 1 <= self.zstd_level <= 22, "1 to 22 (1 is fastest)"),
         ]
         for option, value, ok, want in checks:
             if not ok:
@@ -484,6 +493,7 @@ class _Recording:
             flush_interval_ns=FLUSH_INTERVAL_NS,
             fsync=params.fsync,
             opener=lambda path, overwrite: stream,
+            mcap_writer=mcap_writer(params.zstd_level),
         )
         # Shared state. Each counter is written by one thread only; the GIL makes reads safe.
         self.reason: StopReason | None = None
@@ -517,6 +527,8 @@ class _Recording:
             "compression": p.compression.value,
             "recorder": "facecap record",
         }
+        if p.compression is Compression.ZSTD:
+            extra["compression_level"] = str(chunk_zstd_level(p.zstd_level))
         if p.roi is not None:
             extra |= {
                 "roi": str(p.roi),

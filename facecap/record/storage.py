@@ -1,28 +1,38 @@
-"""What the recorder keeps of a frame, and what it shows of it.
+"""What the recorder keeps of a frame, how it compresses it, and what it shows of it.
 
 Storage keeps what processing needs: the gray frame, cropped to an optional region of interest,
 with every pixel below the pixel floor set to 0 (sensor noise on dark skin defeats compression;
-the markers are far brighter than any sensible floor). Feedback counts the bright markers in a
-frame and writes a preview image.
+the markers are far brighter than any sensible floor), in zstd chunks at a level fast enough for
+real time. Feedback counts the bright markers in a frame and writes a preview image.
 """
 
 from __future__ import annotations
 
+import functools
 import os
+import types
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
+import zstandard
+from mcap.writer import Writer
 
 from facecap.errors import ParameterError
 
 __all__ = [
     "MARKER_THRESHOLD",
+    "MCAP_ZSTD_LEVEL",
     "PREVIEW_SUFFIXES",
+    "ZSTD_LEVEL",
     "Roi",
     "apply_floor",
+    "chunk_zstd_level",
     "find_bright_spots",
+    "mcap_writer",
     "write_preview",
 ]
 
@@ -31,6 +41,22 @@ MARKER_THRESHOLD = 125
 #: Spots smaller than this are noise or glints, not markers.
 MIN_MARKER_AREA_PX = 3
 PREVIEW_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
+#: zstd level of the recorder's chunks, zstd's fastest standard level: on sensor noise (floor 0)
+#: it keeps 99 % of level 3's ratio for about 60 % of its CPU (benchmarks/bench_record.py).
+ZSTD_LEVEL = 1
+#: The level mcap's own Writer compresses at (``zstandard.compress``'s default).
+MCAP_ZSTD_LEVEL = 3
+
+# mcap's Writer (1.2 to 1.6 at least) compresses a chunk with ``zstandard.compress(data)`` in
+# its private chunk method and has no level option. A Writer from mcap_writer() runs that same
+# method with only the name ``zstandard`` bound to a compressor at another level; if a later
+# mcap no longer looks like that, mcap's own Writer is used (level 3: same files, more CPU).
+_FINALIZE_CHUNK = getattr(Writer, "_Writer__finalize_chunk", None)
+_CAN_SET_LEVEL = (
+    isinstance(_FINALIZE_CHUNK, types.FunctionType)
+    and _FINALIZE_CHUNK.__closure__ is None
+    and "zstandard" in _FINALIZE_CHUNK.__code__.co_names
+)
 
 
 @dataclass(frozen=True)
@@ -112,6 +138,60 @@ def apply_floor(image: np.ndarray, floor: int) -> np.ndarray:
     out = image.copy()
     out[out < floor * 257] = 0
     return out
+
+
+class _ZstdAt:
+    """The ``zstandard`` module as mcap's chunk method sees it: ``compress`` at one level."""
+
+    def __init__(self, level: int) -> None:
+        self._compressor = zstandard.ZstdCompressor(level=level)
+
+    def compress(self, data: bytes) -> bytes:
+        return self._compressor.compress(data)
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(zstandard, name)
+
+
+class _LeveledWriter(Writer):
+    """mcap's Writer, its zstd chunks compressed at ``zstd_level``."""
+
+    def __init__(self, output: Any, *, zstd_level: int, **options: Any) -> None:
+        super().__init__(output, **options)
+        assert isinstance(_FINALIZE_CHUNK, types.FunctionType)
+        scope = {**_FINALIZE_CHUNK.__globals__, "zstandard": _ZstdAt(zstd_level)}
+        finalize = types.FunctionType(_FINALIZE_CHUNK.__code__, scope, _FINALIZE_CHUNK.__name__)
+        self._Writer__finalize_chunk = types.MethodType(finalize, self)
+
+
+def chunk_zstd_level(zstd_level: int = ZSTD_LEVEL) -> int:
+    """The level :func:`mcap_writer` really compresses zstd chunks at (``MCAP_ZSTD_LEVEL`` if
+    the installed mcap cannot be given one)."""
+    return zstd_level if _CAN_SET_LEVEL else MCAP_ZSTD_LEVEL
+
+
+def mcap_writer(zstd_level: int = ZSTD_LEVEL) -> Callable[..., Writer]:
+    """A maker of mcap Writers whose zstd chunks are compressed at ``zstd_level``.
+
+    For :class:`facecap.session.SessionWriter`'s ``mcap_writer``. The files are standard MCAP
+    (a zstd frame is read alike at any level); only the CPU and the size change. Each Writer
+    also keeps one zstd context for all its chunks, where mcap makes one per chunk.
+
+    Parameters
+    ----------
+    zstd_level : int
+        1 (fastest standard level) to 22.
+
+    Raises
+    ------
+    ParameterError
+        ``zstd_level`` out of range.
+    """
+    if not 1 <= zstd_level <= 22:
+        raise ParameterError(f"zstd_level {zstd_level}: must be 1 to 22 (1 is the fastest)")
+    if not _CAN_SET_LEVEL:
+        return Writer
+    return functools.partial(_LeveledWriter, zstd_level=zstd_level)
 
 
 def find_bright_spots(image: np.ndarray) -> np.ndarray:
