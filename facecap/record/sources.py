@@ -48,7 +48,7 @@ import soundfile
 
 from facecap.errors import ParameterError, SourceError
 from facecap.record.clock import Clock, Pacer
-from facecap.synth import SCENARIOS, SynthParams, SynthTake
+from facecap.synth import SCENARIOS, GroundTruth, SynthParams, SynthTake
 from facecap.synth.audio import AudioTrack
 
 __all__ = [
@@ -490,7 +490,7 @@ class SyntheticVideo:
         self.notes: list[str] = []
         self.emulation_cpu_s = 0.0
         self._pacer: Pacer | None = None
-        self._t0_ns = 0
+        self.t0_ns = 0  # when frame 0 is exposed, once started
         take.render(0.0, 1)  # warm up (first calls allocate), then time a few
         started = time.perf_counter()
         for k in range(3):
@@ -504,7 +504,7 @@ class SyntheticVideo:
             )
 
     def start(self, clock: Clock, t0_ns: int) -> None:
-        self._t0_ns = t0_ns
+        self.t0_ns = t0_ns
         self._pacer = _camera_pacer(clock, self.fps, t0_ns)
         if self.flash is not None:
             self.flash.time_ns = self._pacer.deadline_ns(self.take.flash_frame)
@@ -516,8 +516,45 @@ class SyntheticVideo:
         if tick.index >= self.take.params.n_frames:
             return None
         with _cpu_timer(self):
-            image = self.take.render((tick.deadline_ns - self._t0_ns) / 1e9, tick.index)
+            image = self.take.render((tick.deadline_ns - self.t0_ns) / 1e9, tick.index)
         return VideoFrame(tick.index, tick.deadline_ns, image)
+
+    def truth(self, time_ns: np.ndarray, **meta: Any) -> GroundTruth:
+        """Ground truth of frames this camera delivered, given their timestamps in a session.
+
+        Frame k of the take is exposed and stamped at ``t0 + k / fps``, so each timestamp names
+        its frame whatever was dropped on the way: row i of the result is the session's frame
+        i. ``flash_frame`` and ``flash_time_ns`` are the session's (the flash frame's index
+        there, -1 if it was dropped), ``click_time_ns`` the flash instant (where the synthetic
+        sound card puts its click); ``meta`` adds or replaces keys (``audio_start_ns``, ...).
+
+        Raises
+        ------
+        SourceError
+            Called before start(), or a timestamp is not one of this camera's frames.
+        """
+        if self._pacer is None:
+            raise SourceError(f"{self.spec}: truth() needs the frames of a started take")
+        t = np.asarray(time_ns, dtype=np.int64)
+        k = np.rint((t - self.t0_ns) * self.fps / 1e9).astype(np.int64)
+        n = self.take.params.n_frames
+        deadlines = self.t0_ns + np.rint(k * (1e9 / self.fps)).astype(np.int64)
+        if len(k) and (k.min() < 0 or k.max() >= n or np.any(np.abs(t - deadlines) > 1)):
+            raise SourceError(
+                f"{self.spec}: a timestamp is not one of its frames' (frames 0-{n - 1} from "
+                f"{self.t0_ns} ns); pass the timestamps of the session it recorded"
+            )
+        flash = np.flatnonzero(k == self.take.flash_frame)
+        flash_ns = self._pacer.deadline_ns(self.take.flash_frame)
+        recorded = {
+            "flash_frame": int(flash[0]) if len(flash) else -1,
+            "flash_time_ns": flash_ns,
+            "click_time_ns": flash_ns,
+            "click_sample": None,
+            "audio_start_ns": None,
+            "audio_rate_hz": None,
+        }
+        return self.take.truth().at_frames(k, t, **(recorded | meta))
 
     def close(self) -> None:
         pass

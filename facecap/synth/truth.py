@@ -25,6 +25,10 @@ layout order (pixel centres at integer coordinates; head coordinates mm, +x subj
                                     flash_time_ns, click_time_ns, click_sample,
                                     audio_start_ns, audio_rate_hz, neutral_s, params
 ==================  ==============  =========================================================
+
+The truth of a take recorded from the synthetic camera (``facecap demo``) has the same arrays
+for the frames the session holds, matched by timestamp (row i is the session's frame i, its
+``time_ns`` the session's); ``click_sample`` is null there.
 """
 
 from __future__ import annotations
@@ -40,6 +44,8 @@ from facecap.errors import SessionError
 
 TRUTH_FORMAT = 1
 TRUTH_SUFFIX = ".truth.npz"
+#: Arrays of the whole take; every other array has one row per frame.
+PER_TAKE = ("camera_matrix", "neutral_mm", "fap_numbers")
 
 
 def truth_path(session_path: str | Path) -> Path:
@@ -91,6 +97,31 @@ class GroundTruth:
             raise SessionError(f"{p} is not a facecap ground-truth file (missing {missing})")
         meta = json.loads(str(data["meta_json"]))
         return cls(**{n: data[n] for n in names}, meta=meta)
+
+    def at_frames(self, rows: np.ndarray, time_ns: np.ndarray, **meta: Any) -> GroundTruth:
+        """The truth of some of this take's frames, as another session holds them.
+
+        Parameters
+        ----------
+        rows : (F',) int
+            This truth's frame numbers, one per frame of the other session, in its order.
+        time_ns : (F',) int64
+            Those frames' timestamps in the other session.
+        **meta
+            Keys of ``meta`` to replace or add (``frames`` is set to F').
+        """
+        rows = np.asarray(rows, dtype=np.intp)
+        per_frame = {
+            f.name: getattr(self, f.name)[rows]
+            for f in fields(self)
+            if f.name not in ("meta", "time_ns", *PER_TAKE)
+        }
+        return GroundTruth(
+            time_ns=np.asarray(time_ns, dtype=np.int64),
+            **per_frame,
+            **{name: getattr(self, name) for name in PER_TAKE},
+            meta=self.meta | {"frames": len(rows)} | meta,
+        )
 
     def fap(self, number: int) -> np.ndarray:
         """(F,) true values of FAP `number`."""
