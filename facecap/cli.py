@@ -738,6 +738,89 @@ def calibrate(
     _say(ctx, f"{camera.summary()} → {output}")
 
 
+# --- looking at results: report, sweep --------------------------------------------------------
+
+
+@main.command()
+@click.argument("targets", nargs=-1, required=True, type=click.Path(path_type=Path))
+@click.option(
+    "--session",
+    "session_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    help="The session the take was processed from, for the video [default: the one its "
+    "report names]; with one take only.",
+)
+@click.option(
+    "--video/--no-video",
+    default=True,
+    show_default=True,
+    help="Also write the overlay video, X.overlay.mp4.",
+)
+@click.pass_context
+@_friendly
+def report(
+    ctx: click.Context, targets: tuple[Path, ...], session_path: Path | None, video: bool
+) -> None:
+    """Plot processed takes: X.faps.png (FAP curves over the audio waveform), X.tracking.png
+    (tracked share per marker), X.head.png (head pose) and X.overlay.mp4 (the video with every
+    marker circled and named, lost ones crossed in orange), beside the take's outputs.
+
+    TARGETS are OUT/X.report.json files, take stems (OUT/X) or output folders (every take in
+    them).
+    """
+    from facecap.report import find_takes, write_report
+
+    takes = [take for target in targets for take in find_takes(target)]
+    if session_path is not None and len(takes) > 1:
+        raise click.BadParameter(
+            f"names one session, but {len(takes)} takes were given", param_hint="--session"
+        )
+    for out_dir, stem in takes:
+        paths = write_report(out_dir, stem, session_path=session_path, video=video)
+        _say(ctx, f"{out_dir / stem}: wrote {', '.join(p.name for p in paths)}")
+
+
+@main.command()
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("facecap-demo"),
+    show_default=True,
+    help="Folder for the take, its outputs, plots and accuracy.json (replaced on a re-run).",
+)
+@click.option(
+    "--scenario",
+    default="turn30",
+    show_default=True,
+    help="Synthetic scenario to record (see `facecap synth --help`); mixed shows the limits.",
+)
+@click.option(
+    "--seconds",
+    type=float,
+    default=20.0,
+    show_default=True,
+    help="Length of the take, recorded in real time (3 to 600).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Synthetic face seed.")
+@click.pass_context
+@_friendly
+def demo(ctx: click.Context, out_dir: Path, scenario: str, seconds: float, seed: int) -> None:
+    """Record the synthetic face and its speech in real time, process the take and print its
+    accuracy against the ground truth, stage by stage (also in OUT/accuracy.json)."""
+    from facecap.demo import DemoParams, run_demo
+
+    params = DemoParams(out_dir=out_dir, scenario=scenario, seconds=seconds, seed=seed)
+    line = _StatusLine(ctx.obj.get("quiet", False))
+    try:
+        result = run_demo(params, on_status=line.status, on_event=line.event)
+    finally:
+        line.done()
+    _say(ctx, f"\naccuracy against the ground truth ({result.accuracy_path}):\n")
+    _say(ctx, result.accuracy.table())
+
+
 @main.command()
 @click.option(
     "-o",

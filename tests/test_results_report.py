@@ -81,7 +81,7 @@ def test_results_mcap_overlays_sit_on_the_tracks_at_the_image_timestamps(take):
         colours = [(c.outline_color.r, c.outline_color.g, c.outline_color.b) for c in m.circles]
         expected = [LOST_RGBA[:3] if lo else TRACKED_RGBA[:3] for lo in lost]
         np.testing.assert_allclose(colours, expected, atol=1e-6)
-        assert [a.text.endswith(" lost") for a in lab.texts] == lost.tolist()
+        assert [a.text.endswith(" (lost)") for a in lab.texts] == lost.tolist()
         crosses = [p for p in m.points]
         if lost.any():
             lost_seen += 1
@@ -140,3 +140,86 @@ def test_results_mcap_faps_quality_rectified_and_head_match_the_other_outputs(ta
     for key in ("yaw", "pitch", "roll", "tx", "ty", "tz"):
         ours = np.array([np.nan if p[key] is None else p[key] for p in pose])
         np.testing.assert_allclose(ours, head[key], atol=1.1e-3)
+
+
+def ring_share(image, centre, radius, colour_test):
+    """Share of 48 points on a circle round `centre` whose pixel passes `colour_test`."""
+    angles = np.linspace(0, 2 * np.pi, 48, endpoint=False)
+    xs = np.round(centre[0] + radius * np.cos(angles)).astype(int)
+    ys = np.round(centre[1] + radius * np.sin(angles)).astype(int)
+    ok = (xs >= 0) & (ys >= 0) & (xs < image.shape[1]) & (ys < image.shape[0])
+    b, g, r = (image[ys[ok], xs[ok], c].astype(int) for c in range(3))
+    return float(np.mean(colour_test(b, g, r)))
+
+
+def green(b, g, r):
+    return (g > 150) & (r < 150) & (g > b + 40)
+
+
+def orange(b, g, r):
+    return (r > 170) & (b < 100) & (r > g + 40)
+
+
+def test_report_writes_plots_and_an_overlay_video_with_the_tracks_drawn(take):
+    import cv2
+
+    from facecap.report import RING_PX, write_report
+
+    session, out, res = take
+    paths = write_report(out, "turn", session_path=session)
+    assert [p.name for p in paths] == [
+        "turn.faps.png",
+        "turn.tracking.png",
+        "turn.head.png",
+        "turn.overlay.mp4",
+    ]
+    for p in paths[:3]:
+        image = cv2.imread(str(p))
+        assert image.shape[1] == 1400 and image.shape[0] >= 400, p.name
+        ink = (image < 200).any(axis=2).mean()  # not blank, not a black square either
+        assert 0.01 < ink < 0.5, (p.name, ink)
+        assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50, p.name  # lines in colours
+    assert not list(out.glob(".*"))  # no temporary files left
+
+    t = read_tracks(res.tracks_path)
+    names = list(dict.fromkeys(t["point"]))
+    n = len(names)
+    xy = np.stack([t["x"], t["y"]], axis=1).reshape(-1, n, 2)
+    lost = (t["status"] == "lost").reshape(-1, n)
+    video = cv2.VideoCapture(str(paths[3]))
+    frames = []
+    while True:
+        ok, image = video.read()
+        if not ok:
+            break
+        frames.append(image)
+    assert len(frames) == res.frames == len(xy)
+    assert frames[0].shape == (960, 1280, 3)  # 640×480 shown at twice the size
+    k = int(np.argmax(lost.sum(axis=1)))  # the frame with the most markers lost
+    assert lost[k].sum() >= 2
+    held = hold_last(xy, ~lost)[k]
+    for i in range(n):
+        centre = (held[i] + 0.5) * 2 - 0.5
+        want, other = (orange, green) if lost[k, i] else (green, orange)
+        assert ring_share(frames[k], centre, 2 * RING_PX, want) > 0.5, names[i]
+        # Not the other colour, unless a marker of the other kind has its ring close by.
+        unlike = lost[k] != lost[k, i]
+        if not unlike.any() or np.hypot(*(held[unlike] - held[i]).T).min() > 3 * RING_PX:
+            assert ring_share(frames[k], centre, 2 * RING_PX, other) < 0.1, names[i]
+    # Where no marker is, no ring: the frame's top-left corner holds only the caption.
+    assert ring_share(frames[k], (600, 900), 2 * RING_PX, green) == 0
+
+
+def test_cli_report_names_what_it_wrote_and_refuses_a_missing_take(take, tmp_path):
+    from click.testing import CliRunner
+
+    from facecap.cli import main
+
+    session, out, _ = take
+    r = CliRunner().invoke(main, ["report", str(out / "turn.report.json"), "--no-video"])
+    assert r.exit_code == 0, r.output
+    assert "turn.faps.png, turn.tracking.png, turn.head.png" in r.output
+    assert "overlay" not in r.output
+    r = CliRunner().invoke(main, ["report", str(tmp_path)])
+    assert r.exit_code == 1 and "no *.report.json in" in r.output
+    assert r.output.strip().count("\n") == 0

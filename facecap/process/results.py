@@ -12,7 +12,7 @@ Topics
     last tracked position. Positions follow Foxglove's convention (origin at the top-left
     corner of the top-left pixel): OpenCV's pixel-centre coordinates + 0.5.
 ``/facecap/labels`` : ``foxglove.ImageAnnotations`` (protobuf)
-    Each marker's name beside it (``name lost`` in orange when lost); a topic of its own so
+    Each marker's name beside it (``name (lost)`` in orange when lost); a topic of its own so
     that the names can be hidden in the Image panel.
 ``/facecap/rectified`` : JSON
     ``{"frame": k, "<marker>": {"x": px, "y": px} | null, ...}``: positions with head motion
@@ -164,7 +164,7 @@ class _Overlays:
             colour = self.tracked if found[i] else self.lost
             self.markers.circles[i].outline_color.CopyFrom(colour)
             self.labels.texts[i].text_color.CopyFrom(colour)
-            self.labels.texts[i].text = self.names[i] if found[i] else f"{self.names[i]} lost"
+            self.labels.texts[i].text = self.names[i] if found[i] else f"{self.names[i]} (lost)"
         self.state = found.copy()
         del self.markers.points[:]
         lost = np.flatnonzero(~found)
