@@ -821,46 +821,5 @@ def demo(ctx: click.Context, out_dir: Path, scenario: str, seconds: float, seed:
     _say(ctx, result.accuracy.table())
 
 
-@main.command()
-@click.option(
-    "-o",
-    "--output",
-    "out_dir",
-    type=click.Path(file_okay=False, path_type=Path),
-    default=Path("facecap-demo"),
-    show_default=True,
-    help="Folder for the take, its outputs, plots and accuracy.json (replaced on a re-run).",
-)
-@click.option(
-    "--scenario",
-    default="turn30",
-    show_default=True,
-    help="Synthetic scenario to record (see `facecap synth --help`); mixed shows the limits.",
-)
-@click.option(
-    "--seconds",
-    type=float,
-    default=20.0,
-    show_default=True,
-    help="Length of the take, recorded in real time (3 to 600).",
-)
-@click.option("--seed", type=int, default=0, show_default=True, help="Synthetic face seed.")
-@click.pass_context
-@_friendly
-def demo(ctx: click.Context, out_dir: Path, scenario: str, seconds: float, seed: int) -> None:
-    """Record the synthetic face and its speech in real time, process the take and print its
-    accuracy against the ground truth, stage by stage (also in OUT/accuracy.json)."""
-    from facecap.demo import DemoParams, run_demo
-
-    params = DemoParams(out_dir=out_dir, scenario=scenario, seconds=seconds, seed=seed)
-    line = _StatusLine(ctx.obj.get("quiet", False))
-    try:
-        result = run_demo(params, on_status=line.status, on_event=line.event)
-    finally:
-        line.done()
-    _say(ctx, f"\naccuracy against the ground truth ({result.accuracy_path}):\n")
-    _say(ctx, result.accuracy.table())
-
-
 if __name__ == "__main__":
     main()
