@@ -141,12 +141,14 @@ def refine(
     peak_fraction: float = 0.35,
     others: np.ndarray | None = None,
     iterations: int = 2,
+    frame: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel centres of the spots near `guesses`.
 
     Parameters
     ----------
-    image : (h, w) uint8, uint16 or float frame; uint16 is read in 8-bit units (/257).
+    image : (h, w) uint8, uint16 or float frame; uint16 is read in 8-bit units (/257). Or a
+        stack of frames (F, h, w), with `frame` naming each guess's.
     guesses : (n, 2) float, starting positions within about `half` px of the spots.
     half : int
         The window is (2·half + 1)² pixels around the current estimate.
@@ -158,6 +160,8 @@ def refine(
         pull the centre. See `nearest_others`.
     iterations : int
         Re-centre the window this many times.
+    frame : (n,) int, optional
+        For a stack of frames, the frame each guess is in.
 
     Returns
     -------
@@ -169,20 +173,23 @@ def refine(
     n = len(g)
     if n == 0:
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
-    h, w = image.shape
+    h, w = image.shape[-2:]
+    stack = image.reshape(-1, h, w)
+    fr = np.zeros(n, dtype=np.int64) if frame is None else np.asarray(frame, dtype=np.int64)
     scale = np.float32(1.0 / 257.0) if image.dtype == np.uint16 else np.float32(1.0)
     off = np.arange(-half, half + 1)
     offf = off.astype(np.float32)
     p = g.copy()
     # Only guesses with another spot within reach of their window need the neighbour mask.
-    masked = np.zeros(n, dtype=bool)
+    om = None
     if others is not None and others.shape[1]:
         gap = np.nanmin(
             np.hypot(others[..., 0] - g[:, None, 0], others[..., 1] - g[:, None, 1]),
             axis=1,
             initial=np.inf,
         )
-        masked = gap < 2.0 * half + 2.0
+        near = gap < 2.0 * half + 2.0
+        om = np.where(near[:, None, None], others, np.nan).astype(np.float32)
     todo = np.arange(n)
     peak = np.zeros(n, dtype=np.float32)
     area = np.zeros(n, dtype=np.int64)
@@ -190,29 +197,33 @@ def refine(
         q = p[todo]
         cx = np.clip(np.rint(q[:, 0]).astype(np.int64), half, w - half - 1)
         cy = np.clip(np.rint(q[:, 1]).astype(np.int64), half, h - half - 1)
-        win = image[cy[:, None, None] + off[None, :, None], cx[:, None, None] + off[None, None, :]]
-        win = win.astype(np.float32) * scale
+        win = stack[
+            fr[todo, None, None],
+            cy[:, None, None] + off[None, :, None],
+            cx[:, None, None] + off[None, None, :],
+        ].astype(np.float32)
+        if image.dtype == np.uint16:
+            win *= scale
         # Background: the dimmest side of the window (a neighbour may light one side).
-        bg = np.minimum(
-            np.minimum(win[:, 0, :].mean(1), win[:, -1, :].mean(1)),
-            np.minimum(win[:, :, 0].mean(1), win[:, :, -1].mean(1)),
-        )
+        rows, cols = win[:, :: 2 * half, :], win[:, :, :: 2 * half].transpose(0, 2, 1)
+        sides = np.concatenate([rows, cols], axis=1)
+        bg = sides.mean(axis=2).min(axis=1)
         top = win.max(axis=(1, 2))
         level = bg + peak_fraction * (top - bg)
         wt = np.maximum(win - level[:, None, None], 0.0)
-        m = np.flatnonzero(masked[todo])
-        if len(m):
-            assert others is not None
-            om = others[todo[m]]
-            px = (cx[m, None, None] + offf[None, None, :]) - q[m, 0, None, None]  # rel. to estimate
-            py = (cy[m, None, None] + offf[None, :, None]) - q[m, 1, None, None]
-            own = px * px + py * py
-            keep = np.ones((len(m), len(off), len(off)), dtype=bool)
-            for j in range(om.shape[1]):
-                ox = om[:, j, 0, None, None] - q[m, 0, None, None]
-                oy = om[:, j, 1, None, None] - q[m, 1, None, None]
-                keep &= ~((px - ox) ** 2 + (py - oy) ** 2 < own)  # NaN compares False
-            wt[m] *= keep
+        if om is not None:
+            # Window pixels nearer another spot than to the estimate are that spot's.
+            o = om[todo]
+            rx = (cx - q[:, 0]).astype(np.float32)[:, None] + offf  # (k, s) x rel. to estimate
+            ry = (cy - q[:, 1]).astype(np.float32)[:, None] + offf
+            ox = o[..., 0] - q[:, None, 0].astype(np.float32)  # (k, j)
+            oy = o[..., 1] - q[:, None, 1].astype(np.float32)
+            # |r - o|² < |r|²  ⇔  2 r·o > |o|²   (NaN compares False)
+            lhs = 2.0 * (
+                ry[:, None, :, None] * oy[:, :, None, None]
+                + rx[:, None, None, :] * ox[:, :, None, None]
+            )
+            wt *= ~np.any(lhs > (ox * ox + oy * oy)[:, :, None, None], axis=1)
         colsum = wt.sum(axis=1)  # (k, s): weight per column (x)
         rowsum = wt.sum(axis=2)  # (k, s): weight per row (y)
         s_ = colsum.sum(axis=1)

@@ -62,6 +62,9 @@ class TrackParams:
     merged_area_share : float
         A marker whose pixels cover more than this share of its neutral spot's area is on two
         spots run together and is reported lost until they part.
+    repredict_px : float
+        When the head motion the reference markers show in a frame moves the other markers'
+        predictions by more than this, they are looked for again from the new prediction.
     """
 
     velocity_gain: float = 0.8
@@ -74,6 +77,7 @@ class TrackParams:
     rescan_share: float = 0.5
     merge_share: float = 0.8
     merged_area_share: float = 1.6
+    repredict_px: float = 1.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -86,6 +90,7 @@ class TrackParams:
             ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
             ("merge_share", 0 < self.merge_share <= 2, "in (0, 2]"),
             ("merged_area_share", 1 < self.merged_area_share, "> 1"),
+            ("repredict_px", 0 <= self.repredict_px, "≥ 0"),
         ]
         check_fields(self, "track.", checks)
 
@@ -139,9 +144,17 @@ def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | 
 
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """2×3 least-squares affine map from src to dst (k ≥ 3 points, (k, 2) each)."""
-    a = np.hstack([src, np.ones((len(src), 1))])
-    m, *_ = np.linalg.lstsq(a, dst, rcond=None)
-    return m.T
+    ms, md = src.mean(axis=0), dst.mean(axis=0)
+    xs = src - ms
+    sxx = xs.T @ xs
+    det = sxx[0, 0] * sxx[1, 1] - sxx[0, 1] * sxx[1, 0]
+    if abs(det) < 1e-9 * max(float(sxx[0, 0] * sxx[1, 1]), 1e-12):  # collinear
+        a = np.hstack([src, np.ones((len(src), 1))])
+        m, *_ = np.linalg.lstsq(a, dst, rcond=None)
+        return m.T
+    inv = np.array([[sxx[1, 1], -sxx[0, 1]], [-sxx[1, 0], sxx[0, 0]]]) / det
+    lin = (inv @ (xs.T @ (dst - md))).T
+    return np.hstack([lin, (md - lin @ ms)[:, None]])
 
 
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -198,30 +211,13 @@ class Tracker:
         h = _homography_or_similarity(self.neutral_xy[use], self.xy[use])
         return self.head if h is None else h
 
-    def predict(self, image: np.ndarray | None = None) -> np.ndarray:
-        """Where each marker should be in `image`.
+    def predict(self) -> np.ndarray:
+        """Where each marker should be in the next frame, before looking at it.
 
-        A marker tracked in the last frame is carried by its own last step; with `image`, the
-        reference markers are found first and the head motion they show since the last frame
-        carries the others, plus a share of their own (non-rigid) last step. A lost marker is
+        A marker tracked in the last frame is carried by its own last step; a lost marker is
         predicted where the head pose carries its last offset from the neutral position.
         """
-        gain = self.params.velocity_gain
-        pred = self.xy + gain * self.step_xy
-        rig = np.flatnonzero(self.rigid & self.found)
-        if image is not None and len(rig) >= 3:
-            dp = self.detect
-            q, peak, _ = refine(
-                image, pred[rig], half=dp.window_half_px, peak_fraction=dp.peak_fraction
-            )
-            ok = (peak >= self.params.min_peak_share * self.neutral_peak[rig]) & (
-                np.hypot(*(q - pred[rig]).T) < self.params.max_reach_px
-            )
-            if ok.sum() >= 3:
-                a = _affine(self.xy[rig[ok]], q[ok])
-                carried = self.xy @ a[:, :2].T + a[:, 2]
-                pred = np.where(self.found[:, None], carried + gain * self.resid_xy, pred)
-                pred[rig[ok]] = q[ok]
+        pred = self.xy + self.params.velocity_gain * self.step_xy
         if not self.found.all():
             self.head = self._head_pose()
             lost = ~self.found
@@ -237,56 +233,27 @@ class Tracker:
         found : (n,) bool.
         """
         p, dp = self.params, self.detect
-        pred = self.predict(image)
-        n = len(pred)
-        d = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
-        np.fill_diagonal(d, np.inf)
-        reach = np.clip(p.reach_share * d.min(axis=1), p.min_reach_px, p.max_reach_px)
-        h, w = image.shape
-        thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
-        x0 = int(max(np.floor((pred[:, 0] - reach).min()), 0))
-        y0 = int(max(np.floor((pred[:, 1] - reach).min()), 0))
-        x1 = int(min(np.ceil((pred[:, 0] + reach).max()) + 1, w))
-        y1 = int(min(np.ceil((pred[:, 1] + reach).max()) + 1, h))
-        centres = pred.astype(np.float32)
-        count = np.zeros(n, dtype=np.int64)
-        if x1 > x0 and y1 > y0:
-            # The coarse share-out looks at every other row and column: markers span ≥ 5 px.
-            sub = image[y0:y1:2, x0:x1:2]
-            # Above the face's own background: a sync flash or room light lifts the whole frame.
-            thr = thr + float(np.median(sub[::4, ::4]))
-            ys, xs = np.nonzero(sub > thr)
-            px = (2 * xs + x0).astype(np.float32)
-            py = (2 * ys + y0).astype(np.float32)
-            wt = sub[ys, xs].astype(np.float32) - np.float32(thr)
-            r2 = (reach**2).astype(np.float32)
-            # Markers tracked last frame share the pixels first; those that were lost may only
-            # take what no tracked marker claims, so a re-appearing marker never steals a spot.
-            free = np.ones(len(px), dtype=bool)
-            for group in (np.flatnonzero(self.found), np.flatnonzero(~self.found)):
-                if len(group) == 0 or not free.any():
-                    continue
-                g_px, g_py, g_wt = px[free], py[free], wt[free]
-                c, k, claimed = _share_out(
-                    g_px, g_py, g_wt, centres[group], r2[group], p.iterations
-                )
-                centres[group], count[group] = c, k
-                free[np.flatnonzero(free)[claimed]] = False
+        gain = p.velocity_gain
+        pred = self.predict()
+        xy, count, peak = self._measure(image, pred)
+        # The head motion the reference markers show in this frame carries the others (plus a
+        # share of their own last step): when the head turns faster or slower than it did,
+        # the markers' own steps mislead, and they are looked for again where the head puts them.
+        rig = np.flatnonzero(self.rigid & self.found & (4 * count >= p.min_pixels))
+        head = None
+        if len(rig) >= 3:
+            head = _affine(self.xy[rig], xy[rig])
+            move = self.found & ~self.rigid
+            carried = self.xy @ head[:, :2].T + head[:, 2] + gain * self.resid_xy
+            if move.any() and np.abs(carried[move] - pred[move]).max() > p.repredict_px:
+                pred = pred.copy()
+                pred[move] = carried[move]
+                pred[rig] = xy[rig]
+                xy, count, peak = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
         area = 4 * count
         found = (area >= p.min_pixels) & (area <= p.merged_area_share * self.area)
-        xy, peak, _ = refine(
-            image,
-            centres,
-            half=dp.window_half_px,
-            peak_fraction=dp.peak_fraction,
-            others=self._others(centres, found),
-        )
-        # The fine centre stays on the spot the share-out found; if it wandered (a neighbour
-        # pulled it), the share-out's centre is the better one.
-        wandered = np.hypot(*(xy - centres).T) > 2.0
-        xy[wandered] = centres[wandered]
         found &= peak >= p.min_peak_share * self.neutral_peak
         found &= peak >= dp.min_peak
         found = self._resolve_conflicts(xy, peak, pred, found)
@@ -296,12 +263,12 @@ class Tracker:
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
         self.step_xy = np.where(both[:, None], xy - self.xy, 0.0)
-        rig = np.flatnonzero(both & self.rigid)
-        if len(rig) >= 3:
-            a = _affine(self.xy[rig], xy[rig])
-            self.resid_xy = np.where(
-                both[:, None], xy - (self.xy @ a[:, :2].T + a[:, 2]), 0.0
-            )
+        rig_both = both & self.rigid
+        if rig_both.sum() >= 3:
+            if head is None or rig_both.sum() != len(rig) or not rig_both[rig].all():
+                head = _affine(self.xy[rig_both], xy[rig_both])
+            moved = self.xy @ head[:, :2].T + head[:, 2]
+            self.resid_xy = np.where(both[:, None], xy - moved, 0.0)
         else:
             self.resid_xy = self.step_xy
         newly_lost = self.found & ~found
@@ -314,6 +281,71 @@ class Tracker:
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
         return np.where(found[:, None], xy, np.nan), found
+
+    def _measure(self, image: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Share the bright pixels around `pred` out among the markers, then refine each centre.
+
+        Returns sub-pixel centres (n, 2), share-out pixel counts (n,, on every other row and
+        column) and peaks above the local background (n,).
+        """
+        p, dp = self.params, self.detect
+        n = len(pred)
+        dx = pred[:, None, 0] - pred[None, :, 0]
+        dy = pred[:, None, 1] - pred[None, :, 1]
+        d2 = dx * dx + dy * dy
+        np.fill_diagonal(d2, np.inf)
+        reach = np.clip(p.reach_share * np.sqrt(d2.min(axis=1)), p.min_reach_px, p.max_reach_px)
+        h, w = image.shape
+        lo = np.floor((pred - reach[:, None]).min(axis=0))
+        hi = np.ceil((pred + reach[:, None]).max(axis=0)) + 1
+        x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+        x1, y1 = int(min(hi[0], w)), int(min(hi[1], h))
+        centres = pred.astype(np.float32)
+        count = np.zeros(n, dtype=np.int64)
+        if x1 > x0 and y1 > y0:
+            # The share-out looks at every other row and column: markers span ≥ 5 px.
+            sub = image[y0:y1:2, x0:x1:2]
+            # Above the face's own background: a sync flash or room light lifts the whole frame.
+            sample = sub[::4, ::4].ravel()
+            mid = len(sample) // 2
+            thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
+            thr += float(np.partition(sample, mid)[mid])
+            flat = np.flatnonzero(sub > thr)
+            ys, xs = np.divmod(flat, sub.shape[1])
+            px = (2 * xs + x0).astype(np.float32)
+            py = (2 * ys + y0).astype(np.float32)
+            wt = sub[ys, xs].astype(np.float32) - np.float32(thr)
+            r2 = (reach**2).astype(np.float32)
+            if self.found.all():
+                centres, count, _ = _share_out(px, py, wt, centres, r2, p.iterations)
+            else:
+                # Markers tracked last frame share the pixels first; those that were lost may
+                # only take what no tracked marker claims, so a re-appearing marker never
+                # steals a spot.
+                free = np.ones(len(px), dtype=bool)
+                for group in (np.flatnonzero(self.found), np.flatnonzero(~self.found)):
+                    if len(group) == 0 or not free.any():
+                        continue
+                    c, k, claimed = _share_out(
+                        px[free], py[free], wt[free], centres[group], r2[group], p.iterations
+                    )
+                    centres[group], count[group] = c, k
+                    free[np.flatnonzero(free)[claimed]] = False
+        centres = centres.astype(np.float64)
+        found = 4 * count >= p.min_pixels
+        xy, peak, _ = refine(
+            image,
+            centres,
+            half=dp.window_half_px,
+            peak_fraction=dp.peak_fraction,
+            others=self._others(centres, found),
+            iterations=1,
+        )
+        # The fine centre stays on the spot the share-out found; if it wandered (a neighbour
+        # pulled it), the share-out's centre is the better one.
+        wandered = np.hypot(*(xy - centres).T) > 2.0
+        xy[wandered] = centres[wandered]
+        return xy, count, peak
 
     def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
         """(n, 3, 2) what else lights each marker's window: the nearest of the other found
