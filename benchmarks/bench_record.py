@@ -144,6 +144,7 @@ def one_take(
         "process_cpu_s": (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime),
         "drift_ppm": r.drift_ppm,
         "peak_rss_mb": after.ru_maxrss / 1024,
+        "load": os.getloadavg()[1],  # the machine's, over the last 5 minutes (2 cores)
     }
     if source == "synthetic":
         figures["flash_frame"], figures["av_error_us"] = sync_error_us(out)
@@ -367,8 +368,6 @@ def main() -> None:
     sync: dict[tuple[int, int], list[float]] = {}
     with tempfile.TemporaryDirectory(dir=os.environ.get("BENCH_TMP")) as tmp:
         folder = Path(tmp)
-        whole, parts = writer_path(folder, args.writer_runs)
-        print("  writer path done", flush=True)
         sources = [] if args.writer_only else args.sources.split(",")
         if "file" in sources:
             started = time.perf_counter()
@@ -399,6 +398,9 @@ def main() -> None:
                 sync[(rate, channels)] = [
                     sync_take(rate, channels, folder) for _ in range(args.sync_takes)
                 ]
+        # Last: its frames would count in the peak memory of takes started after it (a child
+        # process inherits its parent's peak).
+        whole, parts = writer_path(folder, args.writer_runs)
     print()
     _print_writer_path(whole, parts, args.writer_runs)
     if args.writer_only:
@@ -410,9 +412,9 @@ def main() -> None:
     print(
         "| source | floor | chunks | frames | dropped | recorder CPU (of one core) "
         "| process CPU | "
-        "MB | MB/min | raw / file | audio drift ppm | A/V error µs | peak RSS MB |"
+        "MB | MB/min | raw / file | audio drift ppm | A/V error µs | peak RSS MB | load |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         take_s = r["seconds"]
         drift = f"{r['drift_ppm']:+.2f}" if r["drift_ppm"] is not None else "-"
@@ -423,13 +425,15 @@ def main() -> None:
             f"| {100 * r['recorder_cpu_s'] / take_s:.1f} % "
             f"| {100 * r['process_cpu_s'] / take_s:.0f} % "
             f"| {r['bytes'] / 1e6:.1f} | {r['bytes'] / 1e6 / (take_s / 60):.1f} "
-            f"| {_ratio(r['raw_bytes'] / r['bytes'])} | {drift} | {av} | {r['peak_rss_mb']:.0f} |"
+            f"| {_ratio(r['raw_bytes'] / r['bytes'])} | {drift} | {av} | {r['peak_rss_mb']:.0f} "
+            f"| {r['load']:.1f} |"
         )
     raw_mb_min = WIDTH * HEIGHT * FPS * 60 / 1e6
     print()
     print(
         f"Raw frames: {raw_mb_min:.0f} MB/min. Expected frames: {round(minutes * 60 * FPS)}. "
-        "Recorder CPU: its threads minus source emulation (see the docstring)."
+        "Recorder CPU: its threads minus source emulation (see the docstring). Load: the "
+        "machine's 5-minute load average at the end of the take (2 cores; others share it)."
     )
     print()
     print(f"A/V sync, 1.5 s synthetic takes at 320x240, {args.sync_takes} per format:")
