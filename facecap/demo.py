@@ -11,8 +11,7 @@ session is, and every stage is scored against the exact ground truth
                        :mod:`facecap.synth.truth`)
 ``take.fap``, ...      the processing outputs (``facecap process``)
 ``accuracy.json``      the scores (:meth:`facecap.synth.evaluate.Accuracy.to_dict`)
-``plots``              the report's plots and overlay video, when :mod:`facecap.report` is
-                       installed
+``take.*.png``, ...    the report's plots and overlay video (:mod:`facecap.report`)
 =====================  ===================================================================
 """
 
@@ -180,7 +179,7 @@ def run_demo(
             **accuracy.to_dict(),
         },
     )
-    plots = _plots(processing, out, say)
+    plots = _plots(session, out, say)
     return DemoResult(session, tpath, accuracy_path, recording, processing, accuracy, plots)
 
 
@@ -203,6 +202,11 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
         tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
 
 
-def _plots(processing: ProcessResult, out: Path, say: Callable[[str], None]) -> list[Path]:
-    """The report's plots and overlay video, if this facecap has :mod:`facecap.report`."""
-    return []
+def _plots(session: Path, out: Path, say: Callable[[str], None]) -> list[Path]:
+    """The report's plots and overlay video (``facecap report``)."""
+    from facecap.report import write_report
+
+    say(f"plotting {out / session.stem}")
+    paths = write_report(out, session.stem, session_path=session)
+    say(f"wrote {', '.join(p.name for p in paths)}")
+    return paths

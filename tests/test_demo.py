@@ -26,6 +26,9 @@ def test_the_demo_records_processes_and_scores_a_short_take(tmp_path):
     assert "markers: centre error RMS" in run.output and "FAPs: correlation" in run.output
     for name in ("take.mcap", "take.truth.npz", "take.fap", "take.tracks.csv", "take.wav"):
         assert (out / name).stat().st_size > 0, name
+    for name in ("take.faps.png", "take.tracking.png", "take.head.png"):  # facecap report's
+        assert (out / name).stat().st_size > 0, name
+    assert [p.stat().st_size > 0 for p in out.glob("take.overlay.*")] == [True]
     acc = json.loads((out / "accuracy.json").read_text())
     truth = GroundTruth.load(out / "take.truth.npz")
     with open_session(out / "take.mcap") as session:
