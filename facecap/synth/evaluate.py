@@ -379,7 +379,9 @@ class Accuracy:
                 )
             )
         if self.av_sync_ms is not None:
-            rows.append(("A/V sync: click − flash", f"{self.av_sync_ms:+.3f} ms", "in OUT/X.wav"))
+            rows.append(
+                ("A/V sync: click − flash", f"{self.av_sync_ms:+.3f} ms", "in the exported WAV")
+            )
         w0 = max(len(a) for a, _, _ in rows)
         w1 = max(len(b) for _, b, _ in rows)
         return "\n".join(f"{a:<{w0}}  {b:>{w1}}  {c}".rstrip() for a, b, c in rows)
