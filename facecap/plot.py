@@ -53,12 +53,14 @@ LEFT, RIGHT, TOP, BOTTOM = 78, 190, 34, 50
 
 @dataclass(frozen=True)
 class Series:
-    """One line: x (N,), y (N,) (NaN breaks the line), a legend label and an optional colour."""
+    """One line: x (N,), y (N,) (NaN breaks the line), a legend label, an optional colour;
+    `dots` also marks every point (for a few values, as in a sweep)."""
 
     x: np.ndarray
     y: np.ndarray
     label: str
     color: tuple[int, int, int] | None = None
+    dots: bool = False
 
 
 @dataclass(frozen=True)
@@ -222,7 +224,12 @@ def line_chart(
     plot = img[y0 : y1 + 1, x0 : x1 + 1]  # draw lines clipped to the plot area
     for k, s in enumerate(series):
         color = s.color or PALETTE[k % len(PALETTE)]
-        _polyline(plot, to_px(s.x) - x0, to_py(s.y) - y0, color, 1)
+        sx, sy = to_px(s.x) - x0, to_py(s.y) - y0
+        _polyline(plot, sx, sy, color, 1)
+        if s.dots:
+            for x, y in zip(sx.tolist(), sy.tolist(), strict=True):
+                if math.isfinite(x) and math.isfinite(y):
+                    cv2.circle(plot, (round(x * 16), round(y * 16)), 48, color, -1, cv2.LINE_AA, 4)
     cv2.rectangle(img, (x0, y0), (x1, y1), INK, 1)
     if title:
         _text(img, title, (x0, TOP // 2), NORMAL)

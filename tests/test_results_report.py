@@ -215,7 +215,7 @@ def test_cli_report_names_what_it_wrote_and_refuses_a_missing_take(take, tmp_pat
 
     from facecap.cli import main
 
-    session, out, _ = take
+    _, out, _ = take
     r = CliRunner().invoke(main, ["report", str(out / "turn.report.json"), "--no-video"])
     assert r.exit_code == 0, r.output
     assert "turn.faps.png, turn.tracking.png, turn.head.png" in r.output
@@ -223,3 +223,29 @@ def test_cli_report_names_what_it_wrote_and_refuses_a_missing_take(take, tmp_pat
     r = CliRunner().invoke(main, ["report", str(tmp_path)])
     assert r.exit_code == 1 and "no *.report.json in" in r.output
     assert r.output.strip().count("\n") == 0
+
+
+def test_the_foxglove_layout_names_topics_and_fields_results_mcap_has(take):
+    from pathlib import Path
+
+    session, out, _ = take
+    layout = json.loads((Path(__file__).parents[1] / "examples/foxglove-layout.json").read_text())
+    panels = layout["configById"]
+    image = panels["Image!facecap"]["imageMode"]
+    assert image["imageTopic"] == "/camera/image"
+    results = out / "turn.results.mcap"
+    with open(results, "rb") as f:
+        channels = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    for topic in image["annotations"]:
+        assert channels[topic].message_encoding == "protobuf", topic
+    paths = [p["value"] for k, v in panels.items() if k.startswith("Plot!") for p in v["paths"]]
+    assert len(paths) >= 10
+    for path in paths:
+        topic, _, field = path.partition(".")
+        first = json.loads(messages(results, topic)[0][1])
+        for key in field.split("."):
+            first = first[key]
+        assert isinstance(first, (int, float)), path
+    with open(session, "rb") as f:
+        session_topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
+    assert panels["Audio!facecap"]["topic"] in session_topics
