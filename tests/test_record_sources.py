@@ -6,10 +6,13 @@ import sys
 import numpy as np
 import pytest
 import soundfile
+from numpy.testing import assert_allclose
 from record_fakes import fake_sounddevice, numbered_frames, write_video, write_wav
+from scipy.signal import resample_poly
 
 from facecap.errors import ParameterError, SourceError
 from facecap.record.clock import Clock
+from facecap.record.resample import Resampler
 from facecap.record.sources import (
     AudioKind,
     AudioSpec,
@@ -175,15 +178,50 @@ def test_wav_channels_are_mixed_or_duplicated(tmp_path):
     assert both.shape[1] == 2 and np.array_equal(both[:, 0], both[:, 1])
 
 
-def test_wav_at_another_rate_than_asked_is_refused_with_what_to_do(tmp_path):
-    path = write_wav(tmp_path / "a.wav", 0.1, rate=44100)
-    with pytest.raises(SourceError) as error:
-        WavFile(path, rate_hz=48000)
-    assert str(error.value) == (
-        f"{path} is 44100 Hz, not the 48000 Hz --audio-rate asks for; leave out --audio-rate to "
-        "record at 44100 Hz, or resample the file first (e.g. sox IN.wav -r 48000 OUT.wav)"
+def test_a_wav_at_another_rate_than_asked_is_resampled_as_it_plays(tmp_path):
+    path = write_wav(tmp_path / "a.wav", 0.25, rate=44100, channels=2)
+    source = WavFile(path, rate_hz=48000)
+    assert (source.sample_rate_hz, source.block, source.info["audio.file_rate_hz"]) == (
+        48000,
+        960,
+        "44100",
     )
+    assert source.notes == [
+        f"{path} is 44100 Hz: resampled to the 48000 Hz asked as it plays (leave out "
+        "--audio-rate to record it as it is)"
+    ]
+    source.start(Clock(), Clock.now_ns())
+    chunks = []
+    while (chunk := source.read()) is not None:
+        chunks.append(chunk.samples)
+    got = np.concatenate(chunks)
+    # Every sample as scipy resamples the whole file at once, and the 300 Hz tone kept.
+    whole = resample_poly(soundfile.read(path, dtype="int16")[0].astype(float), 160, 147, axis=0)
+    assert np.array_equal(got, np.rint(whole).astype(np.int16))
+    t = np.arange(len(got)) / 48000
+    middle = slice(2000, -2000)  # the tone starts and stops abruptly: ringing at the ends
+    assert_allclose(got[middle, 0], 0.5 * 32767 * np.sin(2 * np.pi * 300 * t[middle]), atol=40)
     assert WavFile(path).sample_rate_hz == 44100  # without --audio-rate: the file's own
+
+
+@pytest.mark.parametrize(("rate_in", "rate_out"), [(48000, 44100), (8000, 48000), (48000, 8000)])
+def test_resampling_in_blocks_equals_resampling_at_once(rate_in, rate_out):
+    rng = np.random.default_rng(1234)
+    signal = rng.normal(0, 6000, (round(1.3 * rate_in), 2)).astype(np.int16)
+    read_at = [0]
+
+    def read(n):
+        out = signal[read_at[0] : read_at[0] + n]
+        read_at[0] += len(out)
+        return out
+
+    resampler = Resampler(read, rate_in, rate_out, 2)
+    blocks = []
+    while len(block := resampler.read(777)):  # any block size
+        blocks.append(block)
+    g = np.gcd(rate_in, rate_out)
+    whole = resample_poly(signal.astype(float), rate_out // g, rate_in // g, axis=0)
+    assert np.array_equal(np.concatenate(blocks), np.clip(np.rint(whole), -32768, 32767))
 
 
 def test_bad_wavs(tmp_path):

@@ -14,7 +14,8 @@ Specs (what ``--source`` and ``--audio`` take):
 ``synthetic:SCENARIO``    the synthetic face (:class:`facecap.synth.SynthTake`), rendered at
                           the instant each frame is taken
 ``mic`` / ``mic:DEVICE``  a sound card input (the ``sounddevice`` package, extra ``live``)
-``file:WAV``              any file soundfile reads, paced at its sample rate
+``file:WAV``              any file soundfile reads, paced at its sample rate (resampled if
+                          another rate is asked)
 ``synthetic``             the synthetic face's speech, with the sync click
 ``none``                  no audio
 ========================  =====================================================================
@@ -48,6 +49,7 @@ import soundfile
 
 from facecap.errors import ParameterError, SourceError
 from facecap.record.clock import Clock, Pacer
+from facecap.record.resample import Resampler
 from facecap.synth import SCENARIOS, GroundTruth, SynthParams, SynthTake
 from facecap.synth.audio import AudioTrack
 
@@ -299,8 +301,8 @@ class SourceParams:
         Frame rate to ask of a camera (30, 60 and 120 are common), to render at (default 30),
         or to pace a file at (default: the rate its container states).
     audio_rate_hz : int, optional
-        8000 to 48000; default 48000, or a WAV file's own rate (another rate for a WAV is
-        refused: resample it first).
+        8000 to 48000; default 48000, or a WAV file's own rate (a WAV at another rate is
+        resampled as it plays).
     audio_channels : int, optional
         1 or 2; default 1, or a WAV file's own (mixed down or duplicated if asked).
     loop : bool
@@ -794,7 +796,9 @@ class WavFile:
     ----------
     path : str or Path
     rate_hz : int, optional
-        The rate asked for; must be the file's own (None: the file's).
+        The rate to play it at (None: the file's own). Another rate than the file's is
+        resampled as it plays (:class:`~facecap.record.resample.Resampler`) and said so in
+        ``notes``.
     channels : int, optional
         1 or 2; a stereo file is mixed down to mono, a mono one duplicated (None: the file's).
     loop : bool
@@ -803,8 +807,7 @@ class WavFile:
     Raises
     ------
     SourceError
-        Missing or unreadable, empty, at another rate than asked, outside 8-48 kHz or with
-        more than 2 channels.
+        Missing or unreadable, empty, outside 8-48 kHz or with more than 2 channels.
     """
 
     def __init__(
@@ -817,21 +820,25 @@ class WavFile:
     ) -> None:
         self.path = Path(path)
         self.file = open_audio_file(self.path)
-        rate = self.file.samplerate
-        if rate_hz is not None and rate_hz != rate:
-            self.file.close()
-            raise SourceError(
-                f"{self.path} is {rate} Hz, not the {rate_hz} Hz --audio-rate asks for; leave out "
-                f"--audio-rate to record at {rate} Hz, or resample the file first (e.g. "
-                f"sox IN.wav -r {rate_hz} OUT.wav)"
-            )
-        self.sample_rate_hz = rate
+        file_rate = self.file.samplerate
+        self.sample_rate_hz = rate = rate_hz or file_rate
         self.file_channels = self.file.channels
         self.channels = channels or self.file_channels
         self.loop = loop
         self.block = rate // BLOCKS_PER_SECOND
         self.spec = f"file:{self.path}"
-        self.info = {"audio.file_channels": str(self.file_channels)}
+        self.info = {
+            "audio.file_channels": str(self.file_channels),
+            "audio.file_rate_hz": str(file_rate),
+        }
+        self.notes: list[str] = []
+        self._resampler: Resampler | None = None
+        if rate != file_rate:
+            self._resampler = Resampler(self._read_file, file_rate, rate, self.file_channels)
+            self.notes.append(
+                f"{self.path} is {file_rate} Hz: resampled to the {rate} Hz asked as it plays "
+                "(leave out --audio-rate to record it as it is)"
+            )
         self.emulation_cpu_s = 0.0
         self._pacer: Pacer | None = None
         self._start_ns = 0
@@ -847,16 +854,27 @@ class WavFile:
         if self._pacer is None:
             raise SourceError(f"{self.spec} was read before start()")
         tick = self._pacer.wait()
-        with _cpu_timer(self):
-            data = self.file.read(self.block, dtype="int16", always_2d=True)
-            if len(data) == 0 and self.loop:
-                self.file.seek(0)
-                data = self.file.read(self.block, dtype="int16", always_2d=True)
+        with _cpu_timer(self):  # reading and resampling stand in for the sound card
+            if self._resampler is not None:
+                data = self._resampler.read(self.block)
+            else:
+                data = self._read_file(self.block)
         if len(data) == 0:
             return None
         samples = to_channels(data, self.channels)
         duration_ns = round(len(samples) * 1e9 / self.sample_rate_hz)
         return AudioChunk(samples, tick.woke_ns - duration_ns)
+
+    def _read_file(self, n: int) -> np.ndarray:
+        """The next ``n`` samples of the file, (m, file channels) int16: from its start again
+        with ``loop``, fewer than ``n`` only at its end without."""
+        data = self.file.read(n, dtype="int16", always_2d=True)
+        while self.loop and len(data) < n:
+            self.file.seek(0)
+            data = np.concatenate(
+                [data, self.file.read(n - len(data), dtype="int16", always_2d=True)]
+            )
+        return data
 
     def close(self) -> None:
         self.file.close()
