@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
+from functools import lru_cache
 
 import cv2
 import numpy as np
@@ -133,6 +134,30 @@ def as_8bit_float(image: np.ndarray) -> np.ndarray:
     raise ParameterError(f"frames must be uint8 or uint16, got {image.dtype}")
 
 
+@dataclass(frozen=True)
+class _Grid:
+    """A (2·half + 1)² window laid out flat: offsets into a frame's pixels, the four sides'
+    positions, pixel coordinates relative to the centre and the moments' matrix."""
+
+    offsets: np.ndarray
+    sides: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    moments: np.ndarray
+
+
+@lru_cache(maxsize=16)
+def _window_grid(half: int, width: int) -> _Grid:
+    off = np.arange(-half, half + 1)
+    side = len(off)
+    y, x = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
+    idx = np.arange(side * side).reshape(side, side)
+    sides = np.stack([idx[0], idx[-1], idx[:, 0], idx[:, -1]])
+    xf, yf = x.astype(np.float32), y.astype(np.float32)
+    moments = np.stack([np.ones_like(xf), xf, yf], axis=1)
+    return _Grid(y * width + x, sides, xf, yf, moments)
+
+
 def refine(
     image: np.ndarray,
     guesses: np.ndarray,
@@ -174,11 +199,10 @@ def refine(
     if n == 0:
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
     h, w = image.shape[-2:]
-    stack = image.reshape(-1, h, w)
-    fr = np.zeros(n, dtype=np.int64) if frame is None else np.asarray(frame, dtype=np.int64)
-    scale = np.float32(1.0 / 257.0) if image.dtype == np.uint16 else np.float32(1.0)
-    off = np.arange(-half, half + 1)
-    offf = off.astype(np.float32)
+    pixels = np.ascontiguousarray(image).ravel()
+    base = 0 if frame is None else np.asarray(frame, dtype=np.int64) * (h * w)
+    side = 2 * half + 1
+    grid = _window_grid(half, w)
     p = g.copy()
     # Only guesses with another spot within reach of their window need the neighbour mask.
     om = None
@@ -189,56 +213,49 @@ def refine(
             initial=np.inf,
         )
         near = gap < 2.0 * half + 2.0
-        om = np.where(near[:, None, None], others, np.nan).astype(np.float32)
+        if near.any():
+            om = np.where(near[:, None, None], others, np.nan)
     todo = np.arange(n)
-    peak = np.zeros(n, dtype=np.float32)
+    peak = np.zeros(n)
     area = np.zeros(n, dtype=np.int64)
+    lo = np.array([half, half])
+    hi = np.array([w - half - 1, h - half - 1])
     for _ in range(iterations):
         q = p[todo]
-        cx = np.clip(np.rint(q[:, 0]).astype(np.int64), half, w - half - 1)
-        cy = np.clip(np.rint(q[:, 1]).astype(np.int64), half, h - half - 1)
-        win = stack[
-            fr[todo, None, None],
-            cy[:, None, None] + off[None, :, None],
-            cx[:, None, None] + off[None, None, :],
-        ].astype(np.float32)
+        c = np.minimum(np.maximum(np.rint(q).astype(np.int64), lo), hi)  # window centres
+        at = c[:, 1] * w + c[:, 0] + (base if frame is None else base[todo])
+        win = pixels.take(at[:, None] + grid.offsets).astype(np.float32)  # (k, side²)
         if image.dtype == np.uint16:
-            win *= scale
+            win *= np.float32(1.0 / 257.0)
         # Background: the dimmest side of the window (a neighbour may light one side).
-        rows, cols = win[:, :: 2 * half, :], win[:, :, :: 2 * half].transpose(0, 2, 1)
-        sides = np.concatenate([rows, cols], axis=1)
-        bg = sides.mean(axis=2).min(axis=1)
-        top = win.max(axis=(1, 2))
+        bg = win[:, grid.sides].sum(axis=2).min(axis=1) / side
+        top = win.max(axis=1)
         level = bg + peak_fraction * (top - bg)
-        wt = np.maximum(win - level[:, None, None], 0.0)
+        wt = np.maximum(win - level[:, None], np.float32(0.0))
         if om is not None:
-            # Window pixels nearer another spot than to the estimate are that spot's.
-            o = om[todo]
-            rx = (cx - q[:, 0]).astype(np.float32)[:, None] + offf  # (k, s) x rel. to estimate
-            ry = (cy - q[:, 1]).astype(np.float32)[:, None] + offf
-            ox = o[..., 0] - q[:, None, 0].astype(np.float32)  # (k, j)
-            oy = o[..., 1] - q[:, None, 1].astype(np.float32)
-            # |r - o|² < |r|²  ⇔  2 r·o > |o|²   (NaN compares False)
-            lhs = 2.0 * (
-                ry[:, None, :, None] * oy[:, :, None, None]
-                + rx[:, None, None, :] * ox[:, :, None, None]
-            )
-            wt *= ~np.any(lhs > (ox * ox + oy * oy)[:, :, None, None], axis=1)
-        colsum = wt.sum(axis=1)  # (k, s): weight per column (x)
-        rowsum = wt.sum(axis=2)  # (k, s): weight per row (y)
-        s_ = colsum.sum(axis=1)
-        ok = s_ > 0
-        safe = np.where(ok, s_, 1.0)
-        new = np.stack([cx + colsum @ offf / safe, cy + rowsum @ offf / safe], axis=1)
-        p[todo] = np.where(ok[:, None], new, q)
+            m = np.flatnonzero(~np.isnan(om[todo, 0, 0]))
+            if len(m):
+                # Window pixels nearer another spot than to the estimate are that spot's:
+                # |r - o|² < |r|²  ⇔  2 r·o > |o|²  (r, o relative to the estimate; NaN: False).
+                rel = (c[m] - q[m]).astype(np.float32)
+                rx = rel[:, 0, None] + grid.x  # (m, side²)
+                ry = rel[:, 1, None] + grid.y
+                o = (om[todo[m]] - q[m, None, :]).astype(np.float32)  # (m, k, 2)
+                ox, oy = o[..., 0, None], o[..., 1, None]
+                theirs = 2.0 * (rx[:, None] * ox + ry[:, None] * oy) > ox * ox + oy * oy
+                wt[m] *= ~theirs.any(axis=1)
+        sums = wt @ grid.moments  # (k, 3): weight, weight·x, weight·y
+        ok = sums[:, 0] > 0
+        safe = np.where(ok, sums[:, 0], 1.0)[:, None]
+        p[todo] = np.where(ok[:, None], c + sums[:, 1:] / safe, q)
         peak[todo] = top - bg
-        area[todo] = np.count_nonzero(wt, axis=(1, 2))
+        area[todo] = np.count_nonzero(wt, axis=1)
         # Only spots whose window would move need another round.
-        moved = (np.rint(p[todo, 0]) != cx) | (np.rint(p[todo, 1]) != cy)
+        moved = (np.rint(p[todo]) != c).any(axis=1)
         todo = todo[moved & ok]
         if len(todo) == 0:
             break
-    return p, peak.astype(np.float64), area
+    return p, peak, area
 
 
 def nearest_others(

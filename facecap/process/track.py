@@ -111,19 +111,25 @@ def _share_out(
     taken (k,) bool.
     """
     m = len(centres)
-    centres = centres.copy()
+    centres = np.array(centres, dtype=np.float64)
     count = np.zeros(m, dtype=np.int64)
     near = np.zeros(len(px), dtype=bool)
+    rows = np.arange(len(px))
+    # |p - c|² = |p|² - 2 p·c + |c|²: one matrix product, and |p|² does not change who is nearest.
+    pts = np.stack([px, py, np.ones_like(px)], axis=1).astype(np.float64)
+    p2 = px.astype(np.float64) ** 2 + py.astype(np.float64) ** 2
+    wx, wy = wt * px, wt * py
     for _ in range(iterations):
-        d2 = (px[:, None] - centres[None, :, 0]) ** 2 + (py[:, None] - centres[None, :, 1]) ** 2
+        coef = np.stack([-2.0 * centres[:, 0], -2.0 * centres[:, 1], (centres**2).sum(axis=1)])
+        d2 = pts @ coef
         owner = np.argmin(d2, axis=1)
-        near = np.take_along_axis(d2, owner[:, None], axis=1)[:, 0] <= r2[owner]
-        o, ww = owner[near], wt[near]
+        near = d2[rows, owner] + p2 <= r2[owner]
+        o = owner[near]
         count = np.bincount(o, minlength=m)
-        s = np.bincount(o, weights=ww, minlength=m)
+        s = np.bincount(o, weights=wt[near], minlength=m)
         has = s > 0
-        sx = np.bincount(o, weights=ww * px[near], minlength=m)
-        sy = np.bincount(o, weights=ww * py[near], minlength=m)
+        sx = np.bincount(o, weights=wx[near], minlength=m)
+        sy = np.bincount(o, weights=wy[near], minlength=m)
         centres[has, 0] = sx[has] / s[has]
         centres[has, 1] = sy[has] / s[has]
     return centres, count, near
@@ -144,17 +150,12 @@ def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | 
 
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """2×3 least-squares affine map from src to dst (k ≥ 3 points, (k, 2) each)."""
-    ms, md = src.mean(axis=0), dst.mean(axis=0)
-    xs = src - ms
-    sxx = xs.T @ xs
-    det = sxx[0, 0] * sxx[1, 1] - sxx[0, 1] * sxx[1, 0]
-    if abs(det) < 1e-9 * max(float(sxx[0, 0] * sxx[1, 1]), 1e-12):  # collinear
-        a = np.hstack([src, np.ones((len(src), 1))])
+    a = np.hstack([src, np.ones((len(src), 1))])
+    ata = a.T @ a
+    if np.linalg.cond(ata) > 1e12:  # collinear points
         m, *_ = np.linalg.lstsq(a, dst, rcond=None)
         return m.T
-    inv = np.array([[sxx[1, 1], -sxx[0, 1]], [-sxx[1, 0], sxx[0, 0]]]) / det
-    lin = (inv @ (xs.T @ (dst - md))).T
-    return np.hstack([lin, (md - lin @ ms)[:, None]])
+    return np.linalg.solve(ata, a.T @ dst).T
 
 
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -191,6 +192,10 @@ class Tracker:
         self.neutral_peak = np.asarray(neutral_peak, dtype=np.float64).copy()
         self.diameter = np.asarray(neutral_diameter_px, dtype=np.float64).copy()
         self.area = np.pi / 4.0 * self.diameter**2
+        # Two markers closer than this (squared px) are on one spot.
+        self.merge_d2 = (
+            self.params.merge_share * 0.5 * (self.diameter[:, None] + self.diameter[None, :])
+        ) ** 2
         self.reflection = None if reflection_offset_px is None else np.asarray(reflection_offset_px)
         self.xy = self.neutral_xy.copy()
         self.step_xy = np.zeros_like(self.xy)
@@ -350,18 +355,18 @@ class Tracker:
     def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
         """(n, 3, 2) what else lights each marker's window: the nearest of the other found
         markers and, when the rig has them, the second reflections those markers cast."""
-        pool = centres[found]
+        n = len(centres)
+        pool = np.where(found[:, None], centres, np.nan)
         if self.reflection is not None:
             pool = np.vstack([pool, pool + self.reflection])
-        own = np.flatnonzero(found)
-        d = np.hypot(centres[:, None, 0] - pool[None, :, 0], centres[:, None, 1] - pool[None, :, 1])
-        d[own, np.arange(len(own))] = np.inf  # a marker is not its own neighbour
-        k = min(3, len(pool))
-        out = np.full((len(centres), 3, 2), np.nan)
-        if k == 0:
-            return out
-        idx = np.argpartition(d, k - 1, axis=1)[:, :k] if len(pool) > k else np.argsort(d, 1)
-        out[:, :k] = pool[idx[:, :k]]
+        dx = centres[:, None, 0] - pool[None, :, 0]
+        dy = centres[:, None, 1] - pool[None, :, 1]
+        d2 = dx * dx + dy * dy
+        d2[np.arange(n), np.arange(n)] = np.nan  # a marker is not its own neighbour
+        d2[np.isnan(d2)] = np.inf
+        idx = np.argpartition(d2, 2, axis=1)[:, :3]
+        out = pool[idx]
+        out[~np.isfinite(d2[np.arange(n)[:, None], idx])] = np.nan
         return out
 
     def _resolve_conflicts(
@@ -375,10 +380,14 @@ class Tracker:
         if len(idx) < 2:
             return found
         q = xy[idx]
-        d = np.hypot(*(q[:, None] - q[None]).transpose(2, 0, 1))
-        pair = 0.5 * (self.diameter[idx][:, None] + self.diameter[idx][None])
-        ii, jj = np.nonzero(np.triu(d < self.params.merge_share * pair, k=1))
-        for a, b in zip(idx[ii], idx[jj], strict=True):
+        dx = q[:, None, 0] - q[None, :, 0]
+        dy = q[:, None, 1] - q[None, :, 1]
+        d2 = dx * dx + dy * dy
+        close = d2 < self.merge_d2[idx[:, None], idx]
+        np.fill_diagonal(close, False)
+        pairs = zip(*np.nonzero(np.triu(close)), strict=True) if close.any() else ()
+        for i, j in pairs:
+            a, b = idx[i], idx[j]
             if found[a] and found[b]:
                 # The covered marker is the one that jumped off its course onto the other.
                 key_a = (not self.found[a], float(np.hypot(*(xy[a] - pred[a]))))
@@ -386,10 +395,11 @@ class Tracker:
                 found[a if key_a > key_b else b] = False
         if self.reflection is not None:
             # Where the marker casting a reflection onto each spot would be:
-            src = xy[idx] - self.reflection
-            d = np.hypot(src[:, None, 0] - q[None, :, 0], src[:, None, 1] - q[None, :, 1])
-            brighter = peak[idx][None, :] * self.detect.reflection_ratio > peak[idx][:, None]
-            found[idx[np.any((d < 2.0) & brighter, axis=1)]] = False
+            rx, ry = dx - self.reflection[0], dy - self.reflection[1]
+            on = rx * rx + ry * ry < 4.0  # spot i lies 2 px or less from spot j's reflection
+            if on.any():
+                brighter = peak[idx][None, :] * self.detect.reflection_ratio > peak[idx][:, None]
+                found[idx[np.any(on & brighter, axis=1)]] = False
         return found
 
     def _rescan(
