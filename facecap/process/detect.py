@@ -200,7 +200,7 @@ def refine(
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
     h, w = image.shape[-2:]
     pixels = np.ascontiguousarray(image).ravel()
-    base = 0 if frame is None else np.asarray(frame, dtype=np.int64) * (h * w)
+    base = np.zeros(n, dtype=np.int64) if frame is None else np.asarray(frame, np.int64) * (h * w)
     side = 2 * half + 1
     grid = _window_grid(half, w)
     p = g.copy()
@@ -223,7 +223,7 @@ def refine(
     for _ in range(iterations):
         q = p[todo]
         c = np.minimum(np.maximum(np.rint(q).astype(np.int64), lo), hi)  # window centres
-        at = c[:, 1] * w + c[:, 0] + (base if frame is None else base[todo])
+        at = c[:, 1] * w + c[:, 0] + base[todo]
         win = pixels.take(at[:, None] + grid.offsets).astype(np.float32)  # (k, side²)
         if image.dtype == np.uint16:
             win *= np.float32(1.0 / 257.0)
