@@ -216,7 +216,44 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     "out_dir",
     type=click.Path(file_okay=False, path_type=Path),
     required=True,
-    help="Folder for the outputs (created if missing).",
+    help="Folder for the outputs and summary.csv (created if missing).",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Parameters from a TOML file: [detect], [track], [neutral], [rectify], [fap] tables "
+    "and top-level layout_path, image_topic (see examples/params.toml).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="SECTION.KEY=VALUE",
+    help="Set one parameter, after --config and the options below (repeatable); VALUE is "
+    "TOML, a bare word is text: --set detect.threshold=110 --set rectify.method=multi.",
+)
+@click.option(
+    "-j",
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Local worker processes [default: every core]; 1 processes the takes here, in turn.",
+)
+@click.option(
+    "--scheduler",
+    metavar="tcp://HOST:PORT",
+    default=None,
+    help="Run the takes on this Dask scheduler instead (the dask extra); its workers must "
+    "see the files and the output folder at the same paths.",
+)
+@click.option("--force", is_flag=True, help="Process every take, even those already current.")
+@click.option(
+    "--json",
+    "as_json",
+    is_flag=True,
+    help="Print progress and results as JSON lines (one object each) on stdout.",
 )
 @click.option(
     "--method",
@@ -286,6 +323,12 @@ def process(
     ctx: click.Context,
     files: tuple[Path, ...],
     out_dir: Path,
+    config_path: Path | None,
+    overrides: tuple[str, ...],
+    jobs: int | None,
+    scheduler: str | None,
+    force: bool,
+    as_json: bool,
     method: str,
     threshold: float | None,
     layout_path: str | None,
@@ -299,35 +342,77 @@ def process(
     image_topic: str | None,
 ) -> None:
     """Find, identify and track the markers of session FILES, remove head motion, and write
-    OUT/X.fap, X.tracks.csv, X.head.csv, X.wav and X.report.json for each."""
-    from facecap.process.detect import DetectParams, Method
-    from facecap.process.pipeline import FapParams, NeutralParams, ProcessParams, process_session
-    from facecap.process.rectify import RectifyMethod, RectifyParams
+    OUT/X.fap, X.tracks.csv, X.head.csv, X.wav and X.report.json for each, and OUT/summary.csv.
 
-    m = Method(method)
-    detect = DetectParams(method=m, threshold=threshold or (125.0 if m is Method.SEED else 90.0))
-    rect = RectifyParams(method=RectifyMethod(rectify_method), focal_px=focal_px)
+    FILES are session files, folders (every *.mcap below, outputs mirroring the subfolders) and
+    glob patterns ('archive/**/*.mcap'). Takes whose outputs are current (same input, parameters
+    and facecap version) are skipped. A take that fails is named in the summary and the others
+    go on; the exit code is then 1. Parameters: defaults < --config < options < --set.
+    """
+    from click.core import ParameterSource
+
+    from facecap.process.batch import BatchInterrupted, process_batch
+    from facecap.process.config import Setting, build_params, load_config, parse_set
+    from facecap.progress import BatchDisplay
+
+    settings = load_config(config_path) if config_path is not None else []
+    keys = {
+        "method": "detect.method",
+        "threshold": "detect.threshold",
+        "layout_path": "layout_path",
+        "rectify_method": "rectify.method",
+        "focal_px": "rectify.focal_px",
+        "fap_fps": "fap.fps",
+        "profile_path": "fap.profile_path",
+        "neutral_frame": "neutral.frame",
+        "neutral_time": "neutral.time_s",
+        "image_topic": "image_topic",
+    }
+    for option in ctx.command.params:
+        if option.name in keys and ctx.get_parameter_source(option.name) is not (
+            ParameterSource.DEFAULT
+        ):
+            value = ctx.params[option.name]
+            settings.append(Setting(keys[option.name], value, f"{option.opts[-1]} {value}"))
     if camera_path is not None:
-        from dataclasses import replace
+        from dataclasses import fields
 
         from facecap.process.calibrate import CameraModel
+        from facecap.process.rectify import RectifyParams
 
-        rect = replace(CameraModel.load(camera_path).rectify_params(), method=rect.method)
-    params = ProcessParams(
-        detect=detect,
-        rectify=rect,
-        layout_path=layout_path,
-        image_topic=image_topic,
-        fap=FapParams(fps=fap_fps, profile_path=profile_path),
-        neutral=NeutralParams(frame=neutral_frame, time_s=neutral_time),
-    )
-    for f in files:
-        r = process_session(f, out_dir, params)
-        _say(
-            ctx,
-            f"{f}: {r.frames} frames from neutral frame {r.neutral_frame}, "
-            f"{100 * r.tracked_share:.2f} % tracked, {r.seconds:.1f} s → "
-            f"{out_dir}/{f.stem}.{{fap,tracks.csv,head.csv,wav,report.json}}",
+        camera, default = CameraModel.load(camera_path).rectify_params(), RectifyParams()
+        settings += [
+            Setting(f"rectify.{f.name}", getattr(camera, f.name), f"--camera {camera_path}")
+            for f in fields(RectifyParams)
+            if f.name != "method" and getattr(camera, f.name) != getattr(default, f.name)
+        ]
+    settings += [parse_set(text) for text in overrides]
+    params = build_params(settings)
+    display = BatchDisplay(out_dir, quiet=ctx.obj.get("quiet", False), as_json=as_json)
+    try:
+        result = process_batch(
+            files, out_dir, params, jobs=jobs, scheduler=scheduler, force=force, progress=display
+        )
+    except BatchInterrupted as stop:
+        display.close()
+        done = len(stop.result.outcomes) - len(stop.result.failed)
+        click.echo(
+            f"interrupted: {done} of {len(stop.result.outcomes)} takes finished "
+            f"(see {stop.result.summary_path}); run the same command again to finish the rest",
+            err=True,
+        )
+        sys.exit(130)
+    finally:
+        display.close()
+    if not as_json:
+        _say(ctx, result.line())
+    if result.failed:
+        names = ", ".join(o.take for o in result.failed[:3]) + (
+            ", ..." if len(result.failed) > 3 else ""
+        )
+        raise FacecapError(
+            f"{len(result.failed)} of {len(result.outcomes)} takes failed ({names}); "
+            f"see {result.summary_path}"
         )
 
 

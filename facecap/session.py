@@ -57,6 +57,13 @@ from mcap_protobuf.schema import register_schema
 from facecap import __version__
 from facecap.errors import FacecapWarning, ParameterError, SessionError, StorageError
 
+try:
+    from zstandard import ZstdError
+except ImportError:  # mcap reads zstd chunks only with it
+    ZstdError = McapError  # type: ignore[misc,assignment]
+#: What reading a damaged chunk raises: a bad record, a CRC, zstd, or lz4 (RuntimeError).
+_DAMAGED = (McapError, struct.error, ZstdError, RuntimeError)
+
 __all__ = [
     "AUDIO_TOPIC",
     "FORMAT_VERSION",
@@ -774,6 +781,8 @@ class SessionReader:
         None when the file has no audio channel.
     truncated : bool
         The file has no summary and ends inside a record.
+    frame_count : int or None
+        Video frames in the file, from its index; None in a file without one.
 
     Raises
     ------
@@ -848,6 +857,8 @@ class SessionReader:
                 "recorded by facecap record, or --image-topic"
             )
         self.audio_topic = audio.topic if audio is not None else None
+        counts = summary.statistics.channel_message_counts if summary and summary.statistics else {}
+        self.frame_count = counts.get(image.id) if image is not None else None
         for channel in (image, audio):
             if channel is not None:
                 self._decoder(channel)  # unsupported encodings fail now, not at frame 1
@@ -991,10 +1002,16 @@ class SessionReader:
         if self._indexed is not None:
             # log_time_order=False would read every chunk before yielding anything (mcap 1.6
             # queues all chunk indexes ahead of their messages); time order streams.
-            for _, channel, message in self._indexed.iter_messages(
-                topics, log_time_order=True, starting_at=start_ns, ending_before=stop_ns
-            ):
-                yield channel, message
+            try:
+                for _, channel, message in self._indexed.iter_messages(
+                    topics, log_time_order=True, starting_at=start_ns, ending_before=stop_ns
+                ):
+                    yield channel, message
+            except _DAMAGED as e:
+                raise SessionError(
+                    f"{self.path} is damaged: a chunk cannot be read ({type(e).__name__}: {e}); "
+                    "copy the file again from where it was recorded"
+                ) from None
             return
         # Streaming: a handle of our own, so that several iterators can run side by side.
         with open(self.path, "rb") as f:

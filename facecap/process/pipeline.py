@@ -11,10 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import time
 import tomllib
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from typing import Any
@@ -226,11 +225,18 @@ class TrackedTake:
     image_topic: str = IMAGE_TOPIC
 
 
-def track_session(path: Path, layout: Layout, p: ProcessParams, out: Path) -> TrackedTake:
+#: Called as ``progress(frames_read, frames_total)``; the total is None when the file has no index.
+Progress = Callable[[int, int | None], None]
+
+
+def track_session(
+    path: Path, layout: Layout, p: ProcessParams, out: Path, progress: Progress | None = None
+) -> TrackedTake:
     """Find the neutral frame and track every marker through the take (streamed)."""
     started = time.perf_counter()
     with open_session(path, image_topic=p.image_topic) as session:
         nominal = session.meta.fps if session.meta is not None else 0.0
+        total = session.frame_count
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
         tracker: Tracker | SeedTracker = (
@@ -264,6 +270,8 @@ def track_session(path: Path, layout: Layout, p: ProcessParams, out: Path) -> Tr
             times.append(frame.time_ns)
             xys.append(xy.astype(np.float32))
             founds.append(found)
+            if progress is not None:
+                progress(frame.index + 1, total)
     t = np.array(times, dtype=np.int64)
     if not nominal and len(t) > 1:
         nominal = float((len(t) - 1) / ((t[-1] - t[0]) / 1e9))
@@ -306,16 +314,23 @@ def fapu_profile(layout: Layout, neutral_mm: np.ndarray, path: str | None) -> Fa
     return FapuProfile(**values)
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".part")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
-
-
 def process_session(
-    path: str | Path, out_dir: str | Path, params: ProcessParams | None = None
+    path: str | Path,
+    out_dir: str | Path,
+    params: ProcessParams | None = None,
+    *,
+    progress: Progress | None = None,
 ) -> ProcessResult:
     """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.wav``, ``X.report.json``.
+
+    Every output is written under a temporary name and renamed when complete; an earlier
+    ``X.report.json`` is removed before the first output is replaced and the new one is written
+    last, so a report's presence means its take is finished. The session is only read.
+
+    Parameters
+    ----------
+    progress : callable, optional
+        Called as ``progress(frames_read, frames_total)`` after each tracked frame.
 
     Raises
     ------
@@ -324,7 +339,7 @@ def process_session(
     ParameterError : bad parameters.
     """
     from facecap.process.audio import export_wav
-    from facecap.process.fapfile import resample_faps, write_fap
+    from facecap.process.fapfile import atomic_output, resample_faps, write_fap
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -335,7 +350,7 @@ def process_session(
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
     layout = load_layout(p.layout_path)
     started = time.perf_counter()
-    take = track_session(path, layout, p, out)
+    take = track_session(path, layout, p, out, progress)
     t1 = time.perf_counter()
     rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps or 30.0)
     profile = fapu_profile(layout, rect.neutral_mm, p.fap.profile_path)
@@ -349,22 +364,26 @@ def process_session(
     values = values[:, order]
     t2 = time.perf_counter()
     stem = path.stem
+    report_path = out / f"{stem}.report.json"
+    report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
     tracks = out / f"{stem}.tracks.csv"
-    tmp = tracks.with_name(tracks.name + ".part")
-    writer = TracksWriter(tmp, layout.names)
-    try:
-        for k in range(len(take.frame)):
-            writer.add(
-                int(take.frame[k]), float(take.time_s[k]), take.xy[k], rect.rxy_px[k], take.found[k]
-            )
-    finally:
-        writer.close()
-    os.replace(tmp, tracks)
+    with atomic_output(tracks) as tmp:
+        writer = TracksWriter(tmp, layout.names)
+        try:
+            for k in range(len(take.frame)):
+                writer.add(
+                    int(take.frame[k]),
+                    float(take.time_s[k]),
+                    take.xy[k],
+                    rect.rxy_px[k],
+                    take.found[k],
+                )
+        finally:
+            writer.close()
     head_path = out / f"{stem}.head.csv"
     if p.rectify.method is RectifyMethod.POSE3D:
-        tmp_h = head_path.with_name(head_path.name + ".part")
-        write_head_pose(tmp_h, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm)
-        os.replace(tmp_h, head_path)
+        with atomic_output(head_path) as tmp:
+            write_head_pose(tmp, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm)
     results_path = out / f"{stem}.results.mcap"
     write_results(
         results_path,
@@ -406,6 +425,7 @@ def process_session(
         "reflection_offset_px": take.neutral.reflection,
         "tracked_share": {name: float(s) for name, s in zip(layout.names, share, strict=True)},
         "tracked_share_all": float(share.mean()),
+        "lost_frames": int((~take.found).any(axis=1).sum()),
         "rescans": take.rescans,
         "rectify": {
             "method": p.rectify.method.value,
@@ -447,8 +467,8 @@ def process_session(
             "track_fps": len(take.frame) / max(t1 - started, 1e-9),
         },
     }
-    report_path = out / f"{stem}.report.json"
-    _write_atomic(report_path, json.dumps(report, indent=2))
+    with atomic_output(report_path) as tmp:
+        tmp.write_text(json.dumps(report, indent=2), encoding="utf-8")
     return ProcessResult(
         tracks,
         report_path,

@@ -1,0 +1,776 @@
+"""``facecap process`` over many takes: local worker processes or a Dask cluster, one summary.
+
+Each take runs :func:`~facecap.process.pipeline.process_session` on its own. A take whose outputs
+are current — its ``X.report.json`` names the same input hash, effective parameters and software
+version, and every output it lists is there — is skipped. A take that fails (a corrupt file, a
+layout not found, a worker killed) is recorded in ``OUT/summary.csv`` with the reason; the others
+go on. Outputs are the same whichever way the batch runs: in-process, local workers or Dask.
+"""
+
+from __future__ import annotations
+
+import csv
+import glob
+import io
+import json
+import logging
+import multiprocessing
+import os
+import signal
+import time
+import traceback
+import warnings
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from multiprocessing.connection import Connection, wait
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlsplit
+
+from facecap import __version__
+from facecap.errors import FacecapError, FacecapWarning, ParameterError
+from facecap.process.fapfile import atomic_output
+from facecap.process.pipeline import (
+    ProcessParams,
+    _file_hash,
+    _params_dict,
+    process_session,
+)
+
+__all__ = [
+    "OUTPUT_SUFFIXES",
+    "SUMMARY_COLUMNS",
+    "BatchEvent",
+    "BatchInterrupted",
+    "BatchResult",
+    "EventKind",
+    "Take",
+    "TakeOutcome",
+    "TakeStatus",
+    "find_takes",
+    "process_batch",
+    "run_take",
+    "stale_reason",
+]
+
+log = logging.getLogger(__name__)
+
+#: ``OUT/summary.csv``'s header.
+SUMMARY_COLUMNS = (
+    "take",
+    "output",
+    "status",
+    "frames",
+    "neutral_frame",
+    "tracked_share",
+    "lost_frames",
+    "rescans",
+    "fap_frames",
+    "seconds",
+    "warnings",
+    "error",
+)
+
+#: What process_session may write for take X besides X.report.json (written last).
+OUTPUT_SUFFIXES = (".fap", ".tracks.csv", ".head.csv", ".wav", ".results.mcap")
+
+#: How long to try to reach a Dask scheduler (s).
+DASK_CONNECT_TIMEOUT_S = 10.0
+
+#: Per-take frame progress is passed on at most this often (s).
+FRAME_EVENT_PERIOD_S = 0.25
+
+
+class TakeStatus(Enum):
+    OK = "ok"
+    FAILED = "failed"
+    SKIPPED = "skipped"
+
+
+@dataclass(frozen=True)
+class Take:
+    """One session to process and where its outputs go.
+
+    Attributes
+    ----------
+    path : Path
+        The session file, absolute (workers may run in another folder).
+    out_dir : Path
+        Folder for its outputs, absolute.
+    label : str
+        The input as the user named it (the summary's ``take`` column).
+    output : str
+        Its outputs' path relative to the batch folder, without extension (``day1/take3``).
+    """
+
+    path: Path
+    out_dir: Path
+    label: str
+    output: str
+
+    @property
+    def report_path(self) -> Path:
+        return self.out_dir / f"{self.path.stem}.report.json"
+
+
+@dataclass(frozen=True)
+class TakeOutcome:
+    """What became of one take: a row of ``summary.csv``.
+
+    Quality figures (None for a failed take) come from the take's report: ``frames`` tracked
+    from the neutral frame on, ``tracked_share`` of marker·frames, ``lost_frames`` with at
+    least one marker lost, whole-frame ``rescans``, ``fap_frames`` in the .fap file.
+    ``seconds`` is the time spent on the take in this run (checking only, when skipped).
+    """
+
+    take: str
+    output: str
+    status: TakeStatus
+    frames: int | None = None
+    neutral_frame: int | None = None
+    tracked_share: float | None = None
+    lost_frames: int | None = None
+    rescans: int | None = None
+    fap_frames: int | None = None
+    seconds: float = 0.0
+    warnings: tuple[str, ...] = ()
+    error: str = ""
+
+    def row(self) -> dict[str, str]:
+        """The summary.csv row, as text."""
+
+        def text(v: Any) -> str:
+            if v is None:
+                return ""
+            if isinstance(v, float):
+                return f"{v:.6f}" if v <= 1 else f"{v:.2f}"
+            return str(v)
+
+        values = {
+            "take": self.take,
+            "output": self.output,
+            "status": self.status.value,
+            "frames": text(self.frames),
+            "neutral_frame": text(self.neutral_frame),
+            "tracked_share": text(self.tracked_share),
+            "lost_frames": text(self.lost_frames),
+            "rescans": text(self.rescans),
+            "fap_frames": text(self.fap_frames),
+            "seconds": f"{self.seconds:.2f}",
+            "warnings": " | ".join(self.warnings),
+            "error": self.error,
+        }
+        return {c: values[c] for c in SUMMARY_COLUMNS}
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready: numbers as numbers, status as text."""
+        return {
+            "take": self.take,
+            "output": self.output,
+            "status": self.status.value,
+            "frames": self.frames,
+            "neutral_frame": self.neutral_frame,
+            "tracked_share": self.tracked_share,
+            "lost_frames": self.lost_frames,
+            "rescans": self.rescans,
+            "fap_frames": self.fap_frames,
+            "seconds": round(self.seconds, 3),
+            "warnings": list(self.warnings),
+            "error": self.error,
+        }
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """All takes' outcomes, in input order, and the summary written."""
+
+    outcomes: list[TakeOutcome]
+    summary_path: Path
+    seconds: float
+    interrupted: bool = False
+
+    def count(self, status: TakeStatus) -> int:
+        return sum(o.status is status for o in self.outcomes)
+
+    @property
+    def failed(self) -> list[TakeOutcome]:
+        return [o for o in self.outcomes if o.status is TakeStatus.FAILED]
+
+    def line(self) -> str:
+        """One line: how many were processed, skipped and failed."""
+        n = len(self.outcomes)
+        ok, skipped = self.count(TakeStatus.OK), self.count(TakeStatus.SKIPPED)
+        return (
+            f"{n} take{'s' * (n != 1)}: {ok} processed, {skipped} skipped (outputs current), "
+            f"{len(self.failed)} failed in {self.seconds:.1f} s → {self.summary_path}"
+        )
+
+
+class BatchInterrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT) or SIGTERM stopped a batch; `result` holds what was finished."""
+
+    def __init__(self, result: BatchResult) -> None:
+        super().__init__("batch interrupted")
+        self.result = result
+
+
+class EventKind(Enum):
+    BATCH = "batch"  # total: takes in the batch
+    START = "start"  # a take started (pid: its worker process, None on Dask)
+    FRAMES = "frames"  # done of total frames read (total None without a file index)
+    TAKE = "take"  # a take finished: outcome; done of total takes
+    DONE = "done"  # result
+
+
+@dataclass(frozen=True)
+class BatchEvent:
+    """One progress report of :func:`process_batch`."""
+
+    kind: EventKind
+    take: str | None = None
+    done: int = 0
+    total: int | None = None
+    pid: int | None = None
+    outcome: TakeOutcome | None = None
+    result: BatchResult | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        """One JSON object per event, as ``facecap process --json`` prints it."""
+        d: dict[str, Any] = {"event": self.kind.value}
+        if self.kind is EventKind.BATCH:
+            d["takes"] = self.total
+        elif self.kind is EventKind.START:
+            d.update(take=self.take, pid=self.pid)
+        elif self.kind is EventKind.FRAMES:
+            d.update(take=self.take, frames=self.done, frames_total=self.total)
+        elif self.kind is EventKind.TAKE and self.outcome is not None:
+            d.update(self.outcome.to_dict(), done=self.done, takes=self.total)
+        elif self.result is not None:
+            r = self.result
+            d.update(
+                takes=len(r.outcomes),
+                ok=r.count(TakeStatus.OK),
+                skipped=r.count(TakeStatus.SKIPPED),
+                failed=len(r.failed),
+                interrupted=r.interrupted,
+                seconds=round(r.seconds, 3),
+                summary=str(r.summary_path),
+            )
+        return d
+
+
+ProgressCallback = Callable[[BatchEvent], None]
+
+
+# --- what to process ---------------------------------------------------------------------------
+
+
+def _is_session(p: Path, out_dir: Path) -> bool:
+    """A *.mcap found in a folder: not hidden, not a results file, not in the output folder."""
+    return (
+        p.is_file()
+        and not p.name.startswith(".")
+        and not p.name.endswith(".results.mcap")
+        and out_dir not in p.resolve().parents
+    )
+
+
+def find_takes(inputs: Sequence[str | Path], out_dir: str | Path) -> list[Take]:
+    """Expand files, folders and glob patterns into takes, in the order given.
+
+    A folder stands for every ``*.mcap`` below it (recursively; hidden files, ``*.results.mcap``
+    and anything inside `out_dir` left out), whose outputs mirror its subfolders in `out_dir`.
+    Files and glob matches write straight into `out_dir`. A file named twice is taken once.
+
+    Raises
+    ------
+    ParameterError
+        An input that does not exist, a folder without sessions, a pattern matching nothing,
+        or two takes whose outputs would have the same name.
+    """
+    out = Path(out_dir).resolve()
+    found: list[tuple[Path, str, str]] = []  # (file, label, output relative to out)
+    for item in inputs:
+        text = str(item)
+        p = Path(text).expanduser()
+        if p.is_dir():
+            files = sorted(f for f in p.rglob("*.mcap") if _is_session(f, out))
+            if not files:
+                raise ParameterError(f"no *.mcap session in folder {text}")
+            for f in files:
+                found.append((f, str(f), f.relative_to(p).with_suffix("").as_posix()))
+        elif p.is_file():
+            found.append((p, text, p.stem))
+        elif glob.has_magic(text):
+            matches = sorted(Path(m) for m in glob.glob(text, recursive=True))
+            files = [m for m in matches if _is_session(m, out)]
+            if not files:
+                raise ParameterError(f"no session file matches {text}")
+            found += [(f, str(f), f.stem) for f in files]
+        else:
+            raise ParameterError(f"{text} not found; give session files, folders or patterns")
+    takes: list[Take] = []
+    seen: set[Path] = set()
+    names: dict[str, str] = {}
+    for f, label, name in found:
+        path = f.resolve()
+        if path in seen:
+            continue
+        seen.add(path)
+        if name in names:
+            raise ParameterError(
+                f"{names[name]} and {label} would both write {out / name}.*; rename one, or "
+                "give their folder so outputs mirror its subfolders"
+            )
+        names[name] = label
+        takes.append(Take(path, (out / name).parent, label, name))
+    return takes
+
+
+# --- one take ----------------------------------------------------------------------------------
+
+
+def stale_reason(take: Take, params: ProcessParams, input_sha256: str) -> str | None:
+    """Why `take`'s outputs must be (re)made, or None when they are current for `params`."""
+    try:
+        report = json.loads(take.report_path.read_text("utf-8"))
+    except FileNotFoundError:
+        return "no report"
+    except (OSError, ValueError):
+        return "unreadable report"
+    if not isinstance(report, dict):
+        return "unreadable report"
+    if report.get("software_version") != __version__:
+        return f"made by facecap {report.get('software_version')}"
+    if (report.get("input") or {}).get("sha256") != input_sha256:
+        return "input changed"
+    # Through JSON, as the report stores them (tuples become lists).
+    if report.get("parameters") != json.loads(json.dumps(_params_dict(params))):
+        return "parameters changed"
+    outputs = report.get("outputs")
+    if not isinstance(outputs, list):
+        return "report lists no outputs"
+    for name in outputs:
+        if not (take.out_dir / str(name)).is_file():
+            return f"{name} missing"
+    return None
+
+
+def _from_report(take: Take, status: TakeStatus, report: dict[str, Any]) -> TakeOutcome:
+    return TakeOutcome(
+        take.label,
+        take.output,
+        status,
+        frames=report.get("frames"),
+        neutral_frame=report.get("neutral_frame"),
+        tracked_share=report.get("tracked_share_all"),
+        lost_frames=report.get("lost_frames"),
+        rescans=report.get("rescans"),
+        fap_frames=(report.get("faps") or {}).get("frames"),
+    )
+
+
+def _remove_unfinished(take: Take) -> None:
+    """After a failure: remove the outputs of a take that has no report (an unfinished set)."""
+    if not take.report_path.exists():
+        for suffix in OUTPUT_SUFFIXES:
+            (take.out_dir / f"{take.path.stem}{suffix}").unlink(missing_ok=True)
+
+
+def _clear_partials(take: Take) -> None:
+    """Remove temporary files a killed run of this take left (they never look finished)."""
+    stem = glob.escape(take.path.stem)
+    for pattern in (f".{stem}.*.tmp", f"{stem}.*.part"):
+        for leftover in take.out_dir.glob(pattern):
+            leftover.unlink(missing_ok=True)
+
+
+def run_take(
+    take: Take,
+    params: ProcessParams,
+    *,
+    force: bool = False,
+    progress: Callable[[int, int | None], None] | None = None,
+) -> TakeOutcome:
+    """Process one take unless its outputs are current; never raises for a bad take.
+
+    This is what a worker runs. `progress` gets ``(frames_read, frames_total)`` at most every
+    :data:`FRAME_EVENT_PERIOD_S` and once at the end of tracking.
+    """
+    started = time.perf_counter()
+    last = [0.0]
+
+    def frames(done: int, total: int | None) -> None:
+        now = time.perf_counter()
+        if progress is not None and (now - last[0] >= FRAME_EVENT_PERIOD_S or done == total):
+            last[0] = now
+            progress(done, total)
+
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", FacecapWarning)
+        try:
+            try:
+                digest = _file_hash(take.path)
+            except OSError as e:
+                raise FacecapError(f"cannot read {take.path}: {e.strerror or e}") from None
+            if not force and stale_reason(take, params, digest) is None:
+                report = json.loads(take.report_path.read_text("utf-8"))
+                outcome = _from_report(take, TakeStatus.SKIPPED, report)
+            else:
+                _clear_partials(take)
+                try:
+                    result = process_session(take.path, take.out_dir, params, progress=frames)
+                except BaseException:
+                    _remove_unfinished(take)
+                    raise
+                outcome = _from_report(take, TakeStatus.OK, result.report)
+        except FacecapError as e:
+            outcome = TakeOutcome(take.label, take.output, TakeStatus.FAILED, error=str(e))
+        except Exception as e:  # a bug met on one take must not stop a batch over an archive
+            log.debug("%s", traceback.format_exc())
+            outcome = TakeOutcome(
+                take.label,
+                take.output,
+                TakeStatus.FAILED,
+                error=f"internal error {type(e).__name__}: {e} (please report it)",
+            )
+    notes = tuple(str(w.message) for w in caught if issubclass(w.category, FacecapWarning))
+    return _finish(outcome, started, notes)
+
+
+def _finish(outcome: TakeOutcome, started: float, notes: tuple[str, ...] = ()) -> TakeOutcome:
+    return replace(outcome, seconds=time.perf_counter() - started, warnings=notes)
+
+
+# --- runners -----------------------------------------------------------------------------------
+
+
+@dataclass
+class _Batch:
+    """Bookkeeping shared by the runners: outcomes by take index, and the progress callback."""
+
+    takes: list[Take]
+    progress: ProgressCallback | None
+    outcomes: dict[int, TakeOutcome] = field(default_factory=dict)
+
+    def emit(self, event: BatchEvent) -> None:
+        if self.progress is not None:
+            self.progress(event)
+
+    def finished(self, i: int, outcome: TakeOutcome) -> None:
+        self.outcomes[i] = outcome
+        self.emit(
+            BatchEvent(
+                EventKind.TAKE,
+                take=outcome.take,
+                done=len(self.outcomes),
+                total=len(self.takes),
+                outcome=outcome,
+            )
+        )
+
+
+def _run_here(batch: _Batch, params: ProcessParams, force: bool) -> None:
+    for i, take in enumerate(batch.takes):
+        batch.emit(BatchEvent(EventKind.START, take=take.label, pid=os.getpid()))
+
+        def frames(done: int, total: int | None, label: str = take.label) -> None:
+            batch.emit(BatchEvent(EventKind.FRAMES, take=label, done=done, total=total))
+
+        batch.finished(i, run_take(take, params, force=force, progress=frames))
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def _worker(conn: Connection, params: ProcessParams, force: bool) -> None:
+    """A worker process: takes from `conn`, one at a time, until None; progress and outcomes
+    go back over it."""
+    # The batch decides what Ctrl-C means (a terminal sends it to the workers too); SIGTERM
+    # (the batch stopping) unwinds like Ctrl-C, so temporary files are removed.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        while (take := conn.recv()) is not None:
+            outcome = run_take(
+                take,
+                params,
+                force=force,
+                progress=lambda done, total: conn.send(("frames", done, total)),
+            )
+            conn.send(("outcome", outcome))
+    except (KeyboardInterrupt, EOFError):
+        pass
+    finally:
+        conn.close()
+
+
+#: Loaded once by the fork server, so that no worker pays for them (scipy.signal takes ~1 s).
+_PRELOAD = ("facecap.process.batch", "facecap.process.audio", "scipy.signal")
+
+
+def _context() -> multiprocessing.context.BaseContext:
+    """Fork from a server that has facecap loaded: cheap, and safe in a threaded parent."""
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(list(_PRELOAD))
+        return ctx
+    return multiprocessing.get_context("spawn")
+
+
+def _died(take: Take, exitcode: int | None, started: float) -> TakeOutcome:
+    if exitcode is not None and exitcode < 0:
+        how = f"killed by {signal.Signals(-exitcode).name}"
+        if -exitcode == signal.SIGKILL:
+            how += " (out of memory, or killed by hand?)"
+    else:
+        how = f"exited with code {exitcode}"
+    error = f"its worker process was {how} before the take finished; re-run to retry it"
+    return _finish(TakeOutcome(take.label, take.output, TakeStatus.FAILED, error=error), started)
+
+
+@dataclass
+class _Worker:
+    proc: Any  # multiprocessing Process
+    conn: Connection
+    task: int | None = None  # the take it runs
+    started: float = 0.0
+    finishing: bool = False  # told to exit
+
+
+def _run_local(batch: _Batch, params: ProcessParams, force: bool, jobs: int) -> None:
+    """`jobs` worker processes, each given the next take when it is free; a worker that dies
+    fails its take and is replaced."""
+    ctx = _context()
+    queue = deque(range(len(batch.takes)))
+    workers: dict[Connection, _Worker] = {}
+
+    def start() -> None:
+        conn, theirs = ctx.Pipe()
+        proc = ctx.Process(  # type: ignore[attr-defined]
+            target=_worker, args=(theirs, params, force), daemon=True
+        )
+        proc.start()
+        theirs.close()  # the worker holds its end: its exit is our EOF
+        workers[conn] = _Worker(proc, conn)
+
+    try:
+        for _ in range(min(jobs, len(queue))):
+            start()
+        while workers:
+            for w in workers.values():
+                if w.task is None and queue:
+                    w.task, w.started = queue.popleft(), time.perf_counter()
+                    w.conn.send(batch.takes[w.task])
+                    label = batch.takes[w.task].label
+                    batch.emit(BatchEvent(EventKind.START, take=label, pid=w.proc.pid))
+                elif w.task is None and not w.finishing:
+                    w.conn.send(None)  # nothing left: finish
+                    w.finishing = True
+            for conn in wait(list(workers)):
+                assert isinstance(conn, Connection)
+                w = workers[conn]
+                try:
+                    message = conn.recv()
+                except EOFError:
+                    w.proc.join()
+                    conn.close()
+                    del workers[conn]
+                    if w.task is not None:
+                        batch.finished(
+                            w.task, _died(batch.takes[w.task], w.proc.exitcode, w.started)
+                        )
+                        if queue:
+                            start()
+                    continue
+                if w.task is None:
+                    continue
+                if message[0] == "frames":
+                    label = batch.takes[w.task].label
+                    batch.emit(
+                        BatchEvent(EventKind.FRAMES, take=label, done=message[1], total=message[2])
+                    )
+                else:
+                    batch.finished(w.task, message[1])
+                    w.task = None
+    finally:
+        # Interrupted (or a bug here): stop the workers; each removes its temporary files.
+        for w in workers.values():
+            w.proc.terminate()
+        for w in workers.values():
+            w.proc.join(10)
+            if w.proc.is_alive():
+                w.proc.kill()
+                w.proc.join()
+            w.conn.close()
+
+
+def _run_dask(batch: _Batch, params: ProcessParams, force: bool, scheduler: str) -> None:
+    """Each take a task on the Dask cluster at `scheduler`; workers must see the same paths."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError:
+        raise FacecapError(
+            "--scheduler needs the dask extra: pip install 'facecap[dask]'"
+        ) from None
+    try:
+        address = scheduler if "://" in scheduler else f"tcp://{scheduler}"
+        url = urlsplit(address)
+        if not url.hostname or url.port is None:
+            raise ValueError
+    except ValueError:
+        raise ParameterError(
+            f"--scheduler {scheduler}: give the scheduler's address, tcp://HOST:PORT"
+        ) from None
+    try:
+        client = Client(address, timeout=DASK_CONNECT_TIMEOUT_S, set_as_default=False)
+    except (OSError, TimeoutError, ValueError) as e:
+        raise FacecapError(
+            f"cannot reach the Dask scheduler at {scheduler} ({e}); start one with "
+            "`dask scheduler` and workers with `dask worker ADDRESS`, or check the address"
+        ) from None
+    with client:
+        futures = {
+            client.submit(run_take, take, params, force=force, pure=False): i
+            for i, take in enumerate(batch.takes)
+        }
+        try:
+            for future in as_completed(list(futures), loop=client.loop):
+                i = futures[future]
+                take = batch.takes[i]
+                try:
+                    outcome = future.result()
+                except Exception as e:  # KilledWorker, a worker without facecap, ...
+                    outcome = TakeOutcome(
+                        take.label,
+                        take.output,
+                        TakeStatus.FAILED,
+                        error=f"on the Dask cluster: {type(e).__name__}: {e}",
+                    )
+                batch.finished(i, outcome)
+        finally:
+            client.cancel([f for f in futures if not f.done()])
+
+
+def default_jobs() -> int:
+    """All the cores this process may use."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def process_batch(
+    inputs: Sequence[str | Path],
+    out_dir: str | Path,
+    params: ProcessParams | None = None,
+    *,
+    jobs: int | None = None,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: ProgressCallback | None = None,
+) -> BatchResult:
+    """Process every take of `inputs` into `out_dir` and write ``out_dir/summary.csv``.
+
+    Parameters
+    ----------
+    inputs : sequence of str or Path
+        Session files, folders and glob patterns (see :func:`find_takes`).
+    params : ProcessParams, optional
+        The same for every take.
+    jobs : int, optional
+        Local worker processes (default: every core); 1 runs the takes one after another in
+        this process.
+    scheduler : str, optional
+        ``tcp://HOST:PORT`` of a Dask distributed scheduler to run the takes on instead (the
+        ``dask`` extra; its workers must see `inputs` and `out_dir` at the same paths).
+    force : bool
+        Process takes even when their outputs are current.
+    progress : callable, optional
+        Called with each :class:`BatchEvent`, in this process.
+
+    Returns
+    -------
+    BatchResult
+        A failed take does not raise: it is a row with status ``failed`` and its error.
+
+    Raises
+    ------
+    ParameterError
+        Bad inputs (see :func:`find_takes`) or `jobs` < 1.
+    FacecapError
+        The output folder cannot be made; `scheduler` given without the dask extra, or not
+        reachable.
+    BatchInterrupted
+        Ctrl-C or SIGTERM: running takes are stopped (their temporary files removed, earlier
+        reports of theirs gone), the summary is written with them as failed, and re-raised.
+    """
+    started, wall_start = time.perf_counter(), time.time()
+    p = params or ProcessParams()
+    if jobs is not None and jobs < 1:
+        raise ParameterError(f"--jobs {jobs}: give at least 1 worker")
+    out = Path(out_dir)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise FacecapError(f"cannot create output folder {out}: {e.strerror or e}") from None
+    takes = find_takes(inputs, out)
+    batch = _Batch(takes, progress)
+    batch.emit(BatchEvent(EventKind.BATCH, total=len(takes)))
+    workers = min(jobs or default_jobs(), len(takes))
+    interrupted = False
+    previous = signal.getsignal(signal.SIGTERM)
+    try:
+        if _main_thread():
+            signal.signal(signal.SIGTERM, _interrupt)
+        if scheduler is not None:
+            _run_dask(batch, p, force, scheduler)
+        elif workers <= 1:
+            _run_here(batch, p, force)
+        else:
+            _run_local(batch, p, force, workers)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if _main_thread():
+            signal.signal(signal.SIGTERM, previous)
+    outcomes = [batch.outcomes.get(i) or _unfinished(t, wall_start) for i, t in enumerate(takes)]
+    summary = out / "summary.csv"
+    write_summary(outcomes, summary)
+    result = BatchResult(outcomes, summary, time.perf_counter() - started, interrupted)
+    batch.emit(BatchEvent(EventKind.DONE, result=result))
+    if interrupted:
+        raise BatchInterrupted(result)
+    return result
+
+
+def _unfinished(take: Take, since: float) -> TakeOutcome:
+    """A take without an outcome when the batch was interrupted."""
+    try:
+        if take.report_path.stat().st_mtime >= since:  # it finished as the batch stopped
+            report = json.loads(take.report_path.read_text("utf-8"))
+            return _from_report(take, TakeStatus.OK, report)
+    except (OSError, ValueError):
+        pass
+    error = "interrupted before it finished; re-run to finish it"
+    return TakeOutcome(take.label, take.output, TakeStatus.FAILED, error=error)
+
+
+def _main_thread() -> bool:
+    import threading
+
+    return threading.current_thread() is threading.main_thread()
+
+
+def write_summary(outcomes: Sequence[TakeOutcome], path: str | Path) -> None:
+    """Write ``summary.csv``: :data:`SUMMARY_COLUMNS`, one row per take (temporary, renamed)."""
+    text = io.StringIO()
+    w = csv.DictWriter(text, fieldnames=SUMMARY_COLUMNS, lineterminator="\n")
+    w.writeheader()
+    for o in outcomes:
+        w.writerow(o.row())
+    with atomic_output(path) as tmp:
+        tmp.write_text(text.getvalue(), encoding="utf-8")
