@@ -150,12 +150,26 @@ def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | 
 
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """2×3 least-squares affine map from src to dst (k ≥ 3 points, (k, 2) each)."""
-    a = np.hstack([src, np.ones((len(src), 1))])
-    ata = a.T @ a
-    if np.linalg.cond(ata) > 1e12:  # collinear points
+    # A handful of points: plain floats beat NumPy's per-call cost by far.
+    k = len(src)
+    s, d = src.tolist(), dst.tolist()
+    mx, my = sum(p[0] for p in s) / k, sum(p[1] for p in s) / k
+    mu, mv = sum(q[0] for q in d) / k, sum(q[1] for q in d) / k
+    sxx = sxy = syy = sxu = syu = sxv = syv = 0.0
+    for (x, y), (u, v) in zip(s, d, strict=True):
+        x, y, u, v = x - mx, y - my, u - mu, v - mv
+        sxx, sxy, syy = sxx + x * x, sxy + x * y, syy + y * y
+        sxu, syu, sxv, syv = sxu + x * u, syu + y * u, sxv + x * v, syv + y * v
+    det = sxx * syy - sxy * sxy
+    if abs(det) <= 1e-12 * max(sxx * syy, 1e-300):  # collinear points: the least-norm fit
+        a = np.hstack([src, np.ones((k, 1))])
         m, *_ = np.linalg.lstsq(a, dst, rcond=None)
         return m.T
-    return np.linalg.solve(ata, a.T @ dst).T
+    a11, a12 = (syy * sxu - sxy * syu) / det, (sxx * syu - sxy * sxu) / det
+    a21, a22 = (syy * sxv - sxy * syv) / det, (sxx * syv - sxy * sxv) / det
+    return np.array(
+        [[a11, a12, mu - a11 * mx - a12 * my], [a21, a22, mv - a21 * mx - a22 * my]]
+    )
 
 
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
