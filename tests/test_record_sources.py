@@ -2,6 +2,7 @@
 (faked, or absent as on a machine without them)."""
 
 import sys
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -17,6 +18,7 @@ from facecap.record.sources import (
     AudioKind,
     AudioSpec,
     Camera,
+    LoopPeriod,
     Microphone,
     SourceParams,
     VideoFile,
@@ -130,6 +132,28 @@ def test_video_file_loops(tmp_path):
     indexes = [f.index for f in got]
     assert indexes == sorted(set(indexes))  # the counter runs on (a busy machine may skip)
     assert all(np.array_equal(f.image, frames[f.index % 3]) for f in got)
+
+
+@pytest.mark.parametrize("wav_s", [0.02, 0.045])  # shorter and longer than the video
+def test_a_looped_video_and_wav_restart_together(tmp_path, wav_s):
+    # 6 frames at 200 fps loop every 30 ms: 480 samples at 16 kHz, whatever the WAV's length
+    # (independent loops would drift 160 or 240 samples a loop).
+    write_video(tmp_path / "t.avi", numbered_frames(6))
+    noise = np.random.default_rng(1234).integers(-9999, 9999, (round(wav_s * 16000), 1))
+    soundfile.write(tmp_path / "t.wav", noise.astype(np.int16), 16000, subtype="PCM_16")
+    params = SourceParams(video=f"file:{tmp_path / 't.avi'}", audio=f"file:{tmp_path / 't.wav'}")
+    sources = open_sources(replace(params, fps=200.0, loop=True))
+    video, audio = sources.video, sources.audio
+    assert video.loop_period == audio.loop_period == LoopPeriod(6, 200.0)
+    audio.start(Clock(), Clock.now_ns())
+    played = np.concatenate([audio.read().samples for _ in range(8)])[:, 0]  # 5 loops
+    sources.video.close()
+    audio.close()
+    wav = soundfile.read(tmp_path / "t.wav", dtype="int16")[0]
+    kept = min(len(wav), 480)
+    for loop in range(5):
+        assert np.array_equal(played[480 * loop : 480 * loop + kept], wav[:kept])
+        assert not played[480 * loop + kept : 480 * (loop + 1)].any()  # silence after a short WAV
 
 
 def test_missing_unreadable_and_empty_videos(tmp_path):

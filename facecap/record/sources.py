@@ -306,7 +306,8 @@ class SourceParams:
     audio_channels : int, optional
         1 or 2; default 1, or a WAV file's own (mixed down or duplicated if asked).
     loop : bool
-        Restart file sources at their end.
+        Restart file sources at their end; a video file and a WAV restart together, at the
+        video's end (:class:`LoopPeriod`), so they never drift apart.
     seed : int
         The synthetic face's seed.
     take_s : float, optional
@@ -400,7 +401,7 @@ def open_sources(params: SourceParams) -> Sources:
         target: int | str = int(vspec.target) if vspec.kind is VideoKind.CAMERA else vspec.target
         video = Camera(target, width=params.width, height=params.height, fps=params.fps)
     try:
-        audio = _open_audio(aspec, params, take, flash)
+        audio = _open_audio(aspec, params, take, flash, getattr(video, "loop_period", None))
     except BaseException:
         video.close()
         raise
@@ -408,13 +409,19 @@ def open_sources(params: SourceParams) -> Sources:
 
 
 def _open_audio(
-    spec: AudioSpec, params: SourceParams, take: SynthTake | None, flash: SyncFlash | None
+    spec: AudioSpec,
+    params: SourceParams,
+    take: SynthTake | None,
+    flash: SyncFlash | None,
+    loop_period: LoopPeriod | None,
 ) -> AudioSource | None:
     rate, channels = params.audio_rate_hz, params.audio_channels
     if spec.kind is AudioKind.NONE:
         return None
     if spec.kind is AudioKind.FILE:
-        return WavFile(spec.target, rate_hz=rate, channels=channels, loop=params.loop)
+        return WavFile(
+            spec.target, rate_hz=rate, channels=channels, loop=params.loop, loop_period=loop_period
+        )
     if spec.kind is AudioKind.MIC:
         return Microphone(spec.target or None, rate_hz=rate or 48000, channels=channels or 1)
     return SyntheticAudio(
@@ -733,12 +740,38 @@ def read_frame(capture: cv2.VideoCapture, path: Path, shape: tuple[int, int]) ->
     return gray
 
 
+@dataclass(frozen=True)
+class LoopPeriod:
+    """What a looped video file and WAV file restart at together: every ``frames`` frames at
+    ``fps``, so the sound stays on its frames however many times they loop."""
+
+    frames: int
+    fps: float
+
+    def start_sample(self, loop: int, rate_hz: int) -> int:
+        """The first sample of loop ``loop`` (from 0) at ``rate_hz``; exact over any number."""
+        return round(loop * self.frames * rate_hz / self.fps)
+
+
+def count_frames(path: Path) -> int:
+    """Frames in a video file, counted by reading through it (for containers that do not say)."""
+    with _quiet_opencv():
+        capture = cv2.VideoCapture(str(path))
+        count = 0
+        while capture.grab():
+            count += 1
+        capture.release()
+    return count
+
+
 class VideoFile:
     """A video file played as a camera: frame k at ``t0 + k / fps``, paced in real time.
 
     Each frame is decoded before its deadline and stamped with it. Like a camera driver it
     queues ``CAMERA_BUFFER_FRAMES`` for a late reader; a frame beyond that is skipped (a
-    sequence gap). With ``loop`` the file restarts at its end and the frame counter runs on.
+    sequence gap). With ``loop`` the frame counter runs on and the file restarts every
+    ``loop_period.frames`` frames: the count its container states (read through once if it
+    states none), the last frame held if it has fewer.
     """
 
     def __init__(self, path: str | Path, *, fps: float | None = None, loop: bool = False) -> None:
@@ -756,6 +789,11 @@ class VideoFile:
         self.info = {"video.file_fps": f"{info.fps:g}", "video.file_frames": str(info.frame_count)}
         self.emulation_cpu_s = 0.0
         self._pacer: Pacer | None = None
+        self.loop_period: LoopPeriod | None = None
+        if loop:
+            self.loop_period = LoopPeriod(info.frame_count or count_frames(self.path), self.fps)
+        self._last = info.first
+        self._in_pass = 1  # frames of this pass through the file decoded (the first is)
 
     def start(self, clock: Clock, t0_ns: int) -> None:
         self._pacer = _camera_pacer(clock, self.fps, t0_ns)
@@ -774,14 +812,18 @@ class VideoFile:
         return VideoFrame(tick.index, tick.deadline_ns, frame)
 
     def _decode(self) -> np.ndarray | None:
-        """The next frame of the file (from its start again with ``loop``); None at its end."""
+        """The next frame of the file (with ``loop``: of the loop); None at its end."""
         with _cpu_timer(self):
-            shape = (self.height, self.width)
-            image = read_frame(self._capture, self.path, shape)
-            if image is None and self.loop:
+            if self.loop_period is not None and self._in_pass >= self.loop_period.frames:
                 self._capture.release()
                 again = open_video_file(self.path)
-                self._capture, image = again.capture, again.first
+                self._capture, self._last, self._in_pass = again.capture, again.first, 1
+                return again.first
+            image = read_frame(self._capture, self.path, (self.height, self.width))
+            if image is None and self.loop_period is not None:
+                image = self._last  # fewer frames than the container states
+            self._in_pass += 1
+            self._last = image if image is not None else self._last
             return image
 
     def close(self) -> None:
@@ -803,6 +845,9 @@ class WavFile:
         1 or 2; a stereo file is mixed down to mono, a mono one duplicated (None: the file's).
     loop : bool
         Restart at the end.
+    loop_period : LoopPeriod, optional
+        With ``loop``: restart with the video file instead, at each of its loops (the file
+        cut short there, or silence after its end until then).
 
     Raises
     ------
@@ -817,6 +862,7 @@ class WavFile:
         rate_hz: int | None = None,
         channels: int | None = None,
         loop: bool = False,
+        loop_period: LoopPeriod | None = None,
     ) -> None:
         self.path = Path(path)
         self.file = open_audio_file(self.path)
@@ -825,6 +871,7 @@ class WavFile:
         self.file_channels = self.file.channels
         self.channels = channels or self.file_channels
         self.loop = loop
+        self.loop_period = loop_period if loop else None
         self.block = rate // BLOCKS_PER_SECOND
         self.spec = f"file:{self.path}"
         self.info = {
@@ -832,9 +879,12 @@ class WavFile:
             "audio.file_rate_hz": str(file_rate),
         }
         self.notes: list[str] = []
+        self._file_rate_hz = file_rate
         self._resampler: Resampler | None = None
+        self._played = 0  # samples handed out (at the rate played)
+        self._loops = 0  # loops begun after the first
         if rate != file_rate:
-            self._resampler = Resampler(self._read_file, file_rate, rate, self.file_channels)
+            self._resampler = self._new_resampler()
             self.notes.append(
                 f"{self.path} is {file_rate} Hz: resampled to the {rate} Hz asked as it plays "
                 "(leave out --audio-rate to record it as it is)"
@@ -855,26 +905,57 @@ class WavFile:
             raise SourceError(f"{self.spec} was read before start()")
         tick = self._pacer.wait()
         with _cpu_timer(self):  # reading and resampling stand in for the sound card
-            if self._resampler is not None:
-                data = self._resampler.read(self.block)
-            else:
-                data = self._read_file(self.block)
+            data = self._next(self.block)
         if len(data) == 0:
             return None
         samples = to_channels(data, self.channels)
         duration_ns = round(len(samples) * 1e9 / self.sample_rate_hz)
         return AudioChunk(samples, tick.woke_ns - duration_ns)
 
+    def _next(self, n: int) -> np.ndarray:
+        """The next ``n`` samples played, (m, file channels) int16; fewer only at the end
+        (without ``loop``)."""
+        parts: list[np.ndarray] = []
+        want = n
+        while want:
+            if self.loop_period is not None:
+                end = self.loop_period.start_sample(self._loops + 1, self.sample_rate_hz)
+                take = min(want, end - self._played)
+                data = self._pass(take)
+                gap = np.zeros((take - len(data), self.file_channels), np.int16)  # silence
+                data = np.concatenate([data, gap]) if len(gap) else data
+            else:
+                data = self._pass(want)
+                end = self._played + len(data) if len(data) < want else -1
+            parts.append(data)
+            want -= len(data)
+            self._played += len(data)
+            if self._played == end:
+                if not self.loop:
+                    break
+                self._loops += 1
+                self._restart()
+        return np.concatenate(parts) if len(parts) > 1 else parts[0]
+
+    def _pass(self, n: int) -> np.ndarray:
+        """Up to ``n`` more samples of this pass through the file, at the rate played."""
+        if self._resampler is not None:
+            return self._resampler.read(n)
+        return self._read_file(n)
+
     def _read_file(self, n: int) -> np.ndarray:
-        """The next ``n`` samples of the file, (m, file channels) int16: from its start again
-        with ``loop``, fewer than ``n`` only at its end without."""
-        data = self.file.read(n, dtype="int16", always_2d=True)
-        while self.loop and len(data) < n:
-            self.file.seek(0)
-            data = np.concatenate(
-                [data, self.file.read(n - len(data), dtype="int16", always_2d=True)]
-            )
-        return data
+        return self.file.read(n, dtype="int16", always_2d=True)
+
+    def _new_resampler(self) -> Resampler:
+        return Resampler(
+            self._read_file, self._file_rate_hz, self.sample_rate_hz, self.file_channels
+        )
+
+    def _restart(self) -> None:
+        """The file from its start again."""
+        self.file.seek(0)
+        if self._resampler is not None:
+            self._resampler = self._new_resampler()
 
     def close(self) -> None:
         self.file.close()
