@@ -348,6 +348,10 @@ def process(
     glob patterns ('archive/**/*.mcap'). Takes whose outputs are current (same input, parameters
     and facecap version) are skipped. A take that fails is named in the summary and the others
     go on; the exit code is then 1. Parameters: defaults < --config < options < --set.
+
+    A status line on stderr shows the takes and frames done (on a terminal), each finished take
+    prints a line; `facecap -q process` prints only errors. Ctrl-C stops the running takes and
+    removes their partial outputs (exit code 130): run the same command again to finish.
     """
     from click.core import ParameterSource
 

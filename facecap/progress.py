@@ -37,10 +37,7 @@ def take_line(outcome: TakeOutcome, out_dir: str | Path) -> str:
     )
     if o.status is TakeStatus.SKIPPED:
         return f"{o.take}: skipped, outputs current ({figures})"
-    return (
-        f"{o.take}: {figures}, {o.seconds:.1f} s → "
-        f"{Path(out_dir) / o.output}.{{fap,tracks.csv,head.csv,wav,report.json}}"
-    )
+    return f"{o.take}: {figures}, {o.seconds:.1f} s → {Path(out_dir) / o.output}.*"
 
 
 class BatchDisplay:

@@ -144,9 +144,7 @@ class TakeOutcome:
         def text(v: Any) -> str:
             if v is None:
                 return ""
-            if isinstance(v, float):
-                return f"{v:.6f}" if v <= 1 else f"{v:.2f}"
-            return str(v)
+            return f"{v:.6f}" if isinstance(v, float) else str(v)
 
         values = {
             "take": self.take,
