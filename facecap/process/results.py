@@ -114,16 +114,25 @@ def _number() -> dict[str, object]:
     return {"type": ["number", "null"]}
 
 
-def _formatted(values: np.ndarray, fmt: str) -> np.ndarray:
-    """Numbers as JSON text (``null`` for NaN), vectorized; same shape as `values`."""
+class _JsonRows:
+    """One JSON object per frame from a %-template of its keys: a single format per frame
+    (NaN, formatted ``nan``, becomes ``null``; keys are names, so never ``:nan``)."""
+
+    def __init__(self, keys: Sequence[str], value: str, null_object: str | None = None) -> None:
+        self.template = "{" + ",".join(['"frame":%d'] + [f'"{k}":{value}' for k in keys]) + "}"
+        self.null_object = null_object
+
+    def __call__(self, frame: int, values: list[float]) -> bytes:
+        text = (self.template % (frame, *values)).replace(":nan", ":null")
+        if self.null_object is not None:
+            text = text.replace(self.null_object, "null")
+        return text.encode()
+
+
+def _finite(values: np.ndarray) -> np.ndarray:
+    """A float64 copy with ±inf as NaN (JSON has neither; NaN is written null)."""
     v = np.asarray(values, dtype=np.float64)
-    return np.where(np.isnan(v), "null", np.char.mod(fmt, np.nan_to_num(v)))
-
-
-def _rows(template: str, frame: np.ndarray, columns: np.ndarray) -> list[bytes]:
-    """One JSON object per frame: `template` % (frame, *row) for each row of text `columns`."""
-    cells = columns.tolist()
-    return [(template % (k, *row)).encode() for k, row in zip(frame.tolist(), cells, strict=True)]
+    return np.where(np.isfinite(v), v, np.nan)
 
 
 def _color(rgba: tuple[float, float, float, float]) -> Color:
@@ -132,14 +141,15 @@ def _color(rgba: tuple[float, float, float, float]) -> Color:
 
 class _Overlays:
     """Reused ImageAnnotations for one frame after another: only positions, timestamps and
-    the lost markers' styles change, which keeps the per-frame cost at a few tens of µs."""
+    the lost markers' styles change (through references to the sub-messages kept here), which
+    keeps the per-frame cost at a few tens of µs."""
 
     def __init__(self, names: Sequence[str], diameter_px: np.ndarray) -> None:
         self.markers, self.labels = ImageAnnotations(), ImageAnnotations()
         self.names = list(names)
-        self.radius = (np.asarray(diameter_px, dtype=np.float64) + RING_MARGIN_PX) / 2.0
+        self.radius = ((np.asarray(diameter_px, dtype=np.float64) + RING_MARGIN_PX) / 2.0).tolist()
         self.tracked, self.lost = _color(TRACKED_RGBA), _color(LOST_RGBA)
-        for name, r in zip(self.names, self.radius.tolist(), strict=True):
+        for name, r in zip(self.names, self.radius, strict=True):
             c = self.markers.circles.add()
             c.diameter, c.thickness = 2.0 * r, 1.5
             c.outline_color.CopyFrom(self.tracked)
@@ -147,19 +157,25 @@ class _Overlays:
             t.text, t.font_size = name, LABEL_FONT_PX
             t.text_color.CopyFrom(self.tracked)
             t.background_color.CopyFrom(_color(LABEL_BACKGROUND_RGBA))
+        circles, texts = list(self.markers.circles), list(self.labels.texts)
+        self.stamps = [self.markers.timestamp, self.labels.timestamp]
+        self.stamps += [c.timestamp for c in circles] + [t.timestamp for t in texts]
+        self.places = [
+            (c.position, t.position, r) for c, t, r in zip(circles, texts, self.radius, strict=True)
+        ]
         self.state = np.ones(len(self.names), dtype=bool)
 
     def frame(self, time_ns: int, pos: list[list[float]], found: np.ndarray) -> tuple[bytes, bytes]:
         """Serialized (markers, labels) for one frame; `pos` in Foxglove pixel coordinates."""
         sec, nsec = divmod(time_ns, 1_000_000_000)
-        for m in (self.markers, self.labels):
-            m.timestamp.seconds, m.timestamp.nanos = sec, nsec
-        for i, (c, t) in enumerate(zip(self.markers.circles, self.labels.texts, strict=True)):
-            x, y = pos[i]
-            c.timestamp.seconds, c.timestamp.nanos = sec, nsec
-            t.timestamp.seconds, t.timestamp.nanos = sec, nsec
-            c.position.x, c.position.y = x, y
-            t.position.x, t.position.y = x + self.radius[i] + 2.0, y + 3.0
+        for stamp in self.stamps:
+            stamp.seconds = sec
+            stamp.nanos = nsec
+        for (ring, label, r), (x, y) in zip(self.places, pos, strict=True):
+            ring.x = x
+            ring.y = y
+            label.x = x + r + 2.0
+            label.y = y + 3.0
         for i in np.flatnonzero(found != self.state).tolist():
             colour = self.tracked if found[i] else self.lost
             self.markers.circles[i].outline_color.CopyFrom(colour)
@@ -238,20 +254,16 @@ def write_results(
     shown = hold_last(xy_px, found) + FOXGLOVE_OFFSET_PX
     overlays = _Overlays(names, np.full(n, 6.0) if diameter_px is None else diameter_px)
 
-    rect_template = "{" + ",".join(['"frame":%d'] + [f'"{m}":%s' for m in names]) + "}"
-    x_text, y_text = _formatted(rxy_px[..., 0], "%.3f"), _formatted(rxy_px[..., 1], "%.3f")
-    cells = np.char.add(np.char.add('{"x":', x_text), np.char.add(',"y":', y_text))
-    # A marker's rectified point is null as a whole when either coordinate is unknown.
-    cells = np.where(np.isnan(rxy_px).any(axis=2), "null", np.char.add(cells, "}"))
-    rect_text = _rows(rect_template, frame, cells)
-    fap_template = "{" + ",".join(['"frame":%d'] + [f'"{m}":%s' for m in fap_names]) + "}"
-    fap_text = _rows(fap_template, frame, _formatted(fap_values, "%.6f"))
-    head_text: list[bytes] = []
-    if ypr_deg is not None and shift_mm is not None and np.isfinite(ypr_deg).any():
-        keys = ("yaw", "pitch", "roll", "tx", "ty", "tz")
-        head_template = "{" + ",".join(['"frame":%d'] + [f'"{k}":%s' for k in keys]) + "}"
-        pose = np.concatenate([np.asarray(ypr_deg), np.asarray(shift_mm)], axis=1)
-        head_text = _rows(head_template, frame, _formatted(pose, "%.4f"))
+    rect_rows = _JsonRows(names, '{"x":%.3f,"y":%.3f}', null_object='{"x":null,"y":null}')
+    fap_rows = _JsonRows(fap_names, "%.6f")
+    has_head = ypr_deg is not None and shift_mm is not None and bool(np.isfinite(ypr_deg).any())
+    head_keys = ("yaw", "pitch", "roll", "tx", "ty", "tz")
+    head_rows = _JsonRows(head_keys, "%.4f")
+    pose = (
+        _finite(np.concatenate([np.asarray(ypr_deg), np.asarray(shift_mm)], axis=1)).tolist()
+        if has_head
+        else []
+    )
     tracked = found.sum(axis=1)
     has_pose = np.isfinite(ypr_deg).all(axis=1) if ypr_deg is not None else np.zeros(f, dtype=bool)
     name_array = np.array(names)
@@ -297,9 +309,9 @@ def write_results(
                 HEAD_TOPIC,
                 "facecap.HeadPose",
                 "Head yaw, pitch, roll (deg) and translation (mm) relative to the neutral frame",
-                {k: _number() for k in ("yaw", "pitch", "roll", "tx", "ty", "tz")},
+                {k: _number() for k in head_keys},
             )
-            if head_text
+            if has_head
             else None
         )
         writer.add_metadata(
@@ -307,14 +319,16 @@ def write_results(
             {"software_version": __version__, "markers": ",".join(names), **(metadata or {})},
         )
         positions = shown.tolist()
+        rxy = _finite(rxy_px).reshape(f, 2 * n).tolist()
+        faps = _finite(fap_values).tolist()
         for k in range(f):
             t = int(time_ns[k])
             seq = int(frame[k])
             markers, labels = overlays.frame(t, positions[k], found[k])
             writer.add_message(markers_ch, t, markers, t, seq)
             writer.add_message(labels_ch, t, labels, t, seq)
-            writer.add_message(rect_ch, t, rect_text[k], t, seq)
-            writer.add_message(fap_ch, t, fap_text[k], t, seq)
+            writer.add_message(rect_ch, t, rect_rows(seq, rxy[k]), t, seq)
+            writer.add_message(fap_ch, t, fap_rows(seq, faps[k]), t, seq)
             quality = {
                 "frame": seq,
                 "tracked": int(tracked[k]),
@@ -325,6 +339,6 @@ def write_results(
             }
             writer.add_message(quality_ch, t, json.dumps(quality).encode(), t, seq)
             if head_ch is not None:
-                writer.add_message(head_ch, t, head_text[k], t, seq)
+                writer.add_message(head_ch, t, head_rows(seq, pose[k]), t, seq)
         writer.finish()
     return Path(path)

@@ -1,0 +1,120 @@
+"""What looking at results costs: results.mcap per take, facecap report's plots and video.
+
+    python benchmarks/bench_results.py [--seconds 20] [--seed 3]
+
+On one synthetic `turn30` take, CPU time (time.process_time) of tracking the take (the
+expensive stage, the baseline), writing X.tracks.csv, writing X.results.mcap, the whole of
+`facecap process` (results.mcap included), the report's three plots and its overlay video; per
+frame and as a ratio to tracking, all measured in this run. Also the sizes of results.mcap and
+the session.
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from facecap.fap import FAP_NAMES, faps_from_displacements, head_faps
+from facecap.layout import load_layout
+from facecap.process.export import TracksWriter
+from facecap.process.pipeline import ProcessParams, fapu_profile, process_session, track_session
+from facecap.process.rectify import rectify
+from facecap.process.results import write_results
+from facecap.report import (
+    fap_figure,
+    head_figure,
+    load_outputs,
+    tracking_figure,
+    write_overlay_video,
+)
+from facecap.synth import SynthParams, synthesize
+
+
+def cpu(fn: Callable[[], object]) -> float:
+    start = time.process_time()
+    fn()
+    return time.process_time() - start
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--seed", type=int, default=3)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp)
+        session = synthesize(
+            "turn30", root / "take.mcap", SynthParams(seconds=args.seconds, seed=args.seed)
+        ).session_path
+        out = root / "out"
+        t_process = cpu(lambda: process_session(session, out))  # what the report reads
+        layout, p = load_layout(None), ProcessParams()
+        holder: dict[str, object] = {}
+        t_track = cpu(lambda: holder.update(take=track_session(session, layout, p, out)))
+        take = holder["take"]
+        assert hasattr(take, "xy")
+        rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps)
+        profile = fapu_profile(layout, rect.neutral_mm, None)
+        faps, values = faps_from_displacements(rect.disp_mm, layout, profile)
+        numbers = [f.number for f in faps] + [48, 49, 50]
+        values = np.concatenate([values, head_faps(rect.ypr_deg)], axis=1)
+        frames = len(take.frame)
+
+        def tracks() -> None:
+            w = TracksWriter(root / "bench.tracks.csv", layout.names)
+            for k in range(frames):
+                w.add(
+                    int(take.frame[k]),
+                    float(take.time_s[k]),
+                    take.xy[k],
+                    rect.rxy_px[k],
+                    take.found[k],
+                )
+            w.close()
+
+        def results() -> None:
+            write_results(
+                root / "bench.results.mcap",
+                names=layout.names,
+                frame=take.frame,
+                time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
+                xy_px=take.xy,
+                found=take.found,
+                rxy_px=rect.rxy_px,
+                fap_names=[FAP_NAMES[n] for n in numbers],
+                fap_values=values,
+                ypr_deg=rect.ypr_deg,
+                shift_mm=rect.shift_mm,
+                diameter_px=take.neutral.diameter,
+            )
+
+        outputs = load_outputs(out, "take")
+        rows = [
+            ("track the take (baseline)", t_track),
+            ("write X.tracks.csv", cpu(tracks)),
+            ("write X.results.mcap", cpu(results)),
+            ("facecap process, all of it", t_process),
+            ("report: X.faps.png", cpu(lambda: fap_figure(outputs))),
+            ("report: X.tracking.png", cpu(lambda: tracking_figure(outputs))),
+            ("report: X.head.png", cpu(lambda: head_figure(outputs))),
+            ("report: X.overlay.mp4", cpu(lambda: write_overlay_video(outputs, session))),
+        ]
+        print(f"turn30, {args.seconds:g} s, {frames} frames, 640x480 (CPU time)\n")
+        print(f"| {'step':<28} | {'CPU s':>7} | {'µs/frame':>9} | {'× tracking':>10} |")
+        print(f"|{'-' * 30}|{'-' * 9}|{'-' * 11}|{'-' * 12}|")
+        for name, s in rows:
+            print(f"| {name:<28} | {s:7.2f} | {1e6 * s / frames:9.0f} | {s / t_track:10.3f} |")
+        size = (root / "bench.results.mcap").stat().st_size
+        print(
+            f"\nX.results.mcap {size / 1e6:.2f} MB ({size / frames:.0f} B/frame), "
+            f"session {session.stat().st_size / 1e6:.2f} MB"
+        )
+
+
+if __name__ == "__main__":
+    main()
