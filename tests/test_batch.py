@@ -111,7 +111,10 @@ def test_progress_is_a_line_redrawn_on_a_terminal_or_json_lines(reference, tmp_p
     parsed = [json.loads(line) for line in as_json.getvalue().splitlines()]
     assert parsed[0] == {"event": "batch", "takes": 4}
     assert parsed[-1]["event"] == "done" and parsed[-1]["ok"] == 4
-    assert {"take", "frames", "frames_total"} <= set(parsed[2]) or parsed[2]["event"] != "frames"
+    frames = [p for p in parsed if p["event"] == "frames"]
+    assert frames and all(set(p) == {"event", "take", "frames", "frames_total"} for p in frames)
+    takes = [p for p in parsed if p["event"] == "take"]
+    assert len(takes) == 4 and all(set(batch.SUMMARY_COLUMNS) < set(p) for p in takes)
     quiet = io.StringIO()
     display = BatchDisplay(out, quiet=True, out=quiet, err=quiet, tty=True)
     for e in events:
