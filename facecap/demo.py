@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 import math
+import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +36,7 @@ from facecap.record import (
     RecordResult,
     RecordStatus,
     SourceParams,
+    StopReason,
     open_sources,
     record,
 )
@@ -114,6 +116,7 @@ def run_demo(
     *,
     on_status: Callable[[RecordStatus], None] | None = None,
     on_event: Callable[[str], None] | None = None,
+    stop: threading.Event | None = None,
 ) -> DemoResult:
     """Record, process and score a synthetic take (see the module notes).
 
@@ -124,11 +127,14 @@ def run_demo(
         The recorder's status, about once a second (:func:`facecap.record.record`).
     on_event : callable, optional
         A line for the user at each step.
+    stop : threading.Event, optional
+        Set it to stop the recording, as Ctrl-C does: the demo then ends there.
 
     Raises
     ------
     FacecapError
-        The folder cannot be written, or a stage fails (the message says which).
+        The folder cannot be written, a stage fails (the message says which), or the recording
+        was stopped (Ctrl-C, SIGTERM, `stop`): the take is kept, nothing is processed.
     """
     p = params or DemoParams()
     say = on_event or (lambda line: None)
@@ -145,6 +151,11 @@ def run_demo(
     video = sources.video
     if not isinstance(video, SyntheticVideo):  # open_sources gives it for synthetic:
         raise SourceError(f"synthetic:{p.scenario} did not open the synthetic camera")
+    if video.notes:  # its advice, a smaller --size, is for `facecap record`
+        video.notes = [
+            "rendering the synthetic face is too slow for 30 fps on this machine now: some "
+            "frames will be missed, and only the frames recorded are scored"
+        ]
     recording = record(
         RecordParams(
             output=session,
@@ -157,8 +168,18 @@ def run_demo(
         sources=sources,
         on_status=on_status,
         on_event=on_event,
+        stop=stop,
     )
     say(recording.summary())
+    if recording.stop_reason in (
+        StopReason.INTERRUPTED,
+        StopReason.TERMINATED,
+        StopReason.REQUESTED,
+    ):
+        raise FacecapError(
+            f"demo stopped ({recording.stop_detail}) after {recording.video_s:.1f} s of "
+            f"recording; {session} is complete but was not processed"
+        )
     truth = _recorded_truth(session, video)
     tpath = truth_path(session)
     truth.save(tpath)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import json
+import threading
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from facecap.cli import main
-from facecap.errors import ParameterError, SourceError
+from facecap.errors import FacecapError, ParameterError, SourceError
 from facecap.record import Clock, SourceParams, open_sources
 from facecap.session import open_session
 from facecap.synth import GroundTruth, SynthParams, SynthTake
@@ -86,6 +87,39 @@ def test_tracking_scores_count_error_losses_and_switches():
     xy[30, 7] = truth.image_xy_px[30, 7]
     truth.visible[30, 7] = False
     assert score_tracking(xy, truth).on_hidden == 1
+
+
+def test_faps_are_scored_on_the_frames_a_session_kept(tmp_path):
+    from facecap.process.fapfile import write_fap
+    from facecap.synth.evaluate import fap_series, score_faps
+
+    whole = SynthTake("speech", SynthParams(seconds=3.0, jitter_ms=0.0)).truth()
+    kept = np.delete(np.arange(len(whole.time_ns)), [70, 71])  # two frames dropped
+    truth = whole.at_frames(kept, whole.time_ns[kept])
+    values = whole.fap_values.copy()
+    values[70:72] = 1000.0  # what a .fap holds there is not scored: nothing was measured
+    write_fap(tmp_path / "t.fap", "t", 30, whole.fap_numbers.tolist(), values)
+    series = fap_series(tmp_path / "t.fap", truth.meta["fapu_mm"], truth)
+    assert {n for n, _, _ in series} == set(whole.fap_numbers.tolist()) - {48, 49, 50}
+    for _, ours, true in series:
+        assert len(ours) == len(kept)  # the grid frames in the gap are left out
+        np.testing.assert_allclose(ours, true, atol=0.5)  # the file's integer rounding
+    assert min(f.correlation for f in score_faps(series)) > 0.999
+
+
+def test_a_demo_stopped_while_recording_keeps_the_take_and_processes_nothing(tmp_path):
+    from facecap.demo import DemoParams, run_demo
+
+    stop = threading.Event()
+    threading.Timer(0.5, stop.set).start()
+    with pytest.raises(
+        FacecapError, match=r"demo stopped \(stop requested\) after .* not processed"
+    ):
+        run_demo(DemoParams(out_dir=tmp_path, seconds=20), stop=stop)
+    with open_session(tmp_path / "take.mcap") as session:
+        assert 0 < session.summary().frames < 60
+    assert not (tmp_path / "take.tracks.csv").exists()
+    assert not (tmp_path / "accuracy.json").exists()
 
 
 def test_demo_options_are_checked():

@@ -251,8 +251,10 @@ def fap_series(
     """Every FAP of a ``.fap`` file but the head's, as (number, ours, truth) on its frames.
 
     The ``.fap`` is on a uniform grid from the first video frame; the truth is interpolated
-    there from its frames' times. Ours is expressed in the true FAPU (`fapu_mm` is the FAPU the
-    file was written with, from ``X.report.json``).
+    there from its frames' times. Grid frames that fall in a gap of the session (a dropped
+    video frame: nothing was measured there, and the truth is not known) are left out. Ours is
+    expressed in the true FAPU (`fapu_mm` is the FAPU the file was written with, from
+    ``X.report.json``).
     """
     from facecap.process.fapfile import read_fap
 
@@ -262,14 +264,20 @@ def fap_series(
     t_true = (truth.time_ns - truth.time_ns[0]) / 1e9
     n = min(len(fap.values), int(np.floor(t_true[-1] * fap.fps)) + 1)
     t_grid = np.arange(n) / fap.fps
+    after = np.clip(np.searchsorted(t_true, t_grid, side="right"), 1, len(t_true) - 1)
+    before = after - 1
+    on_frame = np.abs(t_grid - t_true[before]) < 1e-6
+    # Frames up to 1.5 nominal periods apart are consecutive; farther apart, frames were lost.
+    keep = on_frame | (t_true[after] - t_true[before] <= 1.5 / float(truth.meta["fps"]))
     units = {f.number: f.unit for f in FAP_TABLE}
     out = []
     for j, number in enumerate(fap.numbers):
         if number in HEAD_FAPS:
             continue
         unit = units[int(number)]
-        ours = fap.values[:n, j] * ours_fapu.unit_mm(unit) / true_fapu.unit_mm(unit)
-        out.append((int(number), ours, np.interp(t_grid, t_true, truth.fap(int(number)))))
+        ours = fap.values[:n, j][keep] * ours_fapu.unit_mm(unit) / true_fapu.unit_mm(unit)
+        true = np.interp(t_grid[keep], t_true, truth.fap(int(number)))
+        out.append((int(number), ours, true))
     return out
 
 
