@@ -875,6 +875,7 @@ def report(
     "--output",
     "out_dir",
     type=click.Path(file_okay=False, path_type=Path),
+    metavar="DIR",
     default=Path("facecap-demo"),
     show_default=True,
     help="Folder for the take, its outputs, plots and accuracy.json (replaced on a re-run).",
@@ -896,8 +897,8 @@ def report(
 @click.pass_context
 @_friendly
 def demo(ctx: click.Context, out_dir: Path, scenario: str, seconds: float, seed: int) -> None:
-    """Record the synthetic face and its speech in real time, process the take and print its
-    accuracy against the ground truth, stage by stage (also in OUT/accuracy.json)."""
+    """Record the synthetic face and its speech in real time, process and plot the take, and
+    print its accuracy against the ground truth, stage by stage (also in DIR/accuracy.json)."""
     from facecap.demo import DemoParams, run_demo
 
     params = DemoParams(out_dir=out_dir, scenario=scenario, seconds=seconds, seed=seed)
