@@ -40,6 +40,11 @@ class Marker:
         Neutral position in head coordinates, millimetres.
     normal : tuple of float
         Outward unit skin normal in head coordinates.
+    jaw : bool
+        On the jaw bone (the chin): its motion in a frame is the jaw's.
+    follows_jaw : bool
+        Rides on the jaw (the lower lip): tracking predicts it from the jaw markers' motion in
+        the same frame, which is most of its own when the mouth opens fast.
     """
 
     name: str
@@ -48,6 +53,8 @@ class Marker:
     rigid: bool
     xyz_mm: tuple[float, float, float]
     normal: tuple[float, float, float]
+    jaw: bool = False
+    follows_jaw: bool = False
 
 
 @dataclass(frozen=True)
@@ -117,6 +124,20 @@ class Layout:
         return a
 
     @cached_property
+    def jaw(self) -> np.ndarray:
+        """(n,) bool, True for markers on the jaw bone."""
+        a = np.array([m.jaw for m in self.markers], dtype=bool)
+        a.setflags(write=False)
+        return a
+
+    @cached_property
+    def follows_jaw(self) -> np.ndarray:
+        """(n,) bool, True for markers that ride on the jaw."""
+        a = np.array([m.follows_jaw for m in self.markers], dtype=bool)
+        a.setflags(write=False)
+        return a
+
+    @cached_property
     def section_index(self) -> np.ndarray:
         """(n,) int, each marker's section as an index into `sections`."""
         a = np.array([self.sections.index(m.section) for m in self.markers], dtype=np.int64)
@@ -175,6 +196,8 @@ def parse_layout(data: Mapping[str, Any], source: str) -> Layout:
                 rigid=bool(m.get("rigid", False)),
                 xyz_mm=_vec3(m["xyz_mm"], f"{where}.xyz_mm"),
                 normal=(n[0] / norm, n[1] / norm, n[2] / norm),
+                jaw=bool(m.get("jaw", False)),
+                follows_jaw=bool(m.get("follows_jaw", False)),
             )
         )
     derived = {str(k): tuple(str(n) for n in v) for k, v in data.get("derived_points", {}).items()}

@@ -216,6 +216,7 @@ class Tracker:
         self.resid_xy = np.zeros_like(self.xy)  # last step less the head's motion
         self.found = np.ones(len(layout), dtype=bool)
         self.rigid = layout.rigid.copy()
+        self.jaw, self.follows_jaw = layout.jaw & ~layout.rigid, layout.follows_jaw & ~layout.jaw
         d = np.hypot(*(self.neutral_xy[:, None] - self.neutral_xy[None]).transpose(2, 0, 1))
         np.fill_diagonal(d, np.inf)
         self.neutral_spacing = d.min(axis=1)
@@ -258,16 +259,27 @@ class Tracker:
         # The head motion the reference markers show in this frame carries the others (plus a
         # share of their own last step): when the head turns faster or slower than it did,
         # the markers' own steps mislead, and they are looked for again where the head puts them.
-        rig = np.flatnonzero(self.rigid & self.found & (4 * count >= p.min_pixels))
+        seen = self.found & (4 * count >= p.min_pixels)
+        rig = np.flatnonzero(self.rigid & seen)
         head = None
         if len(rig) >= 3:
             head = _affine(self.xy[rig], xy[rig])
-            move = self.found & ~self.rigid
-            carried = self.xy @ head[:, :2].T + head[:, 2] + gain * self.resid_xy
+            moved = self.xy @ head[:, :2].T + head[:, 2]  # by the head's motion alone
+            carried = moved + gain * self.resid_xy
+            # The lower lip rides on the jaw: when the mouth opens or closes fast, the chin's
+            # motion in this frame is most of the lip's.
+            jaw = np.flatnonzero(self.jaw & seen)
+            ride = self.follows_jaw & self.found
+            if len(jaw) and ride.any():
+                jaw_now = (xy[jaw] - moved[jaw]).mean(axis=0)
+                jaw_last = self.resid_xy[jaw].mean(axis=0)
+                carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
+            move = self.found & ~self.rigid & ~self.jaw
             if move.any() and np.abs(carried[move] - pred[move]).max() > p.repredict_px:
                 pred = pred.copy()
                 pred[move] = carried[move]
                 pred[rig] = xy[rig]
+                pred[jaw] = xy[jaw]
                 xy, count, peak = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
