@@ -870,6 +870,91 @@ def report(
 
 
 @main.command()
+@click.argument("take", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    required=True,
+    metavar="SECTION.KEY=VALUES",
+    help="The parameter to sweep, as start:stop:step (inclusive) or a,b,c: --set "
+    "detect.threshold=90:160:10; repeat with single values to fix other parameters.",
+)
+@click.option(
+    "--config",
+    "config_path",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Parameters from a TOML file, as for facecap process.",
+)
+@click.option(
+    "-o",
+    "--output",
+    "out_dir",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("."),
+    show_default=True,
+    help="Folder for TAKE.sweep.png and TAKE.sweep.csv (created if missing).",
+)
+@click.option(
+    "-j",
+    "--jobs",
+    type=click.IntRange(min=1),
+    default=None,
+    help="Values tracked at once, one worker process each [default: every core].",
+)
+@click.pass_context
+@_friendly
+def sweep(
+    ctx: click.Context,
+    take: Path,
+    overrides: tuple[str, ...],
+    config_path: Path | None,
+    out_dir: Path,
+    jobs: int | None,
+) -> None:
+    """Track TAKE once for each value of one parameter and print its tracking quality per value
+    (tracked share, frames with a marker lost, rescans, the neutral frame or why none was found;
+    the centre error when the ground truth TAKE.truth.npz is beside it), to choose a parameter
+    on archived data. Writes a plot of quality against the value and the table as CSV."""
+    from facecap.plot import save_png
+    from facecap.process.config import load_config, parse_set
+    from facecap.process.sweep import (
+        default_jobs,
+        parse_sweep,
+        split_overrides,
+        sweep_chart,
+    )
+    from facecap.process.sweep import sweep as run_sweep
+
+    try:
+        swept, fixed = split_overrides(overrides)
+    except FacecapError as error:
+        raise click.BadParameter(str(error)) from None
+    key, values = _usage(parse_sweep, swept)
+    settings = load_config(config_path) if config_path is not None else []
+    settings += [_usage(parse_set, s) for s in fixed]
+
+    def done(point: Any) -> None:
+        if not ctx.obj.get("quiet"):
+            what = "tracked" if point.error is None else "no neutral frame"
+            click.echo(f"{key}={point.value}: {what} ({point.seconds:.1f} s CPU)", err=True)
+
+    result = run_sweep(
+        take, key, values, settings=settings, jobs=jobs or default_jobs(), on_point=done
+    )
+    click.echo(result.table())
+    if not out_dir.is_dir():
+        try:
+            out_dir.mkdir(parents=True)
+        except OSError as e:
+            raise FacecapError(f"cannot create output folder {out_dir}: {e.strerror}") from None
+    png = save_png(out_dir / f"{take.stem}.sweep.png", sweep_chart(result))
+    table = result.write_csv(out_dir / f"{take.stem}.sweep.csv")
+    _say(ctx, f"wrote {png} and {table}")
+
+
+@main.command()
 @click.option(
     "-o",
     "--output",
