@@ -342,7 +342,8 @@ def process(
     image_topic: str | None,
 ) -> None:
     """Find, identify and track the markers of session FILES, remove head motion, and write
-    OUT/X.fap, X.tracks.csv, X.head.csv, X.wav and X.report.json for each, and OUT/summary.csv.
+    OUT/X.fap, X.tracks.csv, X.head.csv, X.wav, X.results.mcap (open it over the session in
+    Foxglove) and X.report.json for each, and OUT/summary.csv.
 
     FILES are session files, folders (every *.mcap below, outputs mirroring the subfolders) and
     glob patterns ('archive/**/*.mcap'). Takes whose outputs are current (same input, parameters

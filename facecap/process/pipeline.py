@@ -4,7 +4,8 @@ Streams the session frame by frame (the video never loads into memory; the track
 take, about 0.5 KB a frame, are kept for rectification): finds the neutral frame (the first where
 the whole layout is identified with the face still, or the one asked for), tracks every marker
 from there on, removes head motion, computes FAPs and writes ``OUT/X.fap``, ``X.tracks.csv``,
-``X.head.csv``, ``X.wav`` and ``X.report.json``, each under a temporary name renamed when complete.
+``X.head.csv``, ``X.wav``, ``X.results.mcap`` (for Foxglove, `facecap.process.results`) and
+``X.report.json``, each under a temporary name renamed when complete.
 """
 
 from __future__ import annotations
@@ -321,7 +322,8 @@ def process_session(
     *,
     progress: Progress | None = None,
 ) -> ProcessResult:
-    """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.wav``, ``X.report.json``.
+    """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.head.csv``, ``X.wav``,
+    ``X.results.mcap`` and ``X.report.json``.
 
     Every output is written under a temporary name and renamed when complete; an earlier
     ``X.report.json`` is removed before the first output is replaced and the new one is written
