@@ -856,7 +856,7 @@ def report(
     marker circled and named, lost ones crossed in orange), beside the take's outputs.
 
     TARGETS are OUT/X.report.json files, take stems (OUT/X) or output folders (every take in
-    them).
+    them and their subfolders).
     """
     from facecap.report import find_takes, write_report
 

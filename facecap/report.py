@@ -443,7 +443,7 @@ def write_report(
 
 def find_takes(target: str | Path) -> list[tuple[Path, str]]:
     """The (output folder, stem) pairs `target` names: ``OUT/X.report.json``, ``OUT/X`` (a
-    stem) or ``OUT`` (every report in it).
+    stem) or ``OUT`` (every report in it and its subfolders).
 
     Raises
     ------
@@ -451,7 +451,8 @@ def find_takes(target: str | Path) -> list[tuple[Path, str]]:
     """
     p = Path(target)
     if p.is_dir():
-        takes = [(p, r.name[: -len(".report.json")]) for r in sorted(p.glob("*.report.json"))]
+        reports = sorted(p.rglob("*.report.json"))  # batch outputs mirror the input folders
+        takes = [(r.parent, r.name[: -len(".report.json")]) for r in reports]
         if not takes:
             raise ReportError(f"no *.report.json in {p}; run `facecap process -o {p}` first")
         return takes
