@@ -60,8 +60,9 @@ class TrackParams:
         Two markers found closer than this share of their spot diameter are on one spot (one
         covers the other): only one keeps it.
     merged_area_share : float
-        A marker whose pixels cover more than this share of its neutral spot's area is on two
-        spots run together and is reported lost until they part.
+        A marker whose pixels cover more than this share of its neutral spot's area (times the
+        median growth of all spots since the neutral frame) is on two spots run together and is
+        reported lost until they part.
     repredict_px : float
         When the head motion the reference markers show in a frame moves the other markers'
         predictions by more than this, they are looked for again from the new prediction.
@@ -75,7 +76,7 @@ class TrackParams:
     min_pixels: int = 4
     min_peak_share: float = 0.3
     rescan_share: float = 0.5
-    merge_share: float = 0.8
+    merge_share: float = 0.6
     merged_area_share: float = 1.6
     repredict_px: float = 1.0
 
@@ -284,7 +285,11 @@ class Tracker:
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
         area = 4 * count
-        found = (area >= p.min_pixels) & (area <= p.merged_area_share * self.area)
+        found = area >= p.min_pixels
+        # ... against the spots' size in this frame: closer to the camera, every spot grows.
+        if found.sum() >= 3:
+            grown = area[found] / self.area[found]
+            found &= area <= p.merged_area_share * max(float(np.median(grown)), 1.0) * self.area
         found &= peak >= p.min_peak_share * self.neutral_peak
         found &= peak >= dp.min_peak
         found = self._resolve_conflicts(xy, peak, pred, found)
@@ -412,12 +417,17 @@ class Tracker:
         close = d2 < self.merge_d2[idx[:, None], idx]
         np.fill_diagonal(close, False)
         pairs = zip(*np.nonzero(np.triu(close)), strict=True) if close.any() else ()
+        nearness = None
         for i, j in pairs:
             a, b = idx[i], idx[j]
             if found[a] and found[b]:
-                # The covered marker is the one that jumped off its course onto the other.
-                key_a = (not self.found[a], float(np.hypot(*(xy[a] - pred[a]))))
-                key_b = (not self.found[b], float(np.hypot(*(xy[b] - pred[b]))))
+                # A marker that was lost does not take a tracked one's spot; of two tracked
+                # ones the nearer the camera covers the other; failing that, the covered one
+                # is the one that jumped off its course onto the other.
+                if nearness is None:
+                    nearness = self._nearness(xy, found)
+                key_a = (not self.found[a], -nearness[a], float(np.hypot(*(xy[a] - pred[a]))))
+                key_b = (not self.found[b], -nearness[b], float(np.hypot(*(xy[b] - pred[b]))))
                 found[a if key_a > key_b else b] = False
         if self.reflection is not None:
             # Where the marker casting a reflection onto each spot would be:
@@ -427,6 +437,25 @@ class Tracker:
                 brighter = peak[idx][None, :] * self.detect.reflection_ratio > peak[idx][:, None]
                 found[idx[np.any(on & brighter, axis=1)]] = False
         return found
+
+    def _nearness(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray:
+        """(n,) how near each marker is to the camera (mm, larger is nearer; 0 everywhere when
+        the pose cannot be told), from the layout's 3-D positions: an affine camera fitted to
+        the found markers gives the viewing direction in head coordinates."""
+        use = np.flatnonzero(found)
+        xyz = self.layout.xyz_mm
+        if len(use) < 6:
+            return np.zeros(len(xy))
+        a = np.hstack([xyz[use], np.ones((len(use), 1))])
+        m, *_ = np.linalg.lstsq(a, xy[use], rcond=None)  # image = [X 1] @ m
+        view = np.cross(m[:3, 0], m[:3, 1])  # normal to the image plane, in head coordinates
+        norm = float(np.linalg.norm(view))
+        if norm == 0:
+            return np.zeros(len(xy))
+        # Image y points down: the cross product of the image axes points away from the
+        # camera; the face's forward axis (+z) points toward it.
+        view = -view / norm
+        return np.asarray(xyz @ view)
 
     def _rescan(
         self, image: np.ndarray, pred: np.ndarray, xy: np.ndarray, found: np.ndarray
