@@ -60,6 +60,41 @@ def test_tracking_keeps_identities_and_finds_visible_markers(takes, tmp_path, na
     assert res.frames == len(truth.time_ns)
 
 
+@pytest.mark.parametrize("name", ["turn45", "mixed"])
+def test_a_head_turned_45_degrees_or_coming_closer_keeps_every_identity(tmp_path, name):
+    # turn45: lip markers pass behind one another; mixed: turn, nod, tilt and a head moving
+    # 60 mm toward the camera (every spot grows) while speaking.
+    r = synthesize(name, tmp_path / f"{name}.mcap", SynthParams(seconds=6.0, seed=1234))
+    truth = GroundTruth.load(r.truth_path)
+    s = score(process_session(r.session_path, tmp_path / "out").tracks_path, truth)
+    assert s["switches"] == 0
+    assert s["on_hidden"] == 0
+    assert s["lost"] <= 0.01
+
+
+def test_dropped_frames_are_bridged_by_the_motion_model(takes, tmp_path):
+    from facecap.session import SessionWriter, open_session
+
+    path, truth = takes["speech"]
+    # Two frames dropped right after each of the lower lip's 12 fastest steps: the next frame
+    # is 3 frame periods on, where the lip has moved furthest.
+    lip = truth.meta["marker_names"].index("lip_lower_mid")
+    speed = np.hypot(*np.diff(truth.image_xy_px[:, lip], axis=0).T)
+    dropped = {int(k) + d for k in np.argsort(-speed)[:12] for d in (1, 2)}
+    thinned = tmp_path / "dropped.mcap"
+    with open_session(path) as src, SessionWriter(thinned, src.meta) as dst:
+        for frame in src.frames():
+            if frame.index not in dropped:
+                dst.write_frame(frame.image, frame.time_ns, frame.index)
+    # The thinned session's frame k is the original frame kept[k].
+    kept = np.array([i for i in range(len(truth.time_ns)) if i not in dropped])
+    seen = replace(truth, image_xy_px=truth.image_xy_px[kept], visible=truth.visible[kept])
+    s = score(process_session(thinned, tmp_path / "out").tracks_path, seen)
+    assert len(s["frames"]) == len(kept)
+    assert s["switches"] == 0
+    assert s["lost"] <= 0.0004  # 0.0008 when the tracker takes every gap for one period
+
+
 def test_speech_is_fast_yet_tracked_at_30_fps(takes):
     _, truth = takes["speech"]
     step = np.hypot(*np.diff(truth.image_xy_px, axis=0).transpose(2, 0, 1))

@@ -262,11 +262,14 @@ def track_session(
             yield from pending
             yield from frames
 
+        period_ns = 1e9 / nominal if nominal else None
         for frame in rest():
             if frame.image.shape != shape:
                 skipped.append(f"frame {frame.index}: size {frame.image.shape}, not {shape}")
                 continue
-            xy, found = tracker.step(frame.image)
+            # Frame periods since the last frame tracked: more than one after a dropped frame.
+            gap = 1 if period_ns is None else round((frame.time_ns - times[-1]) / period_ns)
+            xy, found = tracker.step(frame.image, max(gap, 1))
             index.append(frame.index)
             times.append(frame.time_ns)
             xys.append(xy.astype(np.float32))

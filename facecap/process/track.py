@@ -232,21 +232,21 @@ class Tracker:
         h = _homography_or_similarity(self.neutral_xy[use], self.xy[use])
         return self.head if h is None else h
 
-    def predict(self) -> np.ndarray:
-        """Where each marker should be in the next frame, before looking at it.
+    def predict(self, frames: int = 1) -> np.ndarray:
+        """Where each marker should be `frames` frame periods after the last frame tracked.
 
         A marker tracked in the last frame is carried by its own last step; a lost marker is
         predicted where the head pose carries its last offset from the neutral position.
         """
-        pred = self.xy + self.params.velocity_gain * self.step_xy
+        pred = self.xy + self.params.velocity_gain * frames * self.step_xy
         if not self.found.all():
             self.head = self._head_pose()
             lost = ~self.found
             pred[lost] = _apply_h(self.head, self.neutral_xy[lost] + self.disp_neutral[lost])
         return pred
 
-    def step(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Track one frame.
+    def step(self, image: np.ndarray, frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
+        """Track one frame, `frames` frame periods after the last one (2 after a dropped frame).
 
         Returns
         -------
@@ -254,8 +254,9 @@ class Tracker:
         found : (n,) bool.
         """
         p, dp = self.params, self.detect
-        gain = p.velocity_gain
-        pred = self.predict()
+        frames = max(int(frames), 1)
+        gain = p.velocity_gain * frames
+        pred = self.predict(frames)
         xy, count, peak = self._measure(image, pred)
         # The head motion the reference markers show in this frame carries the others (plus a
         # share of their own last step): when the head turns faster or slower than it did,
@@ -298,13 +299,13 @@ class Tracker:
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
-        self.step_xy = np.where(both[:, None], xy - self.xy, 0.0)
+        self.step_xy = np.where(both[:, None], xy - self.xy, 0.0) / frames
         rig_both = both & self.rigid
         if rig_both.sum() >= 3:
             if head is None or rig_both.sum() != len(rig) or not rig_both[rig].all():
                 head = _affine(self.xy[rig_both], xy[rig_both])
             moved = self.xy @ head[:, :2].T + head[:, 2]
-            self.resid_xy = np.where(both[:, None], xy - moved, 0.0)
+            self.resid_xy = np.where(both[:, None], xy - moved, 0.0) / frames
         else:
             self.resid_xy = self.step_xy
         newly_lost = self.found & ~found
@@ -495,7 +496,7 @@ class SeedTracker:
         self.xy = np.asarray(neutral_xy, dtype=np.float64).copy()
         self.rescans = 0
 
-    def step(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, image: np.ndarray, frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
         from facecap.process.detect import as_8bit_float, find_markers_seed
 
         d = np.hypot(*(self.xy[:, None] - self.xy[None]).transpose(2, 0, 1))
