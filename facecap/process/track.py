@@ -63,9 +63,6 @@ class TrackParams:
         A marker whose pixels cover more than this share of its neutral spot's area (times the
         median growth of all spots since the neutral frame) is on two spots run together and is
         reported lost until they part.
-    repredict_px : float
-        When the head motion the reference markers show in a frame moves the other markers'
-        predictions by more than this, they are looked for again from the new prediction.
     """
 
     velocity_gain: float = 0.8
@@ -78,7 +75,6 @@ class TrackParams:
     rescan_share: float = 0.5
     merge_share: float = 0.6
     merged_area_share: float = 1.6
-    repredict_px: float = 1.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -91,7 +87,6 @@ class TrackParams:
             ("rescan_share", 0 <= self.rescan_share <= 1, "between 0 and 1"),
             ("merge_share", 0 < self.merge_share <= 2, "in (0, 2]"),
             ("merged_area_share", 1 < self.merged_area_share, "> 1"),
-            ("repredict_px", 0 <= self.repredict_px, "≥ 0"),
         ]
         check_fields(self, "track.", checks)
 
@@ -257,32 +252,37 @@ class Tracker:
         frames = max(int(frames), 1)
         gain = p.velocity_gain * frames
         pred = self.predict(frames)
-        xy, count, peak = self._measure(image, pred)
-        # The head motion the reference markers show in this frame carries the others (plus a
-        # share of their own last step): when the head turns faster or slower than it did,
-        # the markers' own steps mislead, and they are looked for again where the head puts them.
-        seen = self.found & (4 * count >= p.min_pixels)
-        rig = np.flatnonzero(self.rigid & seen)
+        # The reference markers (well apart, on the skull) and the chin are found first: the
+        # head motion they show in this frame carries the others, plus a share of their own
+        # last step; and the lower lip rides on the jaw, whose motion in this frame is most of
+        # the lip's when the mouth opens or closes fast. Markers' own steps alone mislead
+        # whenever the head or the jaw speeds up, slows down or turns back.
+        anchors = np.flatnonzero((self.rigid | self.jaw) & self.found)
         head = None
-        if len(rig) >= 3:
-            head = _affine(self.xy[rig], xy[rig])
-            moved = self.xy @ head[:, :2].T + head[:, 2]  # by the head's motion alone
-            carried = moved + gain * self.resid_xy
-            # The lower lip rides on the jaw: when the mouth opens or closes fast, the chin's
-            # motion in this frame is most of the lip's.
-            jaw = np.flatnonzero(self.jaw & seen)
-            ride = self.follows_jaw & self.found
-            if len(jaw) and ride.any():
-                jaw_now = (xy[jaw] - moved[jaw]).mean(axis=0)
-                jaw_last = self.resid_xy[jaw].mean(axis=0)
-                carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
-            move = self.found & ~self.rigid & ~self.jaw
-            if move.any() and np.abs(carried[move] - pred[move]).max() > p.repredict_px:
+        if np.count_nonzero(self.rigid[anchors]) >= 3:
+            q, top, _ = refine(
+                image, pred[anchors], half=dp.window_half_px, peak_fraction=dp.peak_fraction
+            )
+            held = (top >= p.min_peak_share * self.neutral_peak[anchors]) & (
+                np.hypot(*(q - pred[anchors]).T) < p.max_reach_px
+            )
+            rig, jaw = (anchors[held & group[anchors]] for group in (self.rigid, self.jaw))
+            if len(rig) >= 3:
+                pos = dict(zip(anchors.tolist(), q, strict=True))
+                head = _affine(self.xy[rig], np.array([pos[i] for i in rig]))
+                moved = self.xy @ head[:, :2].T + head[:, 2]  # by the head's motion alone
+                carried = moved + gain * self.resid_xy
+                ride = self.follows_jaw & self.found
+                if len(jaw) and ride.any():
+                    jaw_now = (np.array([pos[i] for i in jaw]) - moved[jaw]).mean(axis=0)
+                    jaw_last = self.resid_xy[jaw].mean(axis=0)
+                    carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
+                move = self.found & ~self.rigid & ~self.jaw
                 pred = pred.copy()
                 pred[move] = carried[move]
-                pred[rig] = xy[rig]
-                pred[jaw] = xy[jaw]
-                xy, count, peak = self._measure(image, pred)
+                pred[anchors[held]] = q[held]
+        xy, count, peak = self._measure(image, pred)
+        rig = np.flatnonzero(self.rigid & self.found & (4 * count >= p.min_pixels))
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
         area = 4 * count
