@@ -258,31 +258,26 @@ class Tracker:
         # the lip's when the mouth opens or closes fast. Markers' own steps alone mislead
         # whenever the head or the jaw speeds up, slows down or turns back.
         anchors = np.flatnonzero((self.rigid | self.jaw) & self.found)
-        head = None
-        if np.count_nonzero(self.rigid[anchors]) >= 3:
-            q, top, _ = refine(
-                image, pred[anchors], half=dp.window_half_px, peak_fraction=dp.peak_fraction
-            )
-            held = (top >= p.min_peak_share * self.neutral_peak[anchors]) & (
-                np.hypot(*(q - pred[anchors]).T) < p.max_reach_px
-            )
-            rig, jaw = (anchors[held & group[anchors]] for group in (self.rigid, self.jaw))
-            if len(rig) >= 3:
-                pos = dict(zip(anchors.tolist(), q, strict=True))
-                head = _affine(self.xy[rig], np.array([pos[i] for i in rig]))
-                moved = self.xy @ head[:, :2].T + head[:, 2]  # by the head's motion alone
-                carried = moved + gain * self.resid_xy
-                ride = self.follows_jaw & self.found
-                if len(jaw) and ride.any():
-                    jaw_now = (np.array([pos[i] for i in jaw]) - moved[jaw]).mean(axis=0)
-                    jaw_last = self.resid_xy[jaw].mean(axis=0)
-                    carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
-                move = self.found & ~self.rigid & ~self.jaw
-                pred = pred.copy()
-                pred[move] = carried[move]
-                pred[anchors[held]] = q[held]
-        xy, count, peak = self._measure(image, pred)
-        rig = np.flatnonzero(self.rigid & self.found & (4 * count >= p.min_pixels))
+        q, top, _ = refine(
+            image, pred[anchors], half=dp.window_half_px, peak_fraction=dp.peak_fraction
+        )
+        # Held: bright like the marker (not its dim second reflection), near its prediction.
+        held = (top >= dp.reflection_ratio * self.neutral_peak[anchors]) & (
+            np.hypot(*(q - pred[anchors]).T) < 0.5 * dp.window_half_px
+        )
+        carried = self._carried(pred, anchors[held], q[held], gain)
+        if carried is not None and held.all():
+            pred = carried
+            xy, count, peak = self._measure(image, pred)
+        else:
+            # An anchor was not where its own motion put it (a dropped frame, a jolt): find
+            # every marker from its own motion first, then again from the anchors'.
+            xy, count, peak = self._measure(image, pred)
+            seen = (self.rigid | self.jaw) & self.found & (4 * count >= p.min_pixels)
+            carried = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
+            if carried is not None and np.abs(carried - pred).max() > 1.0:
+                pred = carried
+                xy, count, peak = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
         area = 4 * count
@@ -302,8 +297,7 @@ class Tracker:
         self.step_xy = np.where(both[:, None], xy - self.xy, 0.0) / frames
         rig_both = both & self.rigid
         if rig_both.sum() >= 3:
-            if head is None or rig_both.sum() != len(rig) or not rig_both[rig].all():
-                head = _affine(self.xy[rig_both], xy[rig_both])
+            head = _affine(self.xy[rig_both], xy[rig_both])
             moved = self.xy @ head[:, :2].T + head[:, 2]
             self.resid_xy = np.where(both[:, None], xy - moved, 0.0) / frames
         else:
@@ -318,6 +312,30 @@ class Tracker:
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
         return np.where(found[:, None], xy, np.nan), found
+
+    def _carried(
+        self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
+    ) -> np.ndarray | None:
+        """Predictions carried by the motion the `anchors` (indices of reference and chin
+        markers, found at `at` in this frame) show since the last frame; None with fewer than
+        3 reference markers."""
+        rig = self.rigid[anchors]
+        if np.count_nonzero(rig) < 3:
+            return None
+        head = _affine(self.xy[anchors[rig]], at[rig])
+        moved = self.xy @ head[:, :2].T + head[:, 2]  # by the head's motion alone
+        carried = moved + gain * self.resid_xy
+        jaw = anchors[~rig]
+        ride = self.follows_jaw & self.found
+        if len(jaw) and ride.any():
+            jaw_now = (at[~rig] - moved[jaw]).mean(axis=0)
+            jaw_last = self.resid_xy[jaw].mean(axis=0)
+            carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
+        out = pred.copy()
+        move = self.found & ~self.rigid & ~self.jaw
+        out[move] = carried[move]
+        out[anchors] = at
+        return out
 
     def _measure(self, image: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, ...]:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.
