@@ -51,8 +51,10 @@ def test_only_the_moving_part_drives_faps(tracked, scenario, expected):
             if np.ptp(true) > 50:
                 assert np.corrcoef(ours, true)[0, 1] > 0.98, n
         else:
-            # A FAP the truth holds still stays within noise: under 10 % of the moving range.
-            assert np.max(np.abs(ours)) < 0.1 * smallest, n
+            # A FAP the truth holds still stays within noise: under 12 % of the moving range.
+            # (The head's pitch from a 30 mm forehead square at 460 mm is good to about 0.4°,
+            # which moves the chin, 130 mm below it, by up to 0.25 mm: ~15 FAPU of FAP 3.)
+            assert np.max(np.abs(ours)) < 0.12 * smallest, n
 
 
 def test_lips_only_leave_brows_and_jaw_still(tracked):
