@@ -1473,6 +1473,10 @@ def _to_gray(message: Any, schema: str, where: str) -> np.ndarray:
             f"{where}: {len(data)} bytes do not hold a {width}x{height} {message.encoding} image "
             f"with step {step}; the file is damaged"
         )
+    if code is None and step == row and (dtype.itemsize == 1 or dtype.isnative):
+        # Unpadded gray rows in the machine's byte order: the message's bytes are the frame
+        # (read-only; nothing is copied).
+        return np.frombuffer(data, dtype, count=width * height).reshape(height, width)
     # Rows may be padded to `step` bytes: view them in place, then copy out the pixels.
     rows = np.ndarray((height, row), np.uint8, buffer=data, strides=(step, 1))
     pixels = rows.view(dtype).reshape(height, width, channels)
