@@ -47,8 +47,9 @@ def reference(takes, tmp_path_factory):
     """The takes processed in this process, one after another, and the events it reported."""
     out = tmp_path_factory.mktemp("reference")
     events = []
+    before = {p.stem: hashlib.sha256(p.read_bytes()).hexdigest() for p in takes}
     result = process_batch(takes, out, jobs=1, progress=events.append)
-    return out, result, events
+    return out, result, events, before
 
 
 def outputs(folder):
@@ -71,8 +72,8 @@ def summary(folder):
         return {Path(row["take"]).stem: row for row in csv.DictReader(f)}
 
 
-def test_the_reference_batch_reports_every_take_and_its_progress(reference):
-    out, result, events = reference
+def test_the_reference_batch_reports_every_take_and_its_progress(takes, reference):
+    out, result, events, _ = reference
     rows = summary(out)
     assert list(rows) == ["t1", "t2", "t3", "t4"]
     assert list(rows["t1"]) == list(batch.SUMMARY_COLUMNS)
@@ -82,6 +83,10 @@ def test_the_reference_batch_reports_every_take_and_its_progress(reference):
         assert float(row["tracked_share"]) > 0.99 and int(row["fap_frames"]) >= FRAMES - 1
     report = json.loads((out / "t1.report.json").read_text())
     assert set(report["outputs"]) <= {f"t1{s}" for s in OUTPUT_SUFFIXES}
+    # The report names the session by its hash; the sessions are as they were synthesized.
+    before = reference[3]
+    assert report["input"]["sha256"] == before["t1"]
+    assert {p.stem: hashlib.sha256(p.read_bytes()).hexdigest() for p in takes} == before
     assert report["lost_frames"] == int(rows["t1"]["lost_frames"])
     kinds = [e.kind for e in events]
     assert kinds[0] is EventKind.BATCH and events[0].total == 4 and kinds[-1] is EventKind.DONE
@@ -93,7 +98,7 @@ def test_the_reference_batch_reports_every_take_and_its_progress(reference):
 
 
 def test_progress_is_a_line_redrawn_on_a_terminal_or_json_lines(reference, tmp_path):
-    out, _, events = reference
+    out, _, events, _ = reference
     import io
 
     lines, status = io.StringIO(), io.StringIO()

@@ -500,8 +500,8 @@ def _worker(conn: Connection, params: ProcessParams, force: bool) -> None:
                 progress=lambda done, total: conn.send(("frames", done, total)),
             )
             conn.send(("outcome", outcome))
-    except (KeyboardInterrupt, EOFError):
-        pass
+    except (KeyboardInterrupt, EOFError, BrokenPipeError):
+        pass  # stopped, or the batch is gone
     finally:
         conn.close()
 
