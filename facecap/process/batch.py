@@ -530,6 +530,18 @@ def _died(take: Take, exitcode: int | None, started: float) -> TakeOutcome:
     return _finish(TakeOutcome(take.label, take.output, TakeStatus.FAILED, error=error), started)
 
 
+def _longest_first(takes: list[Take]) -> list[int]:
+    """Take indices, largest session first: no long take is left to run alone at the end."""
+
+    def size(i: int) -> int:
+        try:
+            return takes[i].path.stat().st_size
+        except OSError:
+            return 0
+
+    return sorted(range(len(takes)), key=lambda i: -size(i))
+
+
 @dataclass
 class _Worker:
     proc: Any  # multiprocessing Process
@@ -543,7 +555,7 @@ def _run_local(batch: _Batch, params: ProcessParams, force: bool, jobs: int) -> 
     """`jobs` worker processes, each given the next take when it is free; a worker that dies
     fails its take and is replaced."""
     ctx = _context()
-    queue = deque(range(len(batch.takes)))
+    queue = deque(_longest_first(batch.takes))
     workers: dict[Connection, _Worker] = {}
 
     def start() -> None:
@@ -632,8 +644,8 @@ def _run_dask(batch: _Batch, params: ProcessParams, force: bool, scheduler: str)
         ) from None
     with client:
         futures = {
-            client.submit(run_take, take, params, force=force, pure=False): i
-            for i, take in enumerate(batch.takes)
+            client.submit(run_take, batch.takes[i], params, force=force, pure=False): i
+            for i in _longest_first(batch.takes)
         }
         try:
             for future in as_completed(list(futures), loop=client.loop):
