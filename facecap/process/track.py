@@ -112,11 +112,14 @@ def _share_out(
     near = np.zeros(len(px), dtype=bool)
     rows = np.arange(len(px))
     # |p - c|² = |p|² - 2 p·c + |c|²: one matrix product, and |p|² does not change who is nearest.
-    pts = np.stack([px, py, np.ones_like(px)], axis=1).astype(np.float64)
-    p2 = px.astype(np.float64) ** 2 + py.astype(np.float64) ** 2
+    pts = np.empty((len(px), 3))
+    pts[:, 0], pts[:, 1], pts[:, 2] = px, py, 1.0
+    p2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
     wx, wy = wt * px, wt * py
     for _ in range(iterations):
-        coef = np.stack([-2.0 * centres[:, 0], -2.0 * centres[:, 1], (centres**2).sum(axis=1)])
+        coef = np.empty((3, m))
+        coef[:2] = -2.0 * centres.T
+        coef[2] = centres[:, 0] ** 2 + centres[:, 1] ** 2
         d2 = pts @ coef
         owner = np.argmin(d2, axis=1)
         near = d2[rows, owner] + p2 <= r2[owner]
@@ -285,7 +288,8 @@ class Tracker:
         # ... against the spots' size in this frame: closer to the camera, every spot grows.
         if found.sum() >= 3:
             grown = area[found] / self.area[found]
-            found &= area <= p.merged_area_share * max(float(np.median(grown)), 1.0) * self.area
+            mid = float(np.partition(grown, len(grown) // 2)[len(grown) // 2])
+            found &= area <= p.merged_area_share * max(mid, 1.0) * self.area
         found &= peak >= p.min_peak_share * self.neutral_peak
         found &= peak >= dp.min_peak
         found = self._resolve_conflicts(xy, peak, pred, found)
