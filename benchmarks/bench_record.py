@@ -78,10 +78,13 @@ def make_file_source(folder: Path, seconds: float) -> tuple[Path, Path]:
     return video, audio
 
 
+FLASH_FRAME = 15  # the synthetic take's flash, at 0.5 s
+
+
 def sync_error_us(path: Path) -> tuple[int, float]:
-    """(flash frame index, click time minus flash frame time in µs) of a synthetic take."""
+    """(flash frame number, click time minus flash frame time in µs) of a synthetic take."""
     with open_session(path) as session:
-        frames = [(f.index, f.time_ns, float(f.image.mean())) for f in session.frames()]
+        frames = [(f.sequence, f.time_ns, float(f.image.mean())) for f in session.frames()]
         blocks = list(session.audio_blocks())
     index, flash_ns, _ = max(frames, key=lambda f: f[2])
     rate = blocks[0].sample_rate_hz
@@ -147,7 +150,9 @@ def one_take(
         "load": os.getloadavg()[1],  # the machine's, over the last 5 minutes (2 cores)
     }
     if source == "synthetic":
-        figures["flash_frame"], figures["av_error_us"] = sync_error_us(out)
+        flash, error_us = sync_error_us(out)
+        if flash == FLASH_FRAME:  # else the flash frame was lost: nothing to measure
+            figures["av_error_us"] = error_us
     out.unlink()
     return figures
 
@@ -301,8 +306,8 @@ def sync_take(rate: int, channels: int, folder: Path) -> float:
     )
     record(RecordParams(out, sources=sources, duration_s=1.5, overwrite=True))
     index, error_us = sync_error_us(out)
-    if index != 15:
-        raise RuntimeError(f"the flash was frame {index}, not 15")
+    if index != FLASH_FRAME:
+        raise RuntimeError(f"the flash was frame {index}, not {FLASH_FRAME}")
     out.unlink()
     return error_us
 
@@ -410,7 +415,7 @@ def main() -> None:
     print(f"{minutes:g}-minute takes, {WIDTH}x{HEIGHT} at {FPS:g} fps, {RATE} Hz x{CHANNELS}")
     print()
     print(
-        "| source | floor | chunks | frames | dropped | recorder CPU (of one core) "
+        "| source | floor | chunks | frames | dropped + missed | recorder CPU (of one core) "
         "| process CPU | "
         "MB | MB/min | raw / file | audio drift ppm | A/V error µs | peak RSS MB | load |"
     )
@@ -421,7 +426,7 @@ def main() -> None:
         av = f"{r['av_error_us']:+.0f}" if "av_error_us" in r else "-"
         print(
             f"| {r['source']} | {r['floor']} | {r['compression']} | {r['frames']} "
-            f"| {r['dropped'] + r['missed']} "
+            f"| {r['dropped']} + {r['missed']} "
             f"| {100 * r['recorder_cpu_s'] / take_s:.1f} % "
             f"| {100 * r['process_cpu_s'] / take_s:.0f} % "
             f"| {r['bytes'] / 1e6:.1f} | {r['bytes'] / 1e6 / (take_s / 60):.1f} "
@@ -432,6 +437,8 @@ def main() -> None:
     print()
     print(
         f"Raw frames: {raw_mb_min:.0f} MB/min. Expected frames: {round(minutes * 60 * FPS)}. "
+        "Dropped: the writer behind (queue full); missed: frames the source could not deliver "
+        "in time (the emulation starved of CPU). "
         "Recorder CPU: its threads minus source emulation (see the docstring). Load: the "
         "machine's 5-minute load average at the end of the take (2 cores; others share it)."
     )
