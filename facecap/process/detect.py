@@ -63,6 +63,9 @@ class DetectParams:
     peak_fraction : float
         Only the part of a spot above this fraction of its height above background weighs in
         its centre (keeps the neighbouring reflection and noise out).
+    centre_bias : bool
+        Take the pull of the second reflection off every tracked centre, measured once per take
+        on the neutral frame (`facecap.process.spotmodel`).
     min_size, min_new_density, min_density : seed method's square size and densities.
     """
 
@@ -76,7 +79,8 @@ class DetectParams:
     reflection_ratio: float = 0.6
     reflection_offset_px: tuple[float, float] | None = None
     window_half_px: int = 5
-    peak_fraction: float = 0.4
+    peak_fraction: float = 0.35
+    centre_bias: bool = True
     min_size: int = 3
     min_new_density: float = 1.0
     min_density: float = 0.6

@@ -36,6 +36,7 @@ from facecap.process.export import TracksWriter, write_head_pose
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
 from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
+from facecap.process.spotmodel import Reflection, centre_bias
 from facecap.process.track import SeedTracker, Tracker, TrackParams
 from facecap.session import IMAGE_TOPIC, Frame, open_session
 
@@ -224,6 +225,8 @@ class TrackedTake:
     skipped: list[str]
     seconds: float
     image_topic: str = IMAGE_TOPIC
+    centre_bias: np.ndarray | None = None  # (n, 2) px taken off every centre
+    reflection_model: Reflection | None = None
 
 
 #: Called as ``progress(frames_read, frames_total)``; the total is None when the file has no index.
@@ -240,6 +243,21 @@ def track_session(
         total = session.frame_count
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
+        bias, refl_model = np.zeros((len(layout), 2)), None
+        if p.detect.method is not Method.SEED and p.detect.centre_bias:
+            image = neutral.frame.image
+            floor = (session.meta.pixel_floor if session.meta is not None else 0) / (
+                257.0 if image.dtype == np.uint16 else 1.0
+            )
+            bias, refl_model = centre_bias(
+                image,
+                neutral.xy,
+                neutral.reflection,
+                floor=floor,
+                half=p.detect.window_half_px,
+                peak_fraction=p.detect.peak_fraction,
+                anchors=np.flatnonzero(layout.rigid),
+            )
         tracker: Tracker | SeedTracker = (
             SeedTracker(neutral.xy, p.detect)
             if p.detect.method is Method.SEED
@@ -251,11 +269,13 @@ def track_session(
                 p.detect,
                 p.track,
                 neutral.reflection,
+                centre_bias=bias,
             )
         )
         shape = neutral.frame.image.shape
         index, times = [neutral.frame.index], [neutral.frame.time_ns]
-        xys, founds = [neutral.xy.astype(np.float32)], [np.ones(len(layout), dtype=bool)]
+        xys = [(neutral.xy - bias).astype(np.float32)]
+        founds = [np.ones(len(layout), dtype=bool)]
         skipped: list[str] = []
 
         def rest() -> Iterator[Frame]:
@@ -292,6 +312,8 @@ def track_session(
         skipped=skipped,
         seconds=time.perf_counter() - started,
         image_topic=session.image_topic,
+        centre_bias=bias,
+        reflection_model=refl_model,
     )
 
 
@@ -428,6 +450,7 @@ def process_session(
         "frames": int(len(take.frame)),
         "skipped_frames": take.skipped,
         "reflection_offset_px": take.neutral.reflection,
+        "centre_bias": _bias_report(take),
         "tracked_share": {name: float(s) for name, s in zip(layout.names, share, strict=True)},
         "tracked_share_all": float(share.mean()),
         "lost_frames": int((~take.found).any(axis=1).sum()),
@@ -485,6 +508,20 @@ def process_session(
         fap_path,
         None if audio is None else audio.path,
     )
+
+
+def _bias_report(take: TrackedTake) -> dict[str, Any] | None:
+    """The second reflection's fitted shape and the centre bias taken off (report.json)."""
+    r, b = take.reflection_model, take.centre_bias
+    if r is None or b is None:
+        return None
+    return {
+        "reflection_gain": r.gain,
+        "reflection_extra_blur_px": r.extra_blur_px,
+        "reflection_radius_ratio": r.radius_ratio,
+        "median_px": [float(v) for v in np.median(b, axis=0)],
+        "max_px": float(np.abs(b).max()),
+    }
 
 
 def _params_dict(p: ProcessParams) -> dict[str, Any]:

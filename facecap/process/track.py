@@ -188,6 +188,7 @@ class Tracker:
     neutral_diameter_px : (n,) float, their spot diameters.
     detect, params : DetectParams, TrackParams
     reflection_offset_px : (dx, dy) or None, the rig's second-reflection offset.
+    centre_bias : (n, 2) or None, px to take off every reported centre (`spotmodel`).
     """
 
     def __init__(
@@ -199,6 +200,7 @@ class Tracker:
         detect: DetectParams,
         params: TrackParams,
         reflection_offset_px: tuple[float, float] | None = None,
+        centre_bias: np.ndarray | None = None,
     ):
         self.layout, self.detect, self.params = layout, detect, params
         self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
@@ -222,6 +224,9 @@ class Tracker:
         self.head = np.eye(3)  # neutral view → current image
         self.disp_neutral = np.zeros_like(self.xy)  # lost markers' last offset, neutral view
         self.rescans = 0
+        # What the second reflection pulls each measured centre by (`spotmodel.centre_bias`):
+        # taken off what is reported, not off the tracker's own state.
+        self.bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
 
     def _head_pose(self) -> np.ndarray:
         use = self.found & self.rigid
@@ -315,7 +320,7 @@ class Tracker:
             )
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
-        return np.where(found[:, None], xy, np.nan), found
+        return np.where(found[:, None], xy - self.bias, np.nan), found
 
     def _carried(
         self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float

@@ -1,0 +1,162 @@
+"""What a marker's spot looks like, and how far its measured centre is off because of it.
+
+The rig's bent filter images every marker a second time, dimmer and blurrier, a fixed offset
+below; where a pixel floor zeroed the faint pixels (``--floor``), the second image's upper skirt
+still lifts the marker's lower edge above the floor while its upper edge is cut. The intensity
+centroid (`detect.refine`) is then pulled toward the reflection by a few hundredths of a pixel,
+the same way in every frame. This module measures that pull once per take, on the neutral frame:
+
+1. fit the spot model — a blurred disc plus its reflection (gain, extra blur and size against
+   the marker's), censored at the floor — to each marker (the reflection's shape shared by all,
+   from the reference markers);
+2. render each fitted spot without noise at sub-pixel phases, floor it, measure it with
+   `refine` exactly as tracking does, and keep the mean offset: the marker's centre bias.
+
+Tracking subtracts the bias from every centre. Without a reflection the centroid is unbiased and
+nothing is done.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import erfc
+
+from facecap.process.detect import as_8bit_float, refine
+
+log = logging.getLogger(__name__)
+
+#: Half size of the fitted window around a marker (px), and the largest bias believed (px).
+FIT_HALF_PX = 6
+MAX_BIAS_PX = 0.15
+
+
+@dataclass(frozen=True)
+class Reflection:
+    """The second image's shape against its marker's: gain (intensity share), extra edge blur
+    (px of sigma) and radius ratio, at `offset_px` (dx, dy)."""
+
+    offset_px: tuple[float, float]
+    gain: float
+    extra_blur_px: float
+    radius_ratio: float
+
+
+def _disc(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float, s: float) -> np.ndarray:
+    """A uniform disc of radius r with an edge blurred by sigma s, peak 1."""
+    return 0.5 * erfc((np.hypot(x - cx, y - cy) - r) / (np.sqrt(2.0) * s))
+
+
+def _spot(q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection) -> np.ndarray:
+    cx, cy, r, s, a, b = q
+    dx, dy = refl.offset_px
+    second = _disc(x, y, cx + dx, cy + dy, r * refl.radius_ratio, s + refl.extra_blur_px)
+    return b + a * _disc(x, y, cx, cy, r, s) + refl.gain * a * second
+
+
+def _window(img: np.ndarray, c: np.ndarray, offset: tuple[float, float]) -> tuple[np.ndarray, ...]:
+    """Pixel coordinates and values around marker `c`, down (or up) to its reflection."""
+    h, w = img.shape
+    x0, y0 = int(round(c[0])), int(round(c[1]))
+    lo = np.floor(np.minimum(offset, 0.0)).astype(int) - FIT_HALF_PX
+    hi = np.ceil(np.maximum(offset, 0.0)).astype(int) + FIT_HALF_PX
+    xs = np.arange(max(x0 + lo[0], 0), min(x0 + hi[0] + 1, w))
+    ys = np.arange(max(y0 + lo[1], 0), min(y0 + hi[1] + 1, h))
+    y, x = np.meshgrid(ys, xs, indexing="ij")
+    return x.astype(np.float64), y.astype(np.float64), img[y, x].astype(np.float64)
+
+
+def _fit(
+    img: np.ndarray,
+    c: np.ndarray,
+    floor: float,
+    refl: Reflection | None,
+    offset: tuple[float, float],
+) -> np.ndarray:
+    """Least-squares spot parameters (cx, cy, r, s, a, b), plus the reflection's (gain, extra
+    blur, radius ratio) when `refl` is None. Pixels the floor zeroed only say "below the floor"."""
+    x, y, z = _window(img, c, offset)
+    lit = z > floor
+
+    def residual(q: np.ndarray) -> np.ndarray:
+        shape = refl or Reflection(offset, float(q[6]), float(q[7]), float(q[8]))
+        m = _spot(q[:6], x, y, shape)
+        return np.where(lit, m - z, np.maximum(m - floor, 0.0)).ravel()
+
+    q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
+    lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0]
+    hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0]
+    if refl is None:
+        q0, lo, hi = [*q0, 0.3, 0.5, 1.0], [*lo, 0.0, 0.0, 0.5], [*hi, 1.0, 3.0, 2.0]
+    return np.asarray(least_squares(residual, q0, bounds=(lo, hi), max_nfev=200).x)
+
+
+def centre_bias(
+    image: np.ndarray,
+    xy: np.ndarray,
+    offset_px: tuple[float, float] | None,
+    *,
+    floor: float,
+    half: int,
+    peak_fraction: float,
+    anchors: np.ndarray,
+) -> tuple[np.ndarray, Reflection | None]:
+    """Each marker's centre bias (n, 2) px, as `refine` measures it, and the fitted reflection.
+
+    image: the neutral frame; xy (n, 2) its marker centres; offset_px the rig's reflection offset
+    (None: no reflection, no bias); floor the session's pixel floor (8-bit units, 0 for none);
+    half, peak_fraction: `refine`'s; anchors (k,) indices of well-separated markers whose spots
+    fix the reflection's shape (the reference markers).
+    """
+    n = len(xy)
+    zero = np.zeros((n, 2))
+    if offset_px is None or len(anchors) == 0:
+        return zero, None
+    img = as_8bit_float(image)
+    offset = (float(offset_px[0]), float(offset_px[1]))
+    try:
+        shapes = np.array([_fit(img, xy[i], floor, None, offset)[6:] for i in anchors])
+    except ValueError as e:  # a window cut by the image border
+        log.info("no centre-bias model: %s", e)
+        return zero, None
+    gain, blur, ratio = np.median(shapes, axis=0)
+    refl = Reflection(offset, float(gain), float(blur), float(ratio))
+    # Each marker's own spot, rendered at 3×3 sub-pixel phases and measured like a frame.
+    phases = np.array([(fx, fy) for fy in (-1 / 3, 0, 1 / 3) for fx in (-1 / 3, 0, 1 / 3)])
+    size = 2 * (FIT_HALF_PX + int(np.ceil(np.hypot(*offset)))) + 16
+    grid_y, grid_x = np.mgrid[0:size, 0:size].astype(np.float64)
+    centre = np.array([size / 2.0, size / 2.0]) - 0.5 * np.asarray(offset)
+    frames, truth, owner = [], [], []
+    for i in range(n):
+        try:
+            q = _fit(img, xy[i], floor, refl, offset)
+        except ValueError:
+            continue
+        for ph in phases:
+            t = centre + ph
+            spot = _spot(np.array([t[0], t[1], *q[2:]]), grid_x, grid_y, refl)
+            frames.append(np.where(spot > floor, spot, 0.0).astype(np.float32))
+            truth.append(t)
+            owner.append(i)
+    if not frames:
+        return zero, refl
+    truth_xy = np.array(truth)
+    others = np.full((len(truth_xy), 3, 2), np.nan)
+    others[:, 0] = truth_xy + np.asarray(offset)
+    est, _, _ = refine(
+        np.stack(frames),
+        truth_xy,
+        half=half,
+        peak_fraction=peak_fraction,
+        others=others,
+        iterations=1,
+        frame=np.arange(len(frames)),
+    )
+    bias = zero.copy()
+    idx = np.array(owner)
+    for i in np.unique(idx):
+        bias[i] = (est[idx == i] - truth_xy[idx == i]).mean(axis=0)
+    return np.clip(bias, -MAX_BIAS_PX, MAX_BIAS_PX), refl
