@@ -87,6 +87,11 @@ def _fit(
         return np.where(lit, m - z, np.maximum(m - floor, 0.0)).ravel()
 
     q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
+    if refl is not None:  # the spot alone: unbounded Levenberg-Marquardt is quick
+        q = np.asarray(least_squares(residual, q0, method="lm", max_nfev=300).x)
+        q[3] = abs(q[3])  # the edge's sigma enters squared-off: its sign is free
+        if np.all(np.isfinite(q)) and np.hypot(*(q[:2] - c)) < 2.0 and 0.5 < q[2] < 20.0:
+            return q
     lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0]
     hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0]
     if refl is None:
@@ -126,9 +131,17 @@ def centre_bias(
     refl = Reflection(offset, float(gain), float(blur), float(ratio))
     # Each marker's own spot, rendered at 3×3 sub-pixel phases and measured like a frame.
     phases = np.array([(fx, fy) for fy in (-1 / 3, 0, 1 / 3) for fx in (-1 / 3, 0, 1 / 3)])
-    size = 2 * (FIT_HALF_PX + int(np.ceil(np.hypot(*offset)))) + 16
-    grid_y, grid_x = np.mgrid[0:size, 0:size].astype(np.float64)
-    centre = np.array([size / 2.0, size / 2.0]) - 0.5 * np.asarray(offset)
+    # Big enough for refine's window around the spot and the reflection's reach into it.
+    span = 2 * (half + 2) + 1
+    gw = span + int(np.ceil(abs(offset[0])))
+    gh = span + int(np.ceil(abs(offset[1])))
+    grid_y, grid_x = np.mgrid[0:gh, 0:gw].astype(np.float64)
+    centre = np.array(
+        [
+            half + 2 + (abs(offset[0]) if offset[0] < 0 else 0.0),
+            half + 2 + (abs(offset[1]) if offset[1] < 0 else 0.0),
+        ]
+    )
     frames, truth, owner = [], [], []
     for i in range(n):
         try:
