@@ -35,8 +35,15 @@ import cv2
 import numpy as np
 
 from facecap.errors import FacecapError
+from facecap.layout import load_layout
 from facecap.process.detect import DetectParams, Method, find_markers
-from facecap.process.pipeline import NeutralParams, ProcessParams, process_session
+from facecap.process.export import TracksWriter
+from facecap.process.pipeline import (
+    NeutralParams,
+    ProcessParams,
+    process_session,
+    track_session,
+)
 from facecap.session import open_session
 from facecap.synth import GroundTruth, SynthParams, synthesize
 from facecap.synth.evaluate import TrackingScore, read_track_arrays, score_tracking
@@ -224,12 +231,33 @@ def print_accuracy(rows: list[tuple[str, str, str, TrackingScore | None, str]]) 
 
 
 def median_s(fn: Callable[[], object], repeat: int) -> float:
+    """Median CPU seconds of `fn` (this process, pinned to one core): other work on a shared
+    machine slows wall time far more than it does CPU time."""
     times = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append(time.process_time() - t0)
     return statistics.median(times)
+
+
+def tracks_only(path: Path, out: Path, params: ProcessParams | None = None) -> Path:
+    """Session file → OUT/X.tracks.csv (issue 4's stage: no head-motion removal, FAPs, audio
+    or results), through the library's own tracking and tracks writer."""
+    p = params or ProcessParams()
+    layout = load_layout(p.layout_path)
+    out.mkdir(parents=True, exist_ok=True)
+    take = track_session(path, layout, p, out)
+    csv = out / f"{path.stem}.tracks.csv"
+    writer = TracksWriter(csv, layout.names)
+    no_rect = np.full((len(layout), 2), np.nan)
+    try:
+        for k in range(len(take.frame)):
+            t = float(take.time_s[k])
+            writer.add(int(take.frame[k]), t, take.xy[k], no_rect, take.found[k])
+    finally:
+        writer.close()
+    return csv
 
 
 def speed(take: Take, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
@@ -243,17 +271,20 @@ def speed(take: Take, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
             pass
 
     rows.append(("read the session alone (baseline)", n / median_s(read, repeat), "file"))
-    full = median_s(lambda: process_session(take.path, tmp / "speed", None), repeat)
-    rows.append(("facecap: session file → tracks.csv", n / full, "file"))
+    fast = median_s(lambda: tracks_only(take.path, tmp / "speed"), repeat)
+    rows.append(("facecap: session file → tracks.csv", n / fast, "file"))
     seed, what = SEED_PARAMS, "facecap seed: session file → tracks.csv"
     try:
-        process_session(take.path, tmp / "speed-seed", seed)
+        tracks_only(take.path, tmp / "speed-seed", seed)
     except FacecapError:
         seed = replace(SEED_PARAMS, neutral=NeutralParams(frame=0))
         what += " (neutral frame 0 given)"
     rows.append(
-        (what, n / median_s(lambda: process_session(take.path, tmp / "s", seed), repeat), "file")
+        (what, n / median_s(lambda: tracks_only(take.path, tmp / "s", seed), repeat), "file")
     )
+    full = median_s(lambda: process_session(take.path, tmp / "full", None), repeat)
+    what = "facecap process, all outputs (tracks, rectify, FAPs, WAV, results)"
+    rows.append((what, n / full, "file"))
 
     def whole_frame() -> None:
         for f in frames:
@@ -284,8 +315,8 @@ def print_speed(rows: list[tuple[str, float, str]], take: Take, repeat: int) -> 
     base = rows[0][1]
     fps = dict((r[0].split(":")[0], r[1]) for r in rows)
     print(
-        f"{take.name}, {len(take.truth.time_ns)} frames of 640×480, one core, median of {repeat}; "
-        f"load average {os.getloadavg()[0]:.1f} (other work on the machine slows every row)"
+        f"{take.name}, {len(take.truth.time_ns)} frames of 640×480, CPU time on one core, median "
+        f"of {repeat}; load average {os.getloadavg()[0]:.1f} (other work slows every row a little)"
     )
     print("(input 'file': read and decoded from the session file in the run; 'memory': frames")
     print("decoded beforehand, reading not counted. × read time: time per frame / reading's.)")
