@@ -186,6 +186,23 @@ def test_a_corrupt_take_fails_alone_and_a_rerun_skips_the_finished(takes, refere
     assert summary(out)["t3"]["frames"] == str(FRAMES)  # figures kept from the report
 
 
+def test_in_a_batch_of_20_a_corrupt_take_is_named_and_the_other_19_finish(takes, tmp_path):
+    folder = tmp_path / "archive"
+    folder.mkdir()
+    for i in range(19):
+        shutil.copyfile(takes[i % len(takes)], folder / f"s{i:02d}.mcap")
+    damaged_copy(takes[0], folder / "s19.mcap")
+    out = tmp_path / "out"
+    r = CliRunner().invoke(main, ["process", str(folder), "-o", str(out), "--jobs", "2"])
+    assert r.exit_code == 1
+    assert re.search(r"error: 1 of 20 takes failed \(.*s19\.mcap\)", r.output)
+    rows = summary(out)
+    assert len(rows) == 20
+    assert [t for t, row in rows.items() if row["status"] != "ok"] == ["s19"]
+    assert "s19.mcap is damaged" in rows["s19"]["error"]
+    assert all((out / f"s{i:02d}.report.json").is_file() for i in range(19))
+
+
 def test_a_killed_worker_fails_its_take_and_a_rerun_finishes_only_it(takes, reference, tmp_path):
     victim, pids, killed = str(takes[1]), {}, []
 
