@@ -12,12 +12,18 @@ import math
 from collections.abc import Callable
 
 import numpy as np
-from scipy.signal import resample_poly
 
 __all__ = ["Resampler"]
 
 #: resample_poly's filter reaches this many input samples per max(up, down) / up on each side.
 _HALF_TAPS = 10
+
+
+def _resample_poly(x: np.ndarray, up: int, down: int, axis: int) -> np.ndarray:
+    # scipy.signal costs a recorder 50 MB of memory to import: only when a WAV is resampled.
+    from scipy.signal import resample_poly
+
+    return np.asarray(resample_poly(x, up, down, axis=axis))
 
 
 class Resampler:
@@ -75,7 +81,7 @@ class Resampler:
         if len(self._input) < want:  # past the end: zeros, as resample_poly pads
             gap = np.zeros((want - len(self._input), self._input.shape[1]))
             self._input = np.concatenate([self._input, gap])
-        y = resample_poly(self._input[:want], self.up, self.down, axis=0)
+        y = _resample_poly(self._input[:want], self.up, self.down, axis=0)
         first = self._pad * self.up // self.down
         y = y[first : first + self._segment * self.up // self.down]
         if self._ended:
