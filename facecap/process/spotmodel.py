@@ -57,6 +57,37 @@ def _spot(q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection) -> np.n
     return b + a * _disc(x, y, cx, cy, r, s) + refl.gain * a * second
 
 
+def _spot_gradient(
+    q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection
+) -> tuple[np.ndarray, np.ndarray]:
+    """`_spot` and its derivatives by (cx, cy, r, s, a, b): (h, w) and (h, w, 6)."""
+    cx, cy, r, s, a, b = q
+    dx, dy = refl.offset_px
+    k, e, g = refl.radius_ratio, refl.extra_blur_px, refl.gain
+    grad = np.empty((*x.shape, 6))
+    total = np.full(x.shape, b, dtype=np.float64)
+    grad[..., 2:5] = 0.0
+    for ox, oy, rr, ss, w, dr in ((0.0, 0.0, r, s, 1.0, 1.0), (dx, dy, r * k, s + e, g, k)):
+        ux, uy = x - cx - ox, y - cy - oy
+        dist = np.maximum(np.hypot(ux, uy), 1e-9)
+        u = (dist - rr) / (np.sqrt(2.0) * ss)
+        disc = 0.5 * erfc(u)
+        slope = -np.exp(-u * u) / np.sqrt(np.pi) * (a * w)  # d(a·w·disc)/du
+        total += a * w * disc
+        du_dd = 1.0 / (np.sqrt(2.0) * ss)
+        if ox == 0.0 and oy == 0.0 and w == 1.0:
+            grad[..., 0] = slope * du_dd * (-ux / dist)
+            grad[..., 1] = slope * du_dd * (-uy / dist)
+        else:
+            grad[..., 0] += slope * du_dd * (-ux / dist)
+            grad[..., 1] += slope * du_dd * (-uy / dist)
+        grad[..., 2] += slope * (-dr * du_dd)
+        grad[..., 3] += slope * (-u / ss)
+        grad[..., 4] += w * disc
+    grad[..., 5] = 1.0
+    return total, grad
+
+
 def _window(img: np.ndarray, c: np.ndarray, offset: tuple[float, float]) -> tuple[np.ndarray, ...]:
     """Pixel coordinates and values around marker `c`, down (or up) to its reflection."""
     h, w = img.shape
@@ -87,10 +118,16 @@ def _fit(
         return np.where(lit, m - z, np.maximum(m - floor, 0.0)).ravel()
 
     q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
-    if refl is not None:  # the spot alone: unbounded Levenberg-Marquardt is quick
-        q = np.asarray(least_squares(residual, q0, method="lm", max_nfev=300).x)
-        q[3] = abs(q[3])  # the edge's sigma enters squared-off: its sign is free
-        if np.all(np.isfinite(q)) and np.hypot(*(q[:2] - c)) < 2.0 and 0.5 < q[2] < 20.0:
+    if refl is not None:  # the spot alone: Levenberg-Marquardt on the exact Jacobian is quick
+
+        def jacobian(q: np.ndarray) -> np.ndarray:
+            m, grad = _spot_gradient(q, x, y, refl)
+            return np.where((lit | (m > floor))[..., None], grad, 0.0).reshape(-1, 6)
+
+        sol = least_squares(residual, q0, jac=jacobian, method="lm", max_nfev=100)
+        q = np.asarray(sol.x)
+        ok = np.all(np.isfinite(q)) and np.hypot(*(q[:2] - c)) < 2.0
+        if ok and 0.5 < q[2] < 20.0 and 0.05 < q[3] < 5.0:
             return q
     lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0]
     hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0]
