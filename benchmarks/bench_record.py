@@ -19,8 +19,10 @@ each: 553 MB/min at 640×480, 30 fps), one core (CPU shares), the take's own len
 Recorder CPU is the CPU time of the recorder's threads (capture, writer, main: queueing, floor,
 protobuf, compression, writing, pacing, stats) minus the time the sources spent emulating
 hardware inside their read calls (rendering the synthetic face, decoding the video file,
-making the synthetic speech): per-thread ``time.thread_time``, so it is what a real camera and
-sound card would leave. "Process CPU" is everything, emulation included (``getrusage``).
+making the synthetic speech, reading the WAV): per-thread ``time.thread_time`` (user and
+system), so it is what a real camera and sound card would leave. "Process CPU" is everything,
+emulation included (``getrusage``). The machine's load is given with each take: thread CPU time
+moves with what else runs, and a starved emulation misses frames.
 
 A/V sync: short synthetic takes at several audio formats; the flash frame (the brightest)
 against the click (the first sample above a third of full scale) read back from the file.

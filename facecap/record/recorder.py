@@ -151,7 +151,7 @@ class RecordParams:
         Also sync the file to the disk at every flush (survives a power cut).
     zstd_level : int
         Level of zstd chunk compression, 1 to 22: 1 (the default, zstd's fastest) keeps 99 % of
-        the default level 3's ratio on noisy frames for about 60 % of its CPU.
+        the default level 3's ratio on noisy frames for about half its CPU.
 
     Raises
     ------

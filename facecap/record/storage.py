@@ -42,7 +42,7 @@ MARKER_THRESHOLD = 125
 MIN_MARKER_AREA_PX = 3
 PREVIEW_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 #: zstd level of the recorder's chunks, zstd's fastest standard level: on sensor noise (floor 0)
-#: it keeps 99 % of level 3's ratio for about 60 % of its CPU (benchmarks/bench_record.py).
+#: it keeps 99 % of level 3's ratio for about half its CPU (benchmarks/bench_record.py).
 ZSTD_LEVEL = 1
 #: The level mcap's own Writer compresses at (``zstandard.compress``'s default).
 MCAP_ZSTD_LEVEL = 3
