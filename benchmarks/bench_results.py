@@ -21,7 +21,7 @@ import numpy as np
 
 from facecap.fap import FAP_NAMES, faps_from_displacements, head_faps
 from facecap.layout import load_layout
-from facecap.process.export import TracksWriter
+from facecap.process.export import write_tracks
 from facecap.process.pipeline import ProcessParams, fapu_profile, process_session, track_session
 from facecap.process.rectify import rectify
 from facecap.process.results import write_results
@@ -66,16 +66,15 @@ def main() -> None:
         frames = len(take.frame)
 
         def tracks() -> None:
-            w = TracksWriter(root / "bench.tracks.csv", layout.names)
-            for k in range(frames):
-                w.add(
-                    int(take.frame[k]),
-                    float(take.time_s[k]),
-                    take.xy[k],
-                    rect.rxy_px[k],
-                    take.found[k],
-                )
-            w.close()
+            write_tracks(
+                root / "bench.tracks.csv",
+                layout.names,
+                take.frame,
+                take.time_s,
+                take.xy,
+                rect.rxy_px,
+                take.found,
+            )
 
         def results() -> None:
             write_results(

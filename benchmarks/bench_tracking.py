@@ -37,7 +37,7 @@ import numpy as np
 from facecap.errors import FacecapError
 from facecap.layout import load_layout
 from facecap.process.detect import DetectParams, Method, find_markers
-from facecap.process.export import TracksWriter
+from facecap.process.export import write_tracks
 from facecap.process.pipeline import (
     NeutralParams,
     ProcessParams,
@@ -249,14 +249,7 @@ def tracks_only(path: Path, out: Path, params: ProcessParams | None = None) -> P
     out.mkdir(parents=True, exist_ok=True)
     take = track_session(path, layout, p, out)
     csv = out / f"{path.stem}.tracks.csv"
-    writer = TracksWriter(csv, layout.names)
-    no_rect = np.full((len(layout), 2), np.nan)
-    try:
-        for k in range(len(take.frame)):
-            t = float(take.time_s[k])
-            writer.add(int(take.frame[k]), t, take.xy[k], no_rect, take.found[k])
-    finally:
-        writer.close()
+    write_tracks(csv, layout.names, take.frame, take.time_s, take.xy, None, take.found)
     return csv
 
 

@@ -88,6 +88,27 @@ class TracksWriter:
         self._fh.close()
 
 
+def write_tracks(
+    path: str | Path,
+    names: Sequence[str],
+    frame: np.ndarray,
+    time_s: np.ndarray,
+    xy: np.ndarray,
+    rxy: np.ndarray | None,
+    found: np.ndarray,
+) -> None:
+    """A whole take's ``tracks.csv``: frame (F,), time_s (F,), xy (F, n, 2), rxy (F, n, 2) or
+    None (head motion not removed: empty ``rx,ry``), found (F, n)."""
+    no_rxy = np.full((len(names), 2), np.nan)
+    writer = TracksWriter(path, names)
+    try:
+        for k in range(len(frame)):
+            r = no_rxy if rxy is None else rxy[k]
+            writer.add(int(frame[k]), float(time_s[k]), xy[k], r, found[k])
+    finally:
+        writer.close()
+
+
 HEAD_HEADER = "frame,time,yaw,pitch,roll,tx,ty,tz"
 
 

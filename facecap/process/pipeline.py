@@ -32,7 +32,7 @@ from facecap.process.detect import (
     estimate_reflection_offset,
     find_markers,
 )
-from facecap.process.export import TracksWriter, write_head_pose
+from facecap.process.export import write_head_pose, write_tracks
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
 from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
@@ -395,18 +395,7 @@ def process_session(
     report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
     tracks = out / f"{stem}.tracks.csv"
     with atomic_output(tracks) as tmp:
-        writer = TracksWriter(tmp, layout.names)
-        try:
-            for k in range(len(take.frame)):
-                writer.add(
-                    int(take.frame[k]),
-                    float(take.time_s[k]),
-                    take.xy[k],
-                    rect.rxy_px[k],
-                    take.found[k],
-                )
-        finally:
-            writer.close()
+        write_tracks(tmp, layout.names, take.frame, take.time_s, take.xy, rect.rxy_px, take.found)
     head_path = out / f"{stem}.head.csv"
     if p.rectify.method is RectifyMethod.POSE3D:
         with atomic_output(head_path) as tmp:
