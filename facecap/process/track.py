@@ -171,6 +171,11 @@ def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     )
 
 
+def _apply_affine(a: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """Points (k, 2) through the 2×3 affine map `a`."""
+    return np.asarray(pts @ a[:, :2].T + a[:, 2])
+
+
 def _apply_h(h: np.ndarray, pts: np.ndarray) -> np.ndarray:
     q = pts @ h[:2, :2].T + h[:2, 2]
     w = pts @ h[2, :2] + h[2, 2]
@@ -307,7 +312,7 @@ class Tracker:
         rig_both = both & self.rigid
         if rig_both.sum() >= 3:
             head = _affine(self.xy[rig_both], xy[rig_both])
-            moved = self.xy @ head[:, :2].T + head[:, 2]
+            moved = _apply_affine(head, self.xy)
             self.resid_xy = np.where(both[:, None], xy - moved, 0.0) / frames
         else:
             self.resid_xy = self.step_xy
@@ -332,7 +337,7 @@ class Tracker:
         if np.count_nonzero(rig) < 3:
             return None
         head = _affine(self.xy[anchors[rig]], at[rig])
-        moved = self.xy @ head[:, :2].T + head[:, 2]  # by the head's motion alone
+        moved = _apply_affine(head, self.xy)  # by the head's motion alone
         carried = moved + gain * self.resid_xy
         jaw = anchors[~rig]
         ride = self.follows_jaw & self.found
