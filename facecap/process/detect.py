@@ -22,12 +22,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from enum import Enum
-from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from facecap.errors import ParameterError, check_fields
+from facecap.process.kernels import refine_spots
 
 
 class Method(Enum):
@@ -138,30 +138,6 @@ def as_8bit_float(image: np.ndarray) -> np.ndarray:
     raise ParameterError(f"frames must be uint8 or uint16, got {image.dtype}")
 
 
-@dataclass(frozen=True)
-class _Grid:
-    """A (2·half + 1)² window laid out flat: offsets into a frame's pixels, the four sides'
-    positions, pixel coordinates relative to the centre and the moments' matrix."""
-
-    offsets: np.ndarray
-    sides: np.ndarray
-    x: np.ndarray
-    y: np.ndarray
-    moments: np.ndarray
-
-
-@lru_cache(maxsize=16)
-def _window_grid(half: int, width: int) -> _Grid:
-    off = np.arange(-half, half + 1)
-    side = len(off)
-    y, x = (a.ravel() for a in np.meshgrid(off, off, indexing="ij"))
-    idx = np.arange(side * side).reshape(side, side)
-    sides = np.stack([idx[0], idx[-1], idx[:, 0], idx[:, -1]])
-    xf, yf = x.astype(np.float32), y.astype(np.float32)
-    moments = np.stack([np.ones_like(xf), xf, yf], axis=1)
-    return _Grid(y * width + x, sides, xf, yf, moments)
-
-
 def refine(
     image: np.ndarray,
     guesses: np.ndarray,
@@ -198,68 +174,20 @@ def refine(
     peak : (n,) float64 window maximum above the local background.
     area : (n,) int64 pixels that weighed in.
     """
-    g = np.asarray(guesses, dtype=np.float64)
+    g = np.ascontiguousarray(guesses, dtype=np.float64).reshape(-1, 2)
     n = len(g)
+    h, w = image.shape[-2:]
     if n == 0:
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
-    h, w = image.shape[-2:]
+    if w < 2 * half + 1 or h < 2 * half + 1:
+        raise ParameterError(f"a {w}×{h} frame is smaller than the {2 * half + 1} px window")
     pixels = np.ascontiguousarray(image).ravel()
     base = np.zeros(n, dtype=np.int64) if frame is None else np.asarray(frame, np.int64) * (h * w)
-    side = 2 * half + 1
-    grid = _window_grid(half, w)
-    p = g.copy()
-    # Only guesses with another spot within reach of their window need the neighbour mask.
-    om = None
-    if others is not None and others.shape[1]:
-        gap = np.nanmin(
-            np.hypot(others[..., 0] - g[:, None, 0], others[..., 1] - g[:, None, 1]),
-            axis=1,
-            initial=np.inf,
-        )
-        near = gap < 2.0 * half + 2.0
-        if near.any():
-            om = np.where(near[:, None, None], others, np.nan)
-    todo = np.arange(n)
-    peak = np.zeros(n)
-    area = np.zeros(n, dtype=np.int64)
-    lo = np.array([half, half])
-    hi = np.array([w - half - 1, h - half - 1])
-    for _ in range(iterations):
-        q = p[todo]
-        c = np.minimum(np.maximum(np.rint(q).astype(np.int64), lo), hi)  # window centres
-        at = c[:, 1] * w + c[:, 0] + base[todo]
-        win = pixels.take(at[:, None] + grid.offsets).astype(np.float32)  # (k, side²)
-        if image.dtype == np.uint16:
-            win *= np.float32(1.0 / 257.0)
-        # Background: the dimmest side of the window (a neighbour may light one side).
-        bg = win[:, grid.sides].sum(axis=2).min(axis=1) / side
-        top = win.max(axis=1)
-        level = bg + peak_fraction * (top - bg)
-        wt = np.maximum(win - level[:, None], np.float32(0.0))
-        if om is not None:
-            m = np.flatnonzero(~np.isnan(om[todo, 0, 0]))
-            if len(m):
-                # Window pixels nearer another spot than to the estimate are that spot's:
-                # |r - o|² < |r|²  ⇔  2 r·o > |o|²  (r, o relative to the estimate; NaN: False).
-                rel = (c[m] - q[m]).astype(np.float32)
-                rx = rel[:, 0, None] + grid.x  # (m, side²)
-                ry = rel[:, 1, None] + grid.y
-                o = (om[todo[m]] - q[m, None, :]).astype(np.float32)  # (m, k, 2)
-                ox, oy = o[..., 0, None], o[..., 1, None]
-                theirs = 2.0 * (rx[:, None] * ox + ry[:, None] * oy) > ox * ox + oy * oy
-                wt[m] *= ~theirs.any(axis=1)
-        sums = wt @ grid.moments  # (k, 3): weight, weight·x, weight·y
-        ok = sums[:, 0] > 0
-        safe = np.where(ok, sums[:, 0], 1.0)[:, None]
-        p[todo] = np.where(ok[:, None], c + sums[:, 1:] / safe, q)
-        peak[todo] = top - bg
-        area[todo] = np.count_nonzero(wt, axis=1)
-        # Only spots whose window would move need another round.
-        moved = (np.rint(p[todo]) != c).any(axis=1)
-        todo = todo[moved & ok]
-        if len(todo) == 0:
-            break
-    return p, peak, area
+    scale = 1.0 / 257.0 if image.dtype == np.uint16 else 1.0
+    if others is None:
+        others = np.empty((n, 0, 2))
+    others = np.ascontiguousarray(others, dtype=np.float64)
+    return refine_spots(pixels, w, h, base, g, half, peak_fraction, scale, others, iterations)
 
 
 def nearest_others(

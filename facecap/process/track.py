@@ -27,6 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
+from facecap.process.kernels import nearest_lights, share_out
 
 
 class Status(Enum):
@@ -89,49 +90,6 @@ class TrackParams:
             ("merged_area_share", 1 < self.merged_area_share, "> 1"),
         ]
         check_fields(self, "track.", checks)
-
-
-def _share_out(
-    px: np.ndarray,
-    py: np.ndarray,
-    wt: np.ndarray,
-    centres: np.ndarray,
-    r2: np.ndarray,
-    iterations: int,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Share bright pixels out among markers and re-centre each on its share (Lloyd).
-
-    A pixel goes to the nearest centre, if within that centre's reach (`r2`, squared px).
-
-    Returns the new centres (m, 2), each marker's pixel count (m,), and which pixels were
-    taken (k,) bool.
-    """
-    m = len(centres)
-    centres = np.array(centres, dtype=np.float64)
-    count = np.zeros(m, dtype=np.int64)
-    near = np.zeros(len(px), dtype=bool)
-    rows = np.arange(len(px))
-    # |p - c|² = |p|² - 2 p·c + |c|²: one matrix product, and |p|² does not change who is nearest.
-    pts = np.empty((len(px), 3))
-    pts[:, 0], pts[:, 1], pts[:, 2] = px, py, 1.0
-    p2 = pts[:, 0] ** 2 + pts[:, 1] ** 2
-    wx, wy = wt * px, wt * py
-    for _ in range(iterations):
-        coef = np.empty((3, m))
-        coef[:2] = -2.0 * centres.T
-        coef[2] = centres[:, 0] ** 2 + centres[:, 1] ** 2
-        d2 = pts @ coef
-        owner = np.argmin(d2, axis=1)
-        near = d2[rows, owner] + p2 <= r2[owner]
-        o = owner[near]
-        count = np.bincount(o, minlength=m)
-        s = np.bincount(o, weights=wt[near], minlength=m)
-        has = s > 0
-        sx = np.bincount(o, weights=wx[near], minlength=m)
-        sy = np.bincount(o, weights=wy[near], minlength=m)
-        centres[has, 0] = sx[has] / s[has]
-        centres[has, 1] = sy[has] / s[has]
-    return centres, count, near
 
 
 def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | None:
@@ -358,7 +316,6 @@ class Tracker:
         column) and peaks above the local background (n,).
         """
         p, dp = self.params, self.detect
-        n = len(pred)
         dx = pred[:, None, 0] - pred[None, :, 0]
         dy = pred[:, None, 1] - pred[None, :, 1]
         d2 = dx * dx + dy * dy
@@ -367,40 +324,12 @@ class Tracker:
         h, w = image.shape
         lo = np.floor((pred - reach[:, None]).min(axis=0))
         hi = np.ceil((pred + reach[:, None]).max(axis=0)) + 1
-        x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
-        x1, y1 = int(min(hi[0], w)), int(min(hi[1], h))
-        centres = pred.astype(np.float32)
-        count = np.zeros(n, dtype=np.int64)
-        if x1 > x0 and y1 > y0:
-            # The share-out looks at every other row and column: markers span ≥ 5 px.
-            sub = image[y0:y1:2, x0:x1:2]
-            # Above the face's own background: a sync flash or room light lifts the whole frame.
-            sample = sub[::4, ::4].ravel()
-            mid = len(sample) // 2
-            thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
-            thr += float(np.partition(sample, mid)[mid])
-            flat = np.flatnonzero(sub > thr)
-            ys, xs = np.divmod(flat, sub.shape[1])
-            px = (2 * xs + x0).astype(np.float32)
-            py = (2 * ys + y0).astype(np.float32)
-            wt = sub[ys, xs].astype(np.float32) - np.float32(thr)
-            r2 = (reach**2).astype(np.float32)
-            if self.found.all():
-                centres, count, _ = _share_out(px, py, wt, centres, r2, p.iterations)
-            else:
-                # Markers tracked last frame share the pixels first; those that were lost may
-                # only take what no tracked marker claims, so a re-appearing marker never
-                # steals a spot.
-                free = np.ones(len(px), dtype=bool)
-                for group in (np.flatnonzero(self.found), np.flatnonzero(~self.found)):
-                    if len(group) == 0 or not free.any():
-                        continue
-                    c, k, claimed = _share_out(
-                        px[free], py[free], wt[free], centres[group], r2[group], p.iterations
-                    )
-                    centres[group], count[group] = c, k
-                    free[np.flatnonzero(free)[claimed]] = False
-        centres = centres.astype(np.float64)
+        box = np.array([max(lo[0], 0), max(lo[1], 0), min(hi[0], w), min(hi[1], h)], np.int64)
+        thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
+        # Markers tracked last frame share the pixels first; those that were lost may only
+        # take what no tracked marker claims, so a re-appearing marker never steals a spot.
+        rank = (~self.found).astype(np.int64)
+        centres, count = share_out(image, box, thr, pred, reach**2, rank, p.iterations)
         found = 4 * count >= p.min_pixels
         xy, peak, _ = refine(
             image,
@@ -419,19 +348,8 @@ class Tracker:
     def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
         """(n, 3, 2) what else lights each marker's window: the nearest of the other found
         markers and, when the rig has them, the second reflections those markers cast."""
-        n = len(centres)
-        pool = np.where(found[:, None], centres, np.nan)
-        if self.reflection is not None:
-            pool = np.vstack([pool, pool + self.reflection])
-        dx = centres[:, None, 0] - pool[None, :, 0]
-        dy = centres[:, None, 1] - pool[None, :, 1]
-        d2 = dx * dx + dy * dy
-        d2[np.arange(n), np.arange(n)] = np.nan  # a marker is not its own neighbour
-        d2[np.isnan(d2)] = np.inf
-        idx = np.argpartition(d2, 2, axis=1)[:, :3]
-        out = pool[idx]
-        out[~np.isfinite(d2[np.arange(n)[:, None], idx])] = np.nan
-        return out
+        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
+        return nearest_lights(centres, found, refl.astype(np.float64), 3)
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray

@@ -1,0 +1,231 @@
+"""Compiled inner loops of detection and tracking (numba).
+
+Tracking a frame is a few hundred small operations on 23 windows of 13×13 pixels; as NumPy
+calls each costs more in Python overhead than in arithmetic. These loops are compiled once and
+cached beside this file (``cache=True``), so a process pays a few tens of milliseconds to load
+them, not the compile. Each kernel works on a frame's pixels laid out flat, so a stack of frames
+is just a longer array with a per-point offset.
+
+The callers (`detect.refine`, `track.Tracker`) own the arguments' meaning and checks; these
+functions assume valid, contiguous input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+
+@njit(cache=True, nogil=True)
+def refine_spots(
+    pixels: np.ndarray,
+    width: int,
+    height: int,
+    base: np.ndarray,
+    guesses: np.ndarray,
+    half: int,
+    peak_fraction: float,
+    scale: float,
+    others: np.ndarray,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Background-subtracted, intensity-weighted centroids in (2·half + 1)² windows.
+
+    For each guess: the window is centred on the rounded estimate (kept inside the frame); the
+    background is the dimmest of the window's four sides (mean); a pixel weighs its value above
+    background + peak_fraction·(peak − background); window pixels nearer one of the guess's
+    `others` (NaN: none) than to the estimate weigh nothing, when an other lies within
+    2·half + 2 px of the guess. The window is re-centred until it holds still, at most
+    `iterations` times.
+
+    pixels : flat frame(s), any numeric dtype, times `scale` gives 8-bit units.
+    base : (n,) offset of each guess's frame in `pixels`.
+    guesses : (n, 2) float64; others : (n, k, 2) float64.
+
+    Returns centres (n, 2), peaks above background (n,), pixels that weighed in (n,).
+    """
+    n = guesses.shape[0]
+    k = others.shape[1]
+    side = 2 * half + 1
+    xy = guesses.copy()
+    peak = np.zeros(n)
+    area = np.zeros(n, dtype=np.int64)
+    win = np.empty((side, side), dtype=np.float64)
+    reach = 2.0 * half + 2.0
+    for i in range(n):
+        gx, gy = guesses[i, 0], guesses[i, 1]
+        masked = False
+        for j in range(k):
+            ox, oy = others[i, j, 0], others[i, j, 1]
+            if not np.isnan(ox) and np.hypot(ox - gx, oy - gy) < reach:
+                masked = True
+        qx, qy = gx, gy
+        for _ in range(iterations):
+            cx = min(max(int(np.rint(qx)), half), width - half - 1)
+            cy = min(max(int(np.rint(qy)), half), height - half - 1)
+            top = -np.inf
+            for r in range(side):
+                row = base[i] + (cy - half + r) * width + cx - half
+                for c in range(side):
+                    v = pixels[row + c] * scale
+                    win[r, c] = v
+                    if v > top:
+                        top = v
+            s_top = s_bot = s_lft = s_rgt = 0.0
+            for t in range(side):
+                s_top += win[0, t]
+                s_bot += win[side - 1, t]
+                s_lft += win[t, 0]
+                s_rgt += win[t, side - 1]
+            bg = min(min(s_top, s_bot), min(s_lft, s_rgt)) / side
+            level = bg + peak_fraction * (top - bg)
+            # Relative to the estimate: a window pixel at (c - half, r - half) from the centre.
+            ex, ey = cx - qx, cy - qy
+            sw = sx = sy = 0.0
+            used = 0
+            for r in range(side):
+                ry = ey + r - half
+                for c in range(side):
+                    wt = win[r, c] - level
+                    if wt <= 0.0:
+                        continue
+                    if masked:
+                        rx = ex + c - half
+                        theirs = False
+                        for j in range(k):
+                            ox, oy = others[i, j, 0] - qx, others[i, j, 1] - qy
+                            if 2.0 * (rx * ox + ry * oy) > ox * ox + oy * oy:
+                                theirs = True
+                                break
+                        if theirs:
+                            continue
+                    sw += wt
+                    sx += wt * (c - half)
+                    sy += wt * (r - half)
+                    used += 1
+            peak[i] = top - bg
+            area[i] = used
+            if sw <= 0.0:
+                break
+            qx, qy = cx + sx / sw, cy + sy / sw
+            xy[i, 0], xy[i, 1] = qx, qy
+            if int(np.rint(qx)) == cx and int(np.rint(qy)) == cy:
+                break  # the window would not move
+    return xy, peak, area
+
+
+@njit(cache=True, nogil=True)
+def share_out(
+    image: np.ndarray,
+    box: np.ndarray,
+    threshold: float,
+    centres: np.ndarray,
+    r2: np.ndarray,
+    rank: np.ndarray,
+    iterations: int,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Share a box's bright pixels out among markers and re-centre each on its share (Lloyd).
+
+    The box (x0, y0, x1, y1) is looked at on every other row and column; a pixel is bright
+    above `threshold` plus the median of every fourth of those (the face's own background: a
+    sync flash lifts the whole frame) and weighs its value above that. A pixel goes to the
+    nearest centre if within that centre's reach (`r2`, squared px). Markers of `rank` 0 share
+    the pixels first; those of rank 1 may only take what no rank-0 marker claims, so a
+    re-appearing marker never steals a tracked one's spot.
+
+    Returns the new centres (m, 2) and each marker's pixel count (m,), on the coarse grid.
+    """
+    x0, y0, x1, y1 = box[0], box[1], box[2], box[3]
+    m = centres.shape[0]
+    out = centres.copy()
+    count = np.zeros(m, dtype=np.int64)
+    if x1 <= x0 or y1 <= y0:
+        return out, count
+    sample = image[y0:y1:8, x0:x1:8].ravel().astype(np.float64)
+    thr = threshold + np.sort(sample)[len(sample) // 2]
+    cap = ((y1 - y0 + 1) // 2) * ((x1 - x0 + 1) // 2)
+    px = np.empty(cap)
+    py = np.empty(cap)
+    pw = np.empty(cap)
+    k = 0
+    for y in range(y0, y1, 2):
+        for x in range(x0, x1, 2):
+            v = float(image[y, x])
+            if v > thr:
+                px[k], py[k], pw[k] = x, y, v - thr
+                k += 1
+    owner = np.full(k, -1, dtype=np.int64)
+    claimed = np.zeros(k, dtype=np.bool_)
+    sw = np.zeros(m)
+    sx = np.zeros(m)
+    sy = np.zeros(m)
+    for group in range(2):
+        members = np.flatnonzero(rank == group)
+        if len(members) == 0:
+            continue
+        for _ in range(iterations):
+            sw[:] = 0.0
+            sx[:] = 0.0
+            sy[:] = 0.0
+            for p in range(k):
+                owner[p] = -1
+                if claimed[p]:
+                    continue
+                best, best_d2 = -1, np.inf
+                for i in members:
+                    dx, dy = px[p] - out[i, 0], py[p] - out[i, 1]
+                    d2 = dx * dx + dy * dy
+                    if d2 < best_d2:
+                        best, best_d2 = int(i), d2
+                if best_d2 <= r2[best]:
+                    owner[p] = best
+                    sw[best] += pw[p]
+                    sx[best] += pw[p] * px[p]
+                    sy[best] += pw[p] * py[p]
+            for i in members:
+                if sw[i] > 0.0:
+                    out[i, 0], out[i, 1] = sx[i] / sw[i], sy[i] / sw[i]
+        for i in members:
+            count[i] = 0
+        for p in range(k):
+            if owner[p] >= 0:
+                count[owner[p]] += 1
+                claimed[p] = True
+    return out, count
+
+
+@njit(cache=True, nogil=True)
+def nearest_lights(
+    centres: np.ndarray, found: np.ndarray, reflection: np.ndarray, k: int
+) -> np.ndarray:
+    """(n, k, 2) what else lights each marker's window: the k nearest of the other found
+    markers and, when `reflection` (dx, dy) is not NaN, the second reflections they cast
+    (NaN where there are fewer). A marker is not its own neighbour, but its own reflection is
+    one of the lights."""
+    n = centres.shape[0]
+    out = np.full((n, k, 2), np.nan)
+    best = np.empty(k)
+    with_reflection = not np.isnan(reflection[0])
+    for i in range(n):
+        best[:] = np.inf
+        for j in range(n):
+            if not found[j]:
+                continue
+            for r in range(2 if with_reflection else 1):
+                if r == 0 and j == i:
+                    continue
+                ox = centres[j, 0] + (reflection[0] if r else 0.0)
+                oy = centres[j, 1] + (reflection[1] if r else 0.0)
+                dx, dy = centres[i, 0] - ox, centres[i, 1] - oy
+                d2 = dx * dx + dy * dy
+                # Insert into the k nearest so far, kept sorted.
+                t = k
+                while t > 0 and d2 < best[t - 1]:
+                    t -= 1
+                if t < k:
+                    for u in range(k - 1, t, -1):
+                        best[u] = best[u - 1]
+                        out[i, u, 0], out[i, u, 1] = out[i, u - 1, 0], out[i, u - 1, 1]
+                    best[t] = d2
+                    out[i, t, 0], out[i, t, 1] = ox, oy
+    return out
