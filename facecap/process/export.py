@@ -11,7 +11,6 @@ away, or out of the window; its x, y are empty).
 
 from __future__ import annotations
 
-import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
@@ -19,6 +18,11 @@ from typing import TextIO
 import numpy as np
 
 TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status"
+
+
+def _num(v: float) -> str:
+    """A number with 3 decimals (1/1000 px), empty for NaN."""
+    return "" if v != v else f"{v:.3f}"
 
 
 def _fmt(v: np.ndarray) -> np.ndarray:
@@ -39,7 +43,7 @@ class TracksWriter:
     def __init__(self, path: str | Path, names: Sequence[str], block_frames: int = 512):
         self._fh: TextIO = open(path, "w", newline="", encoding="utf-8")
         self._fh.write(TRACKS_HEADER + "\n")
-        self._names = np.array(names)
+        self._names = list(names)
         self._block = block_frames
         self._rows: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
         self.frames = 0
@@ -54,33 +58,18 @@ class TracksWriter:
             self._flush()
 
     def _flush(self) -> None:
-        if not self._rows:
-            return
-        n = len(self._names)
-        f = len(self._rows)
-        frame = np.repeat([r[0] for r in self._rows], n).astype(str)
-        time = np.repeat(np.char.mod("%.6f", [r[1] for r in self._rows]), n)
-        xy = np.concatenate([r[2] for r in self._rows])
-        rxy = np.concatenate([r[3] for r in self._rows])
-        found = np.concatenate([r[4] for r in self._rows])
-        status = np.where(found, "tracked", "lost")
-        cols = [
-            frame,
-            time,
-            np.tile(self._names, f),
-            _fmt(xy[:, 0]),
-            _fmt(xy[:, 1]),
-            _fmt(rxy[:, 0]),
-            _fmt(rxy[:, 1]),
-            status,
-        ]
-        buf = io.StringIO()
-        lines = cols[0]
-        for c in cols[1:]:
-            lines = np.char.add(np.char.add(lines, ","), c)
-        buf.write("\n".join(lines.tolist()))
-        buf.write("\n")
-        self._fh.write(buf.getvalue())
+        # Plain string formatting: about 4x faster than NumPy's char functions for this.
+        lines = []
+        for frame, time_s, xy, rxy, found in self._rows:
+            head = f"{frame},{time_s:.6f},"
+            for name, (x, y), (rx, ry), ok in zip(
+                self._names, xy.tolist(), rxy.tolist(), found.tolist(), strict=True
+            ):
+                lines.append(
+                    f"{head}{name},{_num(x)},{_num(y)},{_num(rx)},{_num(ry)},"
+                    f"{'tracked' if ok else 'lost'}\n"
+                )
+        self._fh.write("".join(lines))
         self._rows.clear()
 
     def close(self) -> None:

@@ -117,32 +117,51 @@ def refine_spots(
 @njit(cache=True, nogil=True)
 def share_out(
     image: np.ndarray,
-    box: np.ndarray,
     threshold: float,
     centres: np.ndarray,
-    r2: np.ndarray,
+    reach_share: float,
+    min_reach: float,
+    max_reach: float,
     rank: np.ndarray,
     iterations: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Share a box's bright pixels out among markers and re-centre each on its share (Lloyd).
+    """Share the bright pixels around markers out among them and re-centre each on its share
+    (Lloyd iterations).
 
-    The box (x0, y0, x1, y1) is looked at on every other row and column; a pixel is bright
-    above `threshold` plus the median of every fourth of those (the face's own background: a
-    sync flash lifts the whole frame) and weighs its value above that. A pixel goes to the
-    nearest centre if within that centre's reach (`r2`, squared px). Markers of `rank` 0 share
-    the pixels first; those of rank 1 may only take what no rank-0 marker claims, so a
-    re-appearing marker never steals a tracked one's spot.
+    A marker reaches `reach_share` of the distance from its centre to the nearest other's
+    (clipped to [min_reach, max_reach] px). The box around all reaches is looked at on every
+    other row and column; a pixel is bright above `threshold` plus the median of every fourth
+    of those (the face's own background: a sync flash lifts the whole frame) and weighs its
+    value above that. A pixel goes to the nearest centre if within that centre's reach.
+    Markers of `rank` 0 share the pixels first; those of rank 1 may only take what no rank-0
+    marker claims, so a re-appearing marker never steals a tracked one's spot.
 
     Returns the new centres (m, 2) and each marker's pixel count (m,), on the coarse grid.
     """
-    x0, y0, x1, y1 = box[0], box[1], box[2], box[3]
     m = centres.shape[0]
+    h, w = image.shape
+    r2 = np.empty(m)
+    lo_x = lo_y = np.inf
+    hi_x = hi_y = -np.inf
+    for a in range(m):
+        near = np.inf
+        for b in range(m):
+            if b != a:
+                dx, dy = centres[a, 0] - centres[b, 0], centres[a, 1] - centres[b, 1]
+                near = min(near, dx * dx + dy * dy)
+        reach = min(max(reach_share * np.sqrt(near), min_reach), max_reach)
+        r2[a] = reach * reach
+        lo_x, hi_x = min(lo_x, centres[a, 0] - reach), max(hi_x, centres[a, 0] + reach)
+        lo_y, hi_y = min(lo_y, centres[a, 1] - reach), max(hi_y, centres[a, 1] + reach)
+    x0, y0 = int(max(np.floor(lo_x), 0.0)), int(max(np.floor(lo_y), 0.0))
+    x1, y1 = int(min(np.ceil(hi_x) + 1, w)), int(min(np.ceil(hi_y) + 1, h))
     out = centres.copy()
     count = np.zeros(m, dtype=np.int64)
     if x1 <= x0 or y1 <= y0:
         return out, count
     sample = image[y0:y1:8, x0:x1:8].ravel().astype(np.float64)
-    thr = threshold + np.sort(sample)[len(sample) // 2]
+    mid = len(sample) // 2
+    thr = threshold + np.partition(sample, mid)[mid]
     cap = ((y1 - y0 + 1) // 2) * ((x1 - x0 + 1) // 2)
     px = np.empty(cap)
     py = np.empty(cap)
@@ -171,12 +190,12 @@ def share_out(
                 owner[p] = -1
                 if claimed[p]:
                     continue
-                best, best_d2 = -1, np.inf
+                best, best_d2 = members[0], np.inf
                 for i in members:
                     dx, dy = px[p] - out[i, 0], py[p] - out[i, 1]
                     d2 = dx * dx + dy * dy
                     if d2 < best_d2:
-                        best, best_d2 = int(i), d2
+                        best, best_d2 = i, d2
                 if best_d2 <= r2[best]:
                     owner[p] = best
                     sw[best] += pw[p]
@@ -229,3 +248,75 @@ def nearest_lights(
                     best[t] = d2
                     out[i, t, 0], out[i, t, 1] = ox, oy
     return out
+
+
+@njit(cache=True, nogil=True)
+def affine_fit(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """2×3 least-squares affine map from src to dst points ((k, 2) each, k ≥ 3); all NaN when
+    the points are collinear."""
+    k = src.shape[0]
+    mx = my = mu = mv = 0.0
+    for i in range(k):
+        mx += src[i, 0]
+        my += src[i, 1]
+        mu += dst[i, 0]
+        mv += dst[i, 1]
+    mx, my, mu, mv = mx / k, my / k, mu / k, mv / k
+    sxx = sxy = syy = sxu = syu = sxv = syv = 0.0
+    for i in range(k):
+        x, y = src[i, 0] - mx, src[i, 1] - my
+        u, v = dst[i, 0] - mu, dst[i, 1] - mv
+        sxx += x * x
+        sxy += x * y
+        syy += y * y
+        sxu += x * u
+        syu += y * u
+        sxv += x * v
+        syv += y * v
+    out = np.full((2, 3), np.nan)
+    det = sxx * syy - sxy * sxy
+    if abs(det) <= 1e-12 * max(sxx * syy, 1e-300):
+        return out
+    a11, a12 = (syy * sxu - sxy * syu) / det, (sxx * syu - sxy * sxu) / det
+    a21, a22 = (syy * sxv - sxy * syv) / det, (sxx * syv - sxy * sxv) / det
+    out[0, 0], out[0, 1], out[0, 2] = a11, a12, mu - a11 * mx - a12 * my
+    out[1, 0], out[1, 1], out[1, 2] = a21, a22, mv - a21 * mx - a22 * my
+    return out
+
+
+@njit(cache=True, nogil=True)
+def conflicts(
+    xy: np.ndarray,
+    found: np.ndarray,
+    peak: np.ndarray,
+    merge_d2: np.ndarray,
+    reflection: np.ndarray,
+    reflection_ratio: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Found markers on one spot, and found spots that are a brighter one's reflection.
+
+    Returns (k, 2) index pairs (a < b, in order) of found markers closer than `merge_d2`
+    (n, n squared px), and (n,) True where a found marker lies within 2 px of where a found
+    marker `1 / reflection_ratio` times brighter casts its second reflection (`reflection`
+    (dx, dy), NaN: the rig has none).
+    """
+    n = xy.shape[0]
+    pairs = np.empty((n * (n - 1) // 2, 2), dtype=np.int64)
+    k = 0
+    on_reflection = np.zeros(n, dtype=np.bool_)
+    with_reflection = not np.isnan(reflection[0])
+    for a in range(n):
+        if not found[a]:
+            continue
+        for b in range(n):
+            if b == a or not found[b]:
+                continue
+            dx, dy = xy[a, 0] - xy[b, 0], xy[a, 1] - xy[b, 1]
+            if b > a and dx * dx + dy * dy < merge_d2[a, b]:
+                pairs[k, 0], pairs[k, 1] = a, b
+                k += 1
+            if with_reflection and peak[b] * reflection_ratio > peak[a]:
+                rx, ry = dx - reflection[0], dy - reflection[1]
+                if rx * rx + ry * ry < 4.0:
+                    on_reflection[a] = True
+    return pairs[:k], on_reflection

@@ -27,7 +27,7 @@ from scipy.optimize import linear_sum_assignment
 from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
-from facecap.process.kernels import nearest_lights, share_out
+from facecap.process.kernels import affine_fit, conflicts, nearest_lights, share_out
 
 
 class Status(Enum):
@@ -107,26 +107,11 @@ def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | 
 
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """2×3 least-squares affine map from src to dst (k ≥ 3 points, (k, 2) each)."""
-    # A handful of points: plain floats beat NumPy's per-call cost by far.
-    k = len(src)
-    s, d = src.tolist(), dst.tolist()
-    mx, my = sum(p[0] for p in s) / k, sum(p[1] for p in s) / k
-    mu, mv = sum(q[0] for q in d) / k, sum(q[1] for q in d) / k
-    sxx = sxy = syy = sxu = syu = sxv = syv = 0.0
-    for (x, y), (u, v) in zip(s, d, strict=True):
-        x, y, u, v = x - mx, y - my, u - mu, v - mv
-        sxx, sxy, syy = sxx + x * x, sxy + x * y, syy + y * y
-        sxu, syu, sxv, syv = sxu + x * u, syu + y * u, sxv + x * v, syv + y * v
-    det = sxx * syy - sxy * sxy
-    if abs(det) <= 1e-12 * max(sxx * syy, 1e-300):  # collinear points: the least-norm fit
-        a = np.hstack([src, np.ones((k, 1))])
-        m, *_ = np.linalg.lstsq(a, dst, rcond=None)
-        return m.T
-    a11, a12 = (syy * sxu - sxy * syu) / det, (sxx * syu - sxy * sxu) / det
-    a21, a22 = (syy * sxv - sxy * syv) / det, (sxx * syv - sxy * sxv) / det
-    return np.array(
-        [[a11, a12, mu - a11 * mx - a12 * my], [a21, a22, mv - a21 * mx - a22 * my]]
-    )
+    a = affine_fit(src, dst)
+    if np.isnan(a[0, 0]):  # collinear points: the least-norm fit
+        m, *_ = np.linalg.lstsq(np.hstack([src, np.ones((len(src), 1))]), dst, rcond=None)
+        return np.asarray(m.T)
+    return np.asarray(a)
 
 
 def _apply_affine(a: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -316,20 +301,13 @@ class Tracker:
         column) and peaks above the local background (n,).
         """
         p, dp = self.params, self.detect
-        dx = pred[:, None, 0] - pred[None, :, 0]
-        dy = pred[:, None, 1] - pred[None, :, 1]
-        d2 = dx * dx + dy * dy
-        np.fill_diagonal(d2, np.inf)
-        reach = np.clip(p.reach_share * np.sqrt(d2.min(axis=1)), p.min_reach_px, p.max_reach_px)
-        h, w = image.shape
-        lo = np.floor((pred - reach[:, None]).min(axis=0))
-        hi = np.ceil((pred + reach[:, None]).max(axis=0)) + 1
-        box = np.array([max(lo[0], 0), max(lo[1], 0), min(hi[0], w), min(hi[1], h)], np.int64)
         thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
         # Markers tracked last frame share the pixels first; those that were lost may only
         # take what no tracked marker claims, so a re-appearing marker never steals a spot.
         rank = (~self.found).astype(np.int64)
-        centres, count = share_out(image, box, thr, pred, reach**2, rank, p.iterations)
+        centres, count = share_out(
+            image, thr, pred, p.reach_share, p.min_reach_px, p.max_reach_px, rank, p.iterations
+        )
         found = 4 * count >= p.min_pixels
         xy, peak, _ = refine(
             image,
@@ -358,19 +336,12 @@ class Tracker:
         lost, then the one predicted nearer. A spot where a brighter marker's second reflection
         falls is that reflection, not a marker."""
         found = found.copy()
-        idx = np.flatnonzero(found)
-        if len(idx) < 2:
-            return found
-        q = xy[idx]
-        dx = q[:, None, 0] - q[None, :, 0]
-        dy = q[:, None, 1] - q[None, :, 1]
-        d2 = dx * dx + dy * dy
-        close = d2 < self.merge_d2[idx[:, None], idx]
-        np.fill_diagonal(close, False)
-        pairs = zip(*np.nonzero(np.triu(close)), strict=True) if close.any() else ()
+        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
+        pairs, on_reflection = conflicts(
+            xy, found, peak, self.merge_d2, refl.astype(np.float64), self.detect.reflection_ratio
+        )
         nearness = None
-        for i, j in pairs:
-            a, b = idx[i], idx[j]
+        for a, b in pairs.tolist():
             if found[a] and found[b]:
                 # A marker that was lost does not take a tracked one's spot; of two tracked
                 # ones the nearer the camera covers the other; failing that, the covered one
@@ -380,13 +351,7 @@ class Tracker:
                 key_a = (not self.found[a], -nearness[a], float(np.hypot(*(xy[a] - pred[a]))))
                 key_b = (not self.found[b], -nearness[b], float(np.hypot(*(xy[b] - pred[b]))))
                 found[a if key_a > key_b else b] = False
-        if self.reflection is not None:
-            # Where the marker casting a reflection onto each spot would be:
-            rx, ry = dx - self.reflection[0], dy - self.reflection[1]
-            on = rx * rx + ry * ry < 4.0  # spot i lies 2 px or less from spot j's reflection
-            if on.any():
-                brighter = peak[idx][None, :] * self.detect.reflection_ratio > peak[idx][:, None]
-                found[idx[np.any(on & brighter, axis=1)]] = False
+        found &= ~on_reflection
         return found
 
     def _nearness(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray:
