@@ -99,6 +99,28 @@ def test_refine_is_not_pulled_by_a_close_neighbour():
     assert_allclose(xy, [a, b], atol=0.05)
 
 
+def test_overlapping_spots_are_measured_with_the_others_model_subtracted():
+    # Two spots 6 px apart (a turned face's lip corner and its neighbour): their skirts
+    # overlap. Cutting the window at the bisector pulls both centres apart; subtracting the
+    # other's model (its disc: radius, blur, amplitude) does not.
+    rng = np.random.default_rng(7)
+    cut, model = [], []
+    for _ in range(20):
+        a = np.array([40.0, 30.0]) + rng.uniform(0, 1, 2)
+        b = a + np.array([6.0, rng.uniform(-1.0, 1.0)])
+        img = spot_image([a, b]) + spot_image([b], peak=-80.0)  # b dimmer: peak 120
+        pts = np.array([a, b])
+        others = pts[::-1, None, :]
+        models = np.array([[[3.5, 0.9, 120.0]], [[3.5, 0.9, 200.0]]])
+        cut.append(refine(img, pts, others=others, iterations=1)[0] - pts)
+        model.append(refine(img, pts, others=others, models=models, iterations=1)[0] - pts)
+    rms_cut = np.sqrt(np.mean(np.square(cut)))
+    rms_model = np.sqrt(np.mean(np.square(model)))
+    assert rms_cut > 0.05
+    assert rms_model < 0.02
+    assert rms_model < 0.25 * rms_cut
+
+
 def test_default_finder_rejects_the_second_reflection_glints_and_specks():
     optics = replace(Optics(), glints=True)
     take = SynthTake("still", SynthParams(seconds=2.0, seed=1234, optics=optics))

@@ -6,7 +6,7 @@ import pytest
 from facecap.layout import load_layout
 from facecap.process.detect import DetectParams, find_markers, nearest_others, refine
 from facecap.process.identify import identify
-from facecap.process.spotmodel import centre_bias
+from facecap.process.spotmodel import bias_at, centre_bias
 from facecap.session import open_session
 from facecap.synth import GroundTruth, SynthParams, synthesize
 
@@ -24,8 +24,9 @@ def still(tmp_path_factory):
     return frames, GroundTruth.load(r.truth_path)
 
 
-def _measured(frames, truth, p):
-    """refine's centres at the truth, as tracking measures them (own reflection masked)."""
+def _measured(frames, truth, p, table=None):
+    """refine's centres at the truth, as tracking measures them (own reflection masked), less
+    the bias `table` when given."""
     errors = []
     for k, image in enumerate(frames):
         t = truth.image_xy_px[k]
@@ -38,8 +39,8 @@ def _measured(frames, truth, p):
             others=others,
             iterations=1,
         )[0]
-        errors.append(xy - t)
-    return np.concatenate(errors)
+        errors.append(xy - t - (0.0 if table is None else bias_at(table, xy)))
+    return np.stack(errors)
 
 
 def test_the_reflection_is_fitted_and_its_pull_taken_off(still):
@@ -47,7 +48,7 @@ def test_the_reflection_is_fitted_and_its_pull_taken_off(still):
     p = DetectParams()
     det = find_markers(frames[0], p)
     xy = det.xy[identify(det.xy, LAYOUT).index]
-    bias, refl = centre_bias(
+    bias, refl, _ = centre_bias(
         frames[0],
         xy,
         (0.0, 9.0),
@@ -62,17 +63,25 @@ def test_the_reflection_is_fitted_and_its_pull_taken_off(still):
     assert refl.radius_ratio == pytest.approx(1.1, abs=0.1)
     raw = _measured(frames, truth, p)
     # The pull is downward, toward the reflection, a few hundredths of a pixel ...
-    assert raw[:, 1].mean() > 0.015
-    assert 0.01 < np.median(bias[:, 1]) < 0.05
-    # ... and taken off, what is left is noise.
-    corrected = raw - np.tile(bias, (len(frames), 1))
-    assert abs(corrected[:, 1].mean()) < 0.006
-    assert np.sqrt((corrected**2).sum(axis=1).mean()) < 0.025
+    assert raw[..., 1].mean() > 0.015
+    assert 0.01 < np.median(bias[..., 1]) < 0.05
+    # ... and taken off at each marker's sub-pixel phase, what is left is noise: each marker's
+    # mean error over the frames (its bias: the face is still) is gone too.
+    corrected = _measured(frames, truth, p, bias)
+    assert abs(corrected[..., 1].mean()) < 0.006
+    def bias_rms(e):
+        return float(np.sqrt((e.mean(axis=0) ** 2).sum(axis=1).mean()))
+
+    assert bias_rms(corrected) < 0.4 * bias_rms(raw)
+    # One bias per marker (the phases' mean) leaves the pull toward the pixel centre.
+    flat = np.broadcast_to(bias.mean(axis=(1, 2), keepdims=True), bias.shape)
+    assert bias_rms(_measured(frames, truth, p, flat)) > 1.5 * bias_rms(corrected)
+    assert np.sqrt((corrected**2).sum(axis=-1).mean()) < 0.022
 
 
 def test_without_a_reflection_nothing_is_taken_off(still):
     frames, _ = still
-    bias, refl = centre_bias(
+    bias, refl, _ = centre_bias(
         frames[0],
         np.array([[100.0, 100.0]]),
         None,

@@ -145,6 +145,7 @@ def refine(
     half: int = 6,
     peak_fraction: float = 0.35,
     others: np.ndarray | None = None,
+    models: np.ndarray | None = None,
     iterations: int = 2,
     frame: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -163,6 +164,10 @@ def refine(
         For each guess, the positions of up to k other spots (NaN for none): window pixels
         nearer one of them than to the estimate are left out, so a close neighbour does not
         pull the centre. See `nearest_others`.
+    models : (n, k, 3) float, optional
+        For each of those others, the radius, edge blur (sigma, px) and amplitude (8-bit
+        units) of its spot: an other with an amplitude > 0 is subtracted from the window as a
+        blurred disc instead of being cut off — what two overlapping spots need.
     iterations : int
         Re-centre the window this many times.
     frame : (n,) int, optional
@@ -187,7 +192,10 @@ def refine(
     if others is None:
         others = np.empty((n, 0, 2))
     others = np.ascontiguousarray(others, dtype=np.float64)
-    return refine_spots(pixels, w, h, base, g, half, peak_fraction, scale, others, iterations)
+    models = np.empty((n, 0, 3)) if models is None else np.ascontiguousarray(models, np.float64)
+    return refine_spots(
+        pixels, w, h, base, g, half, peak_fraction, scale, others, models, iterations
+    )
 
 
 def nearest_others(

@@ -12,8 +12,12 @@ functions assume valid, contiguous input.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
+
+SQRT2 = math.sqrt(2.0)
 
 
 @njit(cache=True, nogil=True)
@@ -27,20 +31,24 @@ def refine_spots(
     peak_fraction: float,
     scale: float,
     others: np.ndarray,
+    models: np.ndarray,
     iterations: int,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Background-subtracted, intensity-weighted centroids in (2·half + 1)² windows.
 
-    For each guess: the window is centred on the rounded estimate (kept inside the frame); the
-    background is the dimmest of the window's four sides (mean); a pixel weighs its value above
+    For each guess: the window is centred on the rounded estimate (kept inside the frame); an
+    other light with a model (`models` amplitude > 0) is subtracted from the window's pixels
+    (a disc of that radius, its edge blurred by that sigma; not below 0); the background is the
+    dimmest of the window's four sides (mean); a pixel weighs its value above
     background + peak_fraction·(peak − background); window pixels nearer one of the guess's
-    `others` (NaN: none) than to the estimate weigh nothing, when an other lies within
-    2·half + 2 px of the guess. The window is re-centred until it holds still, at most
-    `iterations` times.
+    other lights without a model (NaN: none) than to the estimate weigh nothing, when such a
+    light lies within 2·half + 2 px of the guess. The window is re-centred until it holds
+    still, at most `iterations` times.
 
     pixels : flat frame(s), any numeric dtype, times `scale` gives 8-bit units.
     base : (n,) offset of each guess's frame in `pixels`.
-    guesses : (n, 2) float64; others : (n, k, 2) float64.
+    guesses : (n, 2) float64; others : (n, k, 2) float64; models : (n, k, 3) float64
+        radius, edge sigma and amplitude (8-bit units) of each other light, or (n, 0, 3).
 
     Returns centres (n, 2), peaks above background (n,), pixels that weighed in (n,).
     """
@@ -52,12 +60,15 @@ def refine_spots(
     area = np.zeros(n, dtype=np.int64)
     win = np.empty((side, side), dtype=np.float64)
     reach = 2.0 * half + 2.0
+    modelled = np.zeros(k, dtype=np.bool_)
     for i in range(n):
         gx, gy = guesses[i, 0], guesses[i, 1]
-        masked = False
+        masked = subtracted = False
         for j in range(k):
             ox, oy = others[i, j, 0], others[i, j, 1]
-            if not np.isnan(ox) and np.hypot(ox - gx, oy - gy) < reach:
+            modelled[j] = models.shape[1] > 0 and models[i, j, 2] > 0.0 and not np.isnan(ox)
+            subtracted |= modelled[j]
+            if not modelled[j] and not np.isnan(ox) and np.hypot(ox - gx, oy - gy) < reach:
                 masked = True
         qx, qy = gx, gy
         for _ in range(iterations):
@@ -68,6 +79,14 @@ def refine_spots(
                 row = base[i] + (cy - half + r) * width + cx - half
                 for c in range(side):
                     v = pixels[row + c] * scale
+                    if subtracted:
+                        px, py = cx - half + c, cy - half + r
+                        for j in range(k):
+                            if modelled[j]:
+                                rad, sig, amp = models[i, j, 0], models[i, j, 1], models[i, j, 2]
+                                d = np.hypot(px - others[i, j, 0], py - others[i, j, 1])
+                                v -= amp * 0.5 * math.erfc((d - rad) / (SQRT2 * sig))
+                        v = max(v, 0.0)
                     win[r, c] = v
                     if v > top:
                         top = v
@@ -93,6 +112,8 @@ def refine_spots(
                         rx = ex + c - half
                         theirs = False
                         for j in range(k):
+                            if modelled[j]:
+                                continue
                             ox, oy = others[i, j, 0] - qx, others[i, j, 1] - qy
                             if 2.0 * (rx * ox + ry * oy) > ox * ox + oy * oy:
                                 theirs = True
@@ -216,13 +237,17 @@ def share_out(
 @njit(cache=True, nogil=True)
 def nearest_lights(
     centres: np.ndarray, found: np.ndarray, reflection: np.ndarray, k: int
-) -> np.ndarray:
-    """(n, k, 2) what else lights each marker's window: the k nearest of the other found
-    markers and, when `reflection` (dx, dy) is not NaN, the second reflections they cast
-    (NaN where there are fewer). A marker is not its own neighbour, but its own reflection is
-    one of the lights."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """What else lights each marker's window: the k nearest of the other found markers and,
+    when `reflection` (dx, dy) is not NaN, the second reflections they cast. A marker is not
+    its own neighbour, but its own reflection is one of the lights.
+
+    Returns their positions (n, k, 2), NaN where there are fewer, and their sources (n, k):
+    2·j for marker j's spot, 2·j + 1 for its reflection, -1 for none.
+    """
     n = centres.shape[0]
     out = np.full((n, k, 2), np.nan)
+    src = np.full((n, k), -1, dtype=np.int64)
     best = np.empty(k)
     with_reflection = not np.isnan(reflection[0])
     for i in range(n):
@@ -245,9 +270,11 @@ def nearest_lights(
                     for u in range(k - 1, t, -1):
                         best[u] = best[u - 1]
                         out[i, u, 0], out[i, u, 1] = out[i, u - 1, 0], out[i, u - 1, 1]
+                        src[i, u] = src[i, u - 1]
                     best[t] = d2
                     out[i, t, 0], out[i, t, 1] = ox, oy
-    return out
+                    src[i, t] = 2 * j + r
+    return out, src
 
 
 @njit(cache=True, nogil=True)
@@ -320,3 +347,62 @@ def conflicts(
                 if rx * rx + ry * ry < 4.0:
                     on_reflection[a] = True
     return pairs[:k], on_reflection
+
+
+@njit(cache=True, nogil=True)
+def light_models(
+    centres: np.ndarray,
+    src: np.ndarray,
+    lights: np.ndarray,
+    spots: np.ndarray,
+    brightness: np.ndarray,
+    reflection: np.ndarray,
+) -> np.ndarray:
+    """(n, k, 3) radius, edge blur and amplitude of each marker's other lights (`nearest_lights`)
+    whose spot overlaps the marker's own; amplitude 0 (cut off, not subtracted) for the rest,
+    for the marker's own reflection (the centre bias accounts for it) and where unknown.
+
+    spots : (n, 3) each marker's neutral radius, blur, amplitude (NaN: unknown);
+    brightness : (n,) each marker's peak now against its neutral peak;
+    reflection : gain, extra blur, radius ratio of the second reflection.
+    """
+    n, k = src.shape
+    out = np.zeros((n, k, 3))
+    for i in range(n):
+        if np.isnan(spots[i, 0]):
+            continue
+        for t in range(k):
+            s = src[i, t]
+            if s < 0:
+                continue
+            j, second = s // 2, s % 2 == 1
+            if np.isnan(spots[j, 0]) or (second and (j == i or reflection[0] <= 0.0)):
+                continue
+            rad, sig, amp = spots[j, 0], spots[j, 1], spots[j, 2] * brightness[j]
+            if second:
+                rad, sig, amp = rad * reflection[2], sig + reflection[1], amp * reflection[0]
+            d = np.hypot(lights[i, t, 0] - centres[i, 0], lights[i, t, 1] - centres[i, 1])
+            if d < spots[i, 0] + rad + 2.0 * (spots[i, 1] + sig):  # the skirts overlap
+                out[i, t, 0], out[i, t, 1], out[i, t, 2] = rad, sig, amp
+    return out
+
+
+@njit(cache=True, nogil=True)
+def phase_bias(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(n, 2) values of per-marker tables (n, k, k, 2) over the sub-pixel phase ([i, jy, jx] at
+    phase (jx, jy) / k), at positions xy (n, 2): periodic bilinear interpolation; 0 at NaN."""
+    n, k = table.shape[0], table.shape[1]
+    out = np.zeros((n, 2))
+    for i in range(n):
+        x, y = xy[i, 0], xy[i, 1]
+        if np.isnan(x) or np.isnan(y):
+            continue
+        u, v = (x - np.floor(x)) * k, (y - np.floor(y)) * k
+        x0, y0 = int(np.floor(u)) % k, int(np.floor(v)) % k
+        x1, y1 = (x0 + 1) % k, (y0 + 1) % k
+        wx, wy = u - np.floor(u), v - np.floor(v)
+        for c in range(2):
+            top = (1 - wx) * table[i, y0, x0, c] + wx * table[i, y0, x1, c]
+            bot = (1 - wx) * table[i, y1, x0, c] + wx * table[i, y1, x1, c]
+            out[i, c] = (1 - wy) * top + wy * bot
+    return out

@@ -36,7 +36,7 @@ from facecap.process.export import write_head_pose, write_tracks
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
 from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
-from facecap.process.spotmodel import Reflection, centre_bias
+from facecap.process.spotmodel import Reflection, bias_at, centre_bias
 from facecap.process.track import SeedTracker, Tracker, TrackParams
 from facecap.session import IMAGE_TOPIC, Frame, open_session
 
@@ -225,7 +225,7 @@ class TrackedTake:
     skipped: list[str]
     seconds: float
     image_topic: str = IMAGE_TOPIC
-    centre_bias: np.ndarray | None = None  # (n, 2) px taken off every centre
+    centre_bias: np.ndarray | None = None  # (n, k, k, 2) px off every centre (`bias_at`)
     reflection_model: Reflection | None = None
 
 
@@ -243,13 +243,13 @@ def track_session(
         total = session.frame_count
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
-        bias, refl_model = np.zeros((len(layout), 2)), None
+        bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 2)), None, None
         if p.detect.method is not Method.SEED and p.detect.centre_bias:
             image = neutral.frame.image
             floor = (session.meta.pixel_floor if session.meta is not None else 0) / (
                 257.0 if image.dtype == np.uint16 else 1.0
             )
-            bias, refl_model = centre_bias(
+            bias, refl_model, shapes = centre_bias(
                 image,
                 neutral.xy,
                 neutral.reflection,
@@ -270,11 +270,13 @@ def track_session(
                 p.track,
                 neutral.reflection,
                 centre_bias=bias,
+                spots=shapes,
+                reflection_model=refl_model,
             )
         )
         shape = neutral.frame.image.shape
         index, times = [neutral.frame.index], [neutral.frame.time_ns]
-        xys = [(neutral.xy - bias).astype(np.float32)]
+        xys = [(neutral.xy - bias_at(bias, neutral.xy)).astype(np.float32)]
         founds = [np.ones(len(layout), dtype=bool)]
         skipped: list[str] = []
 
@@ -508,7 +510,7 @@ def _bias_report(take: TrackedTake) -> dict[str, Any] | None:
         "reflection_gain": r.gain,
         "reflection_extra_blur_px": r.extra_blur_px,
         "reflection_radius_ratio": r.radius_ratio,
-        "median_px": [float(v) for v in np.median(b, axis=0)],
+        "median_px": [float(v) for v in np.median(b.reshape(-1, 2), axis=0)],
         "max_px": float(np.abs(b).max()),
     }
 

@@ -9,11 +9,13 @@ the same way in every frame. This module measures that pull once per take, on th
 1. fit the spot model — a blurred disc plus its reflection (gain, extra blur and size against
    the marker's), censored at the floor — to each marker (the reflection's shape shared by all,
    from the reference markers);
-2. render each fitted spot without noise at sub-pixel phases, floor it, measure it with
-   `refine` exactly as tracking does, and keep the mean offset: the marker's centre bias.
+2. render each fitted spot without noise at a grid of sub-pixel phases, floor it, measure it
+   with `refine` exactly as tracking does, and keep each phase's offset: the marker's centre
+   bias, which also holds the centroid's pull toward the nearest pixel centre (pixel locking,
+   about ±0.012 px on the synthetic face).
 
-Tracking subtracts the bias from every centre. Without a reflection the centroid is unbiased and
-nothing is done.
+Tracking subtracts the bias, read at each centre's sub-pixel phase (`bias_at`), from every
+centre. Without a reflection no model is fitted and nothing is done.
 """
 
 from __future__ import annotations
@@ -26,12 +28,15 @@ from scipy.optimize import least_squares
 from scipy.special import erfc
 
 from facecap.process.detect import as_8bit_float, refine
+from facecap.process.kernels import phase_bias
 
 log = logging.getLogger(__name__)
 
 #: Half size of the fitted window around a marker (px), and the largest bias believed (px).
 FIT_HALF_PX = 6
 MAX_BIAS_PX = 0.15
+#: Sub-pixel phases per axis at which the bias is measured.
+PHASES = 6
 
 
 @dataclass(frozen=True)
@@ -43,6 +48,12 @@ class Reflection:
     gain: float
     extra_blur_px: float
     radius_ratio: float
+
+
+def bias_at(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(n, 2) bias of each marker at its position `xy` (n, 2): `centre_bias`'s table read by
+    periodic bilinear interpolation of the sub-pixel phase."""
+    return np.asarray(phase_bias(np.ascontiguousarray(table, np.float64), xy))
 
 
 def _disc(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float, s: float) -> np.ndarray:
@@ -145,8 +156,13 @@ def centre_bias(
     half: int,
     peak_fraction: float,
     anchors: np.ndarray,
-) -> tuple[np.ndarray, Reflection | None]:
-    """Each marker's centre bias (n, 2) px, as `refine` measures it, and the fitted reflection.
+) -> tuple[np.ndarray, Reflection | None, np.ndarray]:
+    """Each marker's centre bias as `refine` measures it, the fitted reflection, and each
+    marker's fitted spot (n, 3): radius, edge blur (sigma) px and amplitude (8-bit units), NaN
+    where it could not be fitted.
+
+    The bias is a table (n, PHASES, PHASES, 2) px: entry [i, jy, jx] is marker i's bias when
+    its true position's sub-pixel part is (jx, jy) / PHASES; `bias_at` reads it at any position.
 
     image: the neutral frame; xy (n, 2) its marker centres; offset_px the rig's reflection offset
     (None: no reflection, no bias); floor the session's pixel floor (8-bit units, 0 for none);
@@ -154,20 +170,22 @@ def centre_bias(
     fix the reflection's shape (the reference markers).
     """
     n = len(xy)
-    zero = np.zeros((n, 2))
+    table = np.zeros((n, PHASES, PHASES, 2))
+    spots = np.full((n, 3), np.nan)
     if offset_px is None or len(anchors) == 0:
-        return zero, None
+        return table, None, spots
     img = as_8bit_float(image)
     offset = (float(offset_px[0]), float(offset_px[1]))
     try:
         shapes = np.array([_fit(img, xy[i], floor, None, offset)[6:] for i in anchors])
     except ValueError as e:  # a window cut by the image border
         log.info("no centre-bias model: %s", e)
-        return zero, None
+        return table, None, spots
     gain, blur, ratio = np.median(shapes, axis=0)
     refl = Reflection(offset, float(gain), float(blur), float(ratio))
-    # Each marker's own spot, rendered at 3×3 sub-pixel phases and measured like a frame.
-    phases = np.array([(fx, fy) for fy in (-1 / 3, 0, 1 / 3) for fx in (-1 / 3, 0, 1 / 3)])
+    # Each marker's own spot, rendered at PHASES × PHASES sub-pixel phases and measured like a
+    # frame: the centroid's pull toward the pixel centre (pixel locking)
+    # depends on the phase.
     # Big enough for refine's window around the spot and the reflection's reach into it.
     span = 2 * (half + 2) + 1
     gw = span + int(np.ceil(abs(offset[0])))
@@ -179,34 +197,44 @@ def centre_bias(
             half + 2 + (abs(offset[1]) if offset[1] < 0 else 0.0),
         ]
     )
-    frames, truth, owner = [], [], []
+    # Rendered where the spot's sub-pixel position is (jx, jy) / PHASES.
+    step = np.arange(PHASES) / PHASES
+    fy, fx = (a.ravel() for a in np.meshgrid(step, step, indexing="ij"))
+    at = np.floor(centre) + np.stack([fx, fy], axis=1)
+    cx, cy = at[:, 0, None, None], at[:, 1, None, None]
+    frames, owner = [], []
     for i in range(n):
         try:
             q = _fit(img, xy[i], floor, refl, offset)
         except ValueError:
             continue
-        for ph in phases:
-            t = centre + ph
-            spot = _spot(np.array([t[0], t[1], *q[2:]]), grid_x, grid_y, refl)
-            frames.append(np.where(spot > floor, spot, 0.0).astype(np.float32))
-            truth.append(t)
-            owner.append(i)
+        spots[i] = q[2:5]
+        r, s, a, b = q[2:]
+        shape = _disc(grid_x, grid_y, cx, cy, r, s) + refl.gain * _disc(
+            grid_x,
+            grid_y,
+            cx + offset[0],
+            cy + offset[1],
+            r * refl.radius_ratio,
+            s + refl.extra_blur_px,
+        )  # (phases, h, w), peak 1
+        spot = b + a * shape
+        frames.append(np.where(spot > floor, spot, 0.0).astype(np.float32))
+        owner.append(i)
     if not frames:
-        return zero, refl
-    truth_xy = np.array(truth)
+        return table, refl, spots
+    stack = np.concatenate(frames)
+    truth_xy = np.tile(at, (len(stack) // len(at), 1))
     others = np.full((len(truth_xy), 3, 2), np.nan)
     others[:, 0] = truth_xy + np.asarray(offset)
     est, _, _ = refine(
-        np.stack(frames),
+        stack,
         truth_xy,
         half=half,
         peak_fraction=peak_fraction,
         others=others,
         iterations=1,
-        frame=np.arange(len(frames)),
+        frame=np.arange(len(stack)),
     )
-    bias = zero.copy()
-    idx = np.array(owner)
-    for i in np.unique(idx):
-        bias[i] = (est[idx == i] - truth_xy[idx == i]).mean(axis=0)
-    return np.clip(bias, -MAX_BIAS_PX, MAX_BIAS_PX), refl
+    table[owner] = (est - truth_xy).reshape(len(owner), PHASES, PHASES, 2)
+    return np.clip(table, -MAX_BIAS_PX, MAX_BIAS_PX), refl, spots

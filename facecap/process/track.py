@@ -27,7 +27,14 @@ from scipy.optimize import linear_sum_assignment
 from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
-from facecap.process.kernels import affine_fit, conflicts, nearest_lights, share_out
+from facecap.process.kernels import (
+    affine_fit,
+    conflicts,
+    light_models,
+    nearest_lights,
+    share_out,
+)
+from facecap.process.spotmodel import Reflection, bias_at
 
 
 class Status(Enum):
@@ -136,7 +143,12 @@ class Tracker:
     neutral_diameter_px : (n,) float, their spot diameters.
     detect, params : DetectParams, TrackParams
     reflection_offset_px : (dx, dy) or None, the rig's second-reflection offset.
-    centre_bias : (n, 2) or None, px to take off every reported centre (`spotmodel`).
+    centre_bias : (n, 2), (n, k, k, 2) or None: px to take off every reported centre, one per
+        marker or a table over the sub-pixel phase (`spotmodel.centre_bias`).
+    spots : (n, 3) or None, each marker's neutral spot: radius, edge blur (px), amplitude
+        (`spotmodel`; NaN where unknown): a spot overlapped by another or by its reflection is
+        measured with that one's model subtracted.
+    reflection_model : spotmodel.Reflection or None, the second reflection's shape.
     """
 
     def __init__(
@@ -149,6 +161,8 @@ class Tracker:
         params: TrackParams,
         reflection_offset_px: tuple[float, float] | None = None,
         centre_bias: np.ndarray | None = None,
+        spots: np.ndarray | None = None,
+        reflection_model: Reflection | None = None,
     ):
         self.layout, self.detect, self.params = layout, detect, params
         self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
@@ -174,7 +188,11 @@ class Tracker:
         self.rescans = 0
         # What the second reflection pulls each measured centre by (`spotmodel.centre_bias`):
         # taken off what is reported, not off the tracker's own state.
-        self.bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
+        bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
+        n = len(self.xy)
+        self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 2) if bias.ndim == 2 else bias)
+        self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
+        self.reflection_model = reflection_model
 
     def _head_pose(self) -> np.ndarray:
         use = self.found & self.rigid
@@ -268,7 +286,8 @@ class Tracker:
             )
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
-        return np.where(found[:, None], xy - self.bias, np.nan), found
+        bias = bias_at(self.bias, xy)
+        return np.where(found[:, None], xy - bias, np.nan), found
 
     def _carried(
         self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
@@ -321,13 +340,46 @@ class Tracker:
         # pulled it), the share-out's centre is the better one.
         wandered = np.hypot(*(xy - centres).T) > 2.0
         xy[wandered] = centres[wandered]
+        self._deblend(image, xy, peak, found & ~wandered)
         return xy, count, peak
+
+    def _deblend(self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray) -> None:
+        """Measure again, in place, the spots that another spot or reflection overlaps, with
+        the others' models (their neutral spot, scaled by their peak now) subtracted."""
+        if self.spots is None:
+            return
+        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
+        lights, src = nearest_lights(xy, ok, refl.astype(np.float64), 3)
+        models = light_models(
+            xy, src, lights, self.spots, peak / self.neutral_peak, self._reflection_shape()
+        )
+        again = ok & (models[:, :, 2] > 0).any(axis=1)
+        if not again.any():
+            return
+        dp = self.detect
+        fine, fine_peak, _ = refine(
+            image,
+            xy[again],
+            half=dp.window_half_px,
+            peak_fraction=dp.peak_fraction,
+            others=lights[again],
+            models=models[again],
+            iterations=1,
+        )
+        keep = np.hypot(*(fine - xy[again]).T) <= 1.0
+        idx = np.flatnonzero(again)[keep]
+        xy[idx], peak[idx] = fine[keep], fine_peak[keep]
+
+    def _reflection_shape(self) -> np.ndarray:
+        """(gain, extra blur px, radius ratio) of the second reflection; gain 0 when unknown."""
+        r = self.reflection_model
+        return np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
 
     def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
         """(n, 3, 2) what else lights each marker's window: the nearest of the other found
         markers and, when the rig has them, the second reflections those markers cast."""
         refl = np.full(2, np.nan) if self.reflection is None else self.reflection
-        return nearest_lights(centres, found, refl.astype(np.float64), 3)
+        return nearest_lights(centres, found, refl.astype(np.float64), 3)[0]
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
