@@ -60,11 +60,17 @@ def test_tracking_keeps_identities_and_finds_visible_markers(takes, tmp_path, na
     assert res.frames == len(truth.time_ns)
 
 
-@pytest.mark.parametrize("name", ["turn45", "mixed"])
-def test_a_head_turned_45_degrees_or_coming_closer_keeps_every_identity(tmp_path, name):
+@pytest.mark.parametrize(
+    "name,seed,seconds", [("turn45", 1234, 6.0), ("mixed", 1234, 6.0), ("turn45", 2, 10.0)]
+)
+def test_a_head_turned_45_degrees_or_coming_closer_keeps_every_identity(
+    tmp_path, name, seed, seconds
+):
     # turn45: lip markers pass behind one another; mixed: turn, nod, tilt and a head moving
-    # 60 mm toward the camera (every spot grows) while speaking.
-    r = synthesize(name, tmp_path / f"{name}.mcap", SynthParams(seconds=6.0, seed=1234))
+    # 60 mm toward the camera (every spot grows) while speaking. Seed 2 at 7.6 s: the upper
+    # lip's middle covers its neighbour, and the two estimates on its one spot must not be
+    # deblended apart (each subtracting the other's model) into two reported points.
+    r = synthesize(name, tmp_path / f"{name}.mcap", SynthParams(seconds=seconds, seed=seed))
     truth = GroundTruth.load(r.truth_path)
     s = score(process_session(r.session_path, tmp_path / "out").tracks_path, truth)
     assert s["switches"] == 0

@@ -360,7 +360,8 @@ def light_models(
 ) -> np.ndarray:
     """(n, k, 3) radius, edge blur and amplitude of each marker's other lights (`nearest_lights`)
     whose spot overlaps the marker's own; amplitude 0 (cut off, not subtracted) for the rest,
-    for the marker's own reflection (the centre bias accounts for it) and where unknown.
+    for the marker's own reflection (the centre bias accounts for it), for a light so close it
+    must be the same spot, and where unknown.
 
     spots : (n, 3) each marker's neutral radius, blur, amplitude (NaN: unknown);
     brightness : (n,) each marker's peak now against its neutral peak;
@@ -382,7 +383,11 @@ def light_models(
             if second:
                 rad, sig, amp = rad * reflection[2], sig + reflection[1], amp * reflection[0]
             d = np.hypot(lights[i, t, 0] - centres[i, 0], lights[i, t, 1] - centres[i, 1])
-            if d < spots[i, 0] + rad + 2.0 * (spots[i, 1] + sig):  # the skirts overlap
+            # Two markers' discs seen apart hardly overlap (the nearer covers the farther): two
+            # estimates much closer are on one spot, which the conflict test settles, and
+            # subtracting would take the spot from itself. A reflection may lie anywhere.
+            apart = 0.0 if second else 0.6 * (spots[i, 0] + rad)
+            if apart <= d < spots[i, 0] + rad + 2.0 * (spots[i, 1] + sig):  # skirts overlap
                 out[i, t, 0], out[i, t, 1], out[i, t, 2] = rad, sig, amp
     return out
 
