@@ -253,8 +253,9 @@ def tracks_only(path: Path, out: Path, params: ProcessParams | None = None) -> P
     return csv
 
 
-def speed(take: Take, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
-    """(what, frames per second, how measured) on one core."""
+def speed(take: Take, long: Path, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
+    """(what, frames per second, how measured) on one core; `long` is a longer take of the
+    same scenario, over which the per-take start (neutral frame, spot model) amortizes."""
     frames = load_frames(take.path)
     n = len(frames)
     rows = []
@@ -266,6 +267,11 @@ def speed(take: Take, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
     rows.append(("read the session alone (baseline)", n / median_s(read, repeat), "file"))
     fast = median_s(lambda: tracks_only(take.path, tmp / "speed"), repeat)
     rows.append(("facecap: session file → tracks.csv", n / fast, "file"))
+    with open_session(long) as session:
+        n_long = sum(1 for _ in session.frames())
+    slow = median_s(lambda: tracks_only(long, tmp / "speed-long"), repeat)
+    what = f"facecap: the same, {n_long / 30:g} s take"
+    rows.append((what, n_long / slow, "file"))
     seed, what = SEED_PARAMS, "facecap seed: session file → tracks.csv"
     try:
         tracks_only(take.path, tmp / "speed-seed", seed)
@@ -321,10 +327,12 @@ def print_speed(rows: list[tuple[str, float, str]], take: Take, repeat: int) -> 
         print(f"| {what} | {src} | {f:.0f} | {1e3 / f:.2f} | {base / f:.1f} | {f / 30.0:.1f} |")
     sbd = fps["SimpleBlobDetector detect()"]
     fc = fps["facecap"]
+    fc_long = next(r[1] for r in rows if r[0].startswith("facecap: the same"))
     print()
     print(
         f"facecap (file → tracks.csv) / SimpleBlobDetector detection alone: {fc / sbd:.2f}× "
-        f"(target > 1); facecap: {fc:.0f} fps (target ≥ 1500)."
+        f"on this take, {fc_long / sbd:.2f}× on the longer one (target > 1); facecap: {fc:.0f} "
+        f"and {fc_long:.0f} fps (target ≥ 1500). Both include the per-take start."
     )
 
 
@@ -400,7 +408,7 @@ def main() -> None:
         print()
         print("## Speed")
         print()
-        print_speed(speed(speech, tmp, args.repeat), speech, args.repeat)
+        print_speed(speed(speech, long_path, tmp, args.repeat), speech, args.repeat)
     print()
     print("## Memory: peak RSS of a fresh process running process_session on speech")
     print()

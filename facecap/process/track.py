@@ -304,8 +304,8 @@ class Tracker:
         jaw = anchors[~rig]
         ride = self.follows_jaw & self.found
         if len(jaw) and ride.any():
-            jaw_now = (at[~rig] - moved[jaw]).mean(axis=0)
-            jaw_last = self.resid_xy[jaw].mean(axis=0)
+            jaw_now = (at[~rig] - moved[jaw]).sum(axis=0) / len(jaw)  # sum: cheaper than mean
+            jaw_last = self.resid_xy[jaw].sum(axis=0) / len(jaw)
             carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
         out = pred.copy()
         move = self.found & ~self.rigid & ~self.jaw
