@@ -270,7 +270,7 @@ def speed(take: Take, long: Path, tmp: Path, repeat: int) -> list[tuple[str, flo
     with open_session(long) as session:
         n_long = sum(1 for _ in session.frames())
     slow = median_s(lambda: tracks_only(long, tmp / "speed-long"), repeat)
-    what = f"facecap: the same, {n_long / 30:g} s take"
+    what = f"facecap, {n_long / 30:g} s take: session file → tracks.csv"
     rows.append((what, n_long / slow, "file"))
     seed, what = SEED_PARAMS, "facecap seed: session file → tracks.csv"
     try:
@@ -327,7 +327,7 @@ def print_speed(rows: list[tuple[str, float, str]], take: Take, repeat: int) -> 
         print(f"| {what} | {src} | {f:.0f} | {1e3 / f:.2f} | {base / f:.1f} | {f / 30.0:.1f} |")
     sbd = fps["SimpleBlobDetector detect()"]
     fc = fps["facecap"]
-    fc_long = next(r[1] for r in rows if r[0].startswith("facecap: the same"))
+    fc_long = next(r[1] for r in rows if r[0].startswith("facecap, "))
     print()
     print(
         f"facecap (file → tracks.csv) / SimpleBlobDetector detection alone: {fc / sbd:.2f}× "
