@@ -74,7 +74,7 @@ def test_the_reflection_is_fitted_and_its_pull_taken_off(still):
 
     assert bias_rms(corrected) < 0.4 * bias_rms(raw)
     # One bias per marker (the phases' mean) leaves the pull toward the pixel centre.
-    flat = np.broadcast_to(bias.mean(axis=(1, 2), keepdims=True), bias.shape)
+    flat = np.broadcast_to(bias.mean(axis=(2, 3), keepdims=True), bias.shape)
     assert bias_rms(_measured(frames, truth, p, flat)) > 1.5 * bias_rms(corrected)
     assert np.sqrt((corrected**2).sum(axis=-1).mean()) < 0.022
 

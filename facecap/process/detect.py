@@ -63,6 +63,9 @@ class DetectParams:
     peak_fraction : float
         Only the part of a spot above this fraction of its height above background weighs in
         its centre (keeps the neighbouring reflection and noise out).
+    isolated_peak_fraction : float
+        The same in tracking, for a spot with no other light (another marker or another's
+        reflection) within 2·window_half_px + 2 px: more of its edge weighs in, less noise.
     centre_bias : bool
         Take the pull of the second reflection off every tracked centre, measured once per take
         on the neutral frame (`facecap.process.spotmodel`).
@@ -80,6 +83,7 @@ class DetectParams:
     reflection_offset_px: tuple[float, float] | None = None
     window_half_px: int = 5
     peak_fraction: float = 0.35
+    isolated_peak_fraction: float = 0.25
     centre_bias: bool = True
     min_size: int = 3
     min_new_density: float = 1.0
@@ -95,6 +99,7 @@ class DetectParams:
             ("reflection_ratio", 0 <= self.reflection_ratio <= 1, "between 0 and 1"),
             ("window_half_px", 2 <= self.window_half_px <= 30, "between 2 and 30"),
             ("peak_fraction", 0 <= self.peak_fraction < 1, "≥ 0 and < 1"),
+            ("isolated_peak_fraction", 0 <= self.isolated_peak_fraction < 1, "≥ 0 and < 1"),
             ("min_size", 1 <= self.min_size <= 31, "between 1 and 31"),
             ("min_new_density", 0 < self.min_new_density <= 1, "in (0, 1]"),
             (
@@ -143,7 +148,7 @@ def refine(
     guesses: np.ndarray,
     *,
     half: int = 6,
-    peak_fraction: float = 0.35,
+    peak_fraction: float | np.ndarray = 0.35,
     others: np.ndarray | None = None,
     models: np.ndarray | None = None,
     iterations: int = 2,
@@ -158,8 +163,9 @@ def refine(
     guesses : (n, 2) float, starting positions within about `half` px of the spots.
     half : int
         The window is (2·half + 1)² pixels around the current estimate.
-    peak_fraction : float
-        Weights are the intensity above background + peak_fraction·(peak − background).
+    peak_fraction : float or (n,) float
+        Weights are the intensity above background + peak_fraction·(peak − background); one
+        for all guesses or one each.
     others : (n, k, 2) float, optional
         For each guess, the positions of up to k other spots (NaN for none): window pixels
         nearer one of them than to the estimate are left out, so a close neighbour does not
@@ -193,9 +199,8 @@ def refine(
         others = np.empty((n, 0, 2))
     others = np.ascontiguousarray(others, dtype=np.float64)
     models = np.empty((n, 0, 3)) if models is None else np.ascontiguousarray(models, np.float64)
-    return refine_spots(
-        pixels, w, h, base, g, half, peak_fraction, scale, others, models, iterations
-    )
+    fraction = np.ascontiguousarray(np.broadcast_to(np.asarray(peak_fraction, np.float64), (n,)))
+    return refine_spots(pixels, w, h, base, g, half, fraction, scale, others, models, iterations)
 
 
 def nearest_others(

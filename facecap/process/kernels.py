@@ -28,7 +28,7 @@ def refine_spots(
     base: np.ndarray,
     guesses: np.ndarray,
     half: int,
-    peak_fraction: float,
+    peak_fraction: np.ndarray,
     scale: float,
     others: np.ndarray,
     models: np.ndarray,
@@ -40,7 +40,7 @@ def refine_spots(
     other light with a model (`models` amplitude > 0) is subtracted from the window's pixels
     (a disc of that radius, its edge blurred by that sigma; not below 0); the background is the
     dimmest of the window's four sides (mean); a pixel weighs its value above
-    background + peak_fraction·(peak − background); window pixels nearer one of the guess's
+    background + peak_fraction[i]·(peak − background); window pixels nearer one of the guess's
     other lights without a model (NaN: none) than to the estimate weigh nothing, when such a
     light lies within 2·half + 2 px of the guess. The window is re-centred until it holds
     still, at most `iterations` times.
@@ -97,7 +97,7 @@ def refine_spots(
                 s_lft += win[t, 0]
                 s_rgt += win[t, side - 1]
             bg = min(min(s_top, s_bot), min(s_lft, s_rgt)) / side
-            level = bg + peak_fraction * (top - bg)
+            level = bg + peak_fraction[i] * (top - bg)
             # Relative to the estimate: a window pixel at (c - half, r - half) from the centre.
             ex, ey = cx - qx, cy - qy
             sw = sx = sy = 0.0
@@ -393,10 +393,11 @@ def light_models(
 
 
 @njit(cache=True, nogil=True)
-def phase_bias(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """(n, 2) values of per-marker tables (n, k, k, 2) over the sub-pixel phase ([i, jy, jx] at
-    phase (jx, jy) / k), at positions xy (n, 2): periodic bilinear interpolation; 0 at NaN."""
-    n, k = table.shape[0], table.shape[1]
+def phase_bias(table: np.ndarray, which: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """(n, 2) values of per-marker tables (n, f, k, k, 2) over the sub-pixel phase ([i, w, jy,
+    jx] at phase (jx, jy) / k; w: which of f tables, `which` (n,)), at positions xy (n, 2):
+    periodic bilinear interpolation; 0 at NaN."""
+    n, k = table.shape[0], table.shape[2]
     out = np.zeros((n, 2))
     for i in range(n):
         x, y = xy[i, 0], xy[i, 1]
@@ -406,8 +407,9 @@ def phase_bias(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
         x0, y0 = int(np.floor(u)) % k, int(np.floor(v)) % k
         x1, y1 = (x0 + 1) % k, (y0 + 1) % k
         wx, wy = u - np.floor(u), v - np.floor(v)
+        t = table[i, which[i]]
         for c in range(2):
-            top = (1 - wx) * table[i, y0, x0, c] + wx * table[i, y0, x1, c]
-            bot = (1 - wx) * table[i, y1, x0, c] + wx * table[i, y1, x1, c]
+            top = (1 - wx) * t[y0, x0, c] + wx * t[y0, x1, c]
+            bot = (1 - wx) * t[y1, x0, c] + wx * t[y1, x1, c]
             out[i, c] = (1 - wy) * top + wy * bot
     return out

@@ -225,7 +225,7 @@ class TrackedTake:
     skipped: list[str]
     seconds: float
     image_topic: str = IMAGE_TOPIC
-    centre_bias: np.ndarray | None = None  # (n, k, k, 2) px off every centre (`bias_at`)
+    centre_bias: np.ndarray | None = None  # (n, 2, k, k, 2) px off every centre (`bias_at`)
     reflection_model: Reflection | None = None
 
 
@@ -243,7 +243,7 @@ def track_session(
         total = session.frame_count
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
-        bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 2)), None, None
+        bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 1, 2)), None, None
         if p.detect.method is not Method.SEED and p.detect.centre_bias:
             image = neutral.frame.image
             floor = (session.meta.pixel_floor if session.meta is not None else 0) / (
@@ -255,7 +255,7 @@ def track_session(
                 neutral.reflection,
                 floor=floor,
                 half=p.detect.window_half_px,
-                peak_fraction=p.detect.peak_fraction,
+                peak_fraction=(p.detect.peak_fraction, p.detect.isolated_peak_fraction),
                 anchors=np.flatnonzero(layout.rigid),
             )
         tracker: Tracker | SeedTracker = (

@@ -50,10 +50,12 @@ class Reflection:
     radius_ratio: float
 
 
-def bias_at(table: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    """(n, 2) bias of each marker at its position `xy` (n, 2): `centre_bias`'s table read by
-    periodic bilinear interpolation of the sub-pixel phase."""
-    return np.asarray(phase_bias(np.ascontiguousarray(table, np.float64), xy))
+def bias_at(table: np.ndarray, xy: np.ndarray, which: np.ndarray | None = None) -> np.ndarray:
+    """(n, 2) bias of each marker at its position `xy` (n, 2), measured with `which` (n,) of the
+    table's peak fractions (default the first): `centre_bias`'s table read by periodic bilinear
+    interpolation of the sub-pixel phase."""
+    w = np.zeros(len(xy), np.int64) if which is None else np.asarray(which, np.int64)
+    return np.asarray(phase_bias(np.ascontiguousarray(table, np.float64), w, xy))
 
 
 def _disc(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float, s: float) -> np.ndarray:
@@ -154,23 +156,25 @@ def centre_bias(
     *,
     floor: float,
     half: int,
-    peak_fraction: float,
+    peak_fraction: float | tuple[float, ...],
     anchors: np.ndarray,
 ) -> tuple[np.ndarray, Reflection | None, np.ndarray]:
     """Each marker's centre bias as `refine` measures it, the fitted reflection, and each
     marker's fitted spot (n, 3): radius, edge blur (sigma) px and amplitude (8-bit units), NaN
     where it could not be fitted.
 
-    The bias is a table (n, PHASES, PHASES, 2) px: entry [i, jy, jx] is marker i's bias when
-    its true position's sub-pixel part is (jx, jy) / PHASES; `bias_at` reads it at any position.
+    The bias is a table (n, f, PHASES, PHASES, 2) px, for each of f peak fractions: entry
+    [i, w, jy, jx] is marker i's bias, measured with peak fraction w, when its true position's
+    sub-pixel part is (jx, jy) / PHASES; `bias_at` reads it at any position.
 
     image: the neutral frame; xy (n, 2) its marker centres; offset_px the rig's reflection offset
     (None: no reflection, no bias); floor the session's pixel floor (8-bit units, 0 for none);
-    half, peak_fraction: `refine`'s; anchors (k,) indices of well-separated markers whose spots
-    fix the reflection's shape (the reference markers).
+    half, peak_fraction: `refine`'s (peak fractions: one or several); anchors (k,) indices of
+    well-separated markers whose spots fix the reflection's shape (the reference markers).
     """
     n = len(xy)
-    table = np.zeros((n, PHASES, PHASES, 2))
+    fractions = np.atleast_1d(np.asarray(peak_fraction, np.float64))
+    table = np.zeros((n, len(fractions), PHASES, PHASES, 2))
     spots = np.full((n, 3), np.nan)
     if offset_px is None or len(anchors) == 0:
         return table, None, spots
@@ -227,14 +231,15 @@ def centre_bias(
     truth_xy = np.tile(at, (len(stack) // len(at), 1))
     others = np.full((len(truth_xy), 3, 2), np.nan)
     others[:, 0] = truth_xy + np.asarray(offset)
-    est, _, _ = refine(
-        stack,
-        truth_xy,
-        half=half,
-        peak_fraction=peak_fraction,
-        others=others,
-        iterations=1,
-        frame=np.arange(len(stack)),
-    )
-    table[owner] = (est - truth_xy).reshape(len(owner), PHASES, PHASES, 2)
+    for w, fraction in enumerate(fractions):
+        est, _, _ = refine(
+            stack,
+            truth_xy,
+            half=half,
+            peak_fraction=fraction,
+            others=others,
+            iterations=1,
+            frame=np.arange(len(stack)),
+        )
+        table[owner, w] = (est - truth_xy).reshape(len(owner), PHASES, PHASES, 2)
     return np.clip(table, -MAX_BIAS_PX, MAX_BIAS_PX), refl, spots

@@ -143,8 +143,9 @@ class Tracker:
     neutral_diameter_px : (n,) float, their spot diameters.
     detect, params : DetectParams, TrackParams
     reflection_offset_px : (dx, dy) or None, the rig's second-reflection offset.
-    centre_bias : (n, 2), (n, k, k, 2) or None: px to take off every reported centre, one per
-        marker or a table over the sub-pixel phase (`spotmodel.centre_bias`).
+    centre_bias : (n, 2), (n, f, k, k, 2) or None: px to take off every reported centre, one per
+        marker or a table over the sub-pixel phase (`spotmodel.centre_bias`), for the peak
+        fraction of a spot among others and, when f = 2, of an isolated one.
     spots : (n, 3) or None, each marker's neutral spot: radius, edge blur (px), amplitude
         (`spotmodel`; NaN where unknown): a spot overlapped by another or by its reflection is
         measured with that one's model subtracted.
@@ -185,12 +186,13 @@ class Tracker:
         self.neutral_spacing = d.min(axis=1)
         self.head = np.eye(3)  # neutral view → current image
         self.disp_neutral = np.zeros_like(self.xy)  # lost markers' last offset, neutral view
+        self.disp_camera = np.full_like(self.xy, np.nan)  # ... from the affine camera's view
         self.rescans = 0
         # What the second reflection pulls each measured centre by (`spotmodel.centre_bias`):
         # taken off what is reported, not off the tracker's own state.
         bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
         n = len(self.xy)
-        self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 2) if bias.ndim == 2 else bias)
+        self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias)
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
         self.reflection_model = reflection_model
 
@@ -205,14 +207,35 @@ class Tracker:
         """Where each marker should be `frames` frame periods after the last frame tracked.
 
         A marker tracked in the last frame is carried by its own last step; a lost marker is
-        predicted where the head pose carries its last offset from the neutral position.
+        predicted where an affine camera, fitted to the found markers and the layout's 3-D
+        positions, images it (plus its offset from there when last seen) — a turned head's lips
+        are off the forehead's plane — or, with too few found markers, where the head pose (a
+        homography of the reference markers) carries its last offset from the neutral position.
         """
         pred = self.xy + self.params.velocity_gain * frames * self.step_xy
         if not self.found.all():
             self.head = self._head_pose()
             lost = ~self.found
             pred[lost] = _apply_h(self.head, self.neutral_xy[lost] + self.disp_neutral[lost])
+            cam = self._camera(self.xy, self.found)
+            known = lost & ~np.isnan(self.disp_camera[:, 0])
+            if cam is not None and known.any():
+                pred[known] = self._image(cam, known) + self.disp_camera[known]
         return pred
+
+    def _camera(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray | None:
+        """(4, 2) affine camera fitted to the found markers: image = [X 1] @ m, X the layout's
+        3-D positions (mm); None with fewer than 6 found."""
+        use = np.flatnonzero(found)
+        if len(use) < 6:
+            return None
+        a = np.hstack([self.layout.xyz_mm[use], np.ones((len(use), 1))])
+        m, *_ = np.linalg.lstsq(a, xy[use], rcond=None)
+        return np.asarray(m)
+
+    def _image(self, cam: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """Where the affine camera `cam` images the layout's markers `which` (mask)."""
+        return np.asarray(self.layout.xyz_mm[which] @ cam[:3] + cam[3])
 
     def step(self, image: np.ndarray, frames: int = 1) -> tuple[np.ndarray, np.ndarray]:
         """Track one frame, `frames` frame periods after the last one (2 after a dropped frame).
@@ -242,16 +265,16 @@ class Tracker:
         carried = self._carried(pred, anchors[held], q[held], gain)
         if carried is not None and held.all():
             pred = carried
-            xy, count, peak = self._measure(image, pred)
+            xy, count, peak, isolated = self._measure(image, pred)
         else:
             # An anchor was not where its own motion put it (a dropped frame, a jolt): find
             # every marker from its own motion first, then again from the anchors'.
-            xy, count, peak = self._measure(image, pred)
+            xy, count, peak, isolated = self._measure(image, pred)
             seen = (self.rigid | self.jaw) & self.found & (4 * count >= p.min_pixels)
             carried = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
             if carried is not None and np.abs(carried - pred).max() > 1.0:
                 pred = carried
-                xy, count, peak = self._measure(image, pred)
+                xy, count, peak, isolated = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
         area = 4 * count
@@ -266,6 +289,7 @@ class Tracker:
         found = self._resolve_conflicts(xy, peak, pred, found)
         if (~found).mean() > p.rescan_share:
             xy, found = self._rescan(image, pred, xy, found)
+            isolated[:] = 0  # whole-frame detection measures with the one peak fraction
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -284,9 +308,14 @@ class Tracker:
             self.disp_neutral[newly_lost] = (
                 _apply_h(inv, self.xy[newly_lost]) - self.neutral_xy[newly_lost]
             )
+            cam = self._camera(self.xy, self.found)
+            if cam is not None:
+                self.disp_camera[newly_lost] = (
+                    self.xy[newly_lost] - self._image(cam, newly_lost)
+                )
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
-        bias = bias_at(self.bias, xy)
+        bias = bias_at(self.bias, xy, np.minimum(isolated, self.bias.shape[1] - 1))
         return np.where(found[:, None], xy - bias, np.nan), found
 
     def _carried(
@@ -317,7 +346,8 @@ class Tracker:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.
 
         Returns sub-pixel centres (n, 2), share-out pixel counts (n,, on every other row and
-        column) and peaks above the local background (n,).
+        column), peaks above the local background (n,) and which were measured as isolated
+        spots (n,) int: 1 with the isolated peak fraction, 0 with the other.
         """
         p, dp = self.params, self.detect
         thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
@@ -328,26 +358,38 @@ class Tracker:
             image, thr, pred, p.reach_share, p.min_reach_px, p.max_reach_px, rank, p.iterations
         )
         found = 4 * count >= p.min_pixels
+        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
+        lights, src = nearest_lights(centres, found, refl.astype(np.float64), 3)
+        # Isolated: no light but its own reflection (which the centre bias holds) in reach.
+        near = np.hypot(*(lights - centres[:, None, :]).transpose(2, 0, 1))
+        own = src == 2 * np.arange(len(src))[:, None] + 1
+        isolated = ~((near < 2 * dp.window_half_px + 2) & ~own).any(axis=1)
+        if self.bias.shape[1] < 2:
+            isolated[:] = False  # no bias measured for the isolated fraction
         xy, peak, _ = refine(
             image,
             centres,
             half=dp.window_half_px,
-            peak_fraction=dp.peak_fraction,
-            others=self._others(centres, found),
+            peak_fraction=np.where(isolated, dp.isolated_peak_fraction, dp.peak_fraction),
+            others=lights,
             iterations=1,
         )
         # The fine centre stays on the spot the share-out found; if it wandered (a neighbour
         # pulled it), the share-out's centre is the better one.
         wandered = np.hypot(*(xy - centres).T) > 2.0
         xy[wandered] = centres[wandered]
-        self._deblend(image, xy, peak, found & ~wandered)
-        return xy, count, peak
+        deblended = self._deblend(image, xy, peak, found & ~wandered)
+        return xy, count, peak, (isolated & ~deblended).astype(np.int64)
 
-    def _deblend(self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray) -> None:
+    def _deblend(
+        self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray
+    ) -> np.ndarray:
         """Measure again, in place, the spots that another spot or reflection overlaps, with
-        the others' models (their neutral spot, scaled by their peak now) subtracted."""
+        the others' models (their neutral spot, scaled by their peak now) subtracted; returns
+        which were (n,) bool."""
+        done = np.zeros(len(xy), dtype=bool)
         if self.spots is None:
-            return
+            return done
         refl = np.full(2, np.nan) if self.reflection is None else self.reflection
         lights, src = nearest_lights(xy, ok, refl.astype(np.float64), 3)
         models = light_models(
@@ -355,7 +397,7 @@ class Tracker:
         )
         again = ok & (models[:, :, 2] > 0).any(axis=1)
         if not again.any():
-            return
+            return done
         dp = self.detect
         fine, fine_peak, _ = refine(
             image,
@@ -369,17 +411,13 @@ class Tracker:
         keep = np.hypot(*(fine - xy[again]).T) <= 1.0
         idx = np.flatnonzero(again)[keep]
         xy[idx], peak[idx] = fine[keep], fine_peak[keep]
+        done[idx] = True
+        return done
 
     def _reflection_shape(self) -> np.ndarray:
         """(gain, extra blur px, radius ratio) of the second reflection; gain 0 when unknown."""
         r = self.reflection_model
         return np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
-
-    def _others(self, centres: np.ndarray, found: np.ndarray) -> np.ndarray:
-        """(n, 3, 2) what else lights each marker's window: the nearest of the other found
-        markers and, when the rig has them, the second reflections those markers cast."""
-        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
-        return nearest_lights(centres, found, refl.astype(np.float64), 3)[0]
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
@@ -410,12 +448,9 @@ class Tracker:
         """(n,) how near each marker is to the camera (mm, larger is nearer; 0 everywhere when
         the pose cannot be told), from the layout's 3-D positions: an affine camera fitted to
         the found markers gives the viewing direction in head coordinates."""
-        use = np.flatnonzero(found)
-        xyz = self.layout.xyz_mm
-        if len(use) < 6:
+        m = self._camera(xy, found)
+        if m is None:
             return np.zeros(len(xy))
-        a = np.hstack([xyz[use], np.ones((len(use), 1))])
-        m, *_ = np.linalg.lstsq(a, xy[use], rcond=None)  # image = [X 1] @ m
         view = np.cross(m[:3, 0], m[:3, 1])  # normal to the image plane, in head coordinates
         norm = float(np.linalg.norm(view))
         if norm == 0:
@@ -423,7 +458,7 @@ class Tracker:
         # Image y points down: the cross product of the image axes points away from the
         # camera; the face's forward axis (+z) points toward it.
         view = -view / norm
-        return np.asarray(xyz @ view)
+        return np.asarray(self.layout.xyz_mm @ view)
 
     def _rescan(
         self, image: np.ndarray, pred: np.ndarray, xy: np.ndarray, found: np.ndarray
