@@ -378,7 +378,10 @@ class Tracker:
         # pulled it), the share-out's centre is the better one.
         wandered = np.hypot(*(xy - centres).T) > 2.0
         xy[wandered] = centres[wandered]
+        # Twice: the second round subtracts models placed and scaled by the first's centres and
+        # peaks, themselves measured with their neighbours taken off.
         deblended = self._deblend(image, xy, peak, found & ~wandered)
+        deblended |= self._deblend(image, xy, peak, found & ~wandered)
         return xy, count, peak, (isolated & ~deblended).astype(np.int64)
 
     def _deblend(
@@ -408,7 +411,9 @@ class Tracker:
             models=models[again],
             iterations=1,
         )
-        keep = np.hypot(*(fine - xy[again]).T) <= 1.0
+        # Up to 2 px (as far as refine may wander from the share-out): a reflection cut off
+        # at the bisector within a pixel of a marker's centre had halved its spot.
+        keep = np.hypot(*(fine - xy[again]).T) <= 2.0
         idx = np.flatnonzero(again)[keep]
         xy[idx], peak[idx] = fine[keep], fine_peak[keep]
         done[idx] = True
