@@ -413,3 +413,74 @@ def phase_bias(table: np.ndarray, which: np.ndarray, xy: np.ndarray) -> np.ndarr
             bot = (1 - wx) * t[y1, x0, c] + wx * t[y1, x1, c]
             out[i, c] = (1 - wy) * top + wy * bot
     return out
+
+
+@njit(cache=True, nogil=True)
+def carry(
+    xy: np.ndarray,
+    pred: np.ndarray,
+    anchors: np.ndarray,
+    at: np.ndarray,
+    rigid: np.ndarray,
+    jaw: np.ndarray,
+    follows_jaw: np.ndarray,
+    found: np.ndarray,
+    resid: np.ndarray,
+    gain: float,
+) -> tuple[np.ndarray, bool]:
+    """Predictions carried by the motion that `anchors` (indices of reference and jaw markers,
+    found at `at` in this frame; last at `xy`) show: the reference markers' affine motion
+    carries every marker found last frame, plus `gain` times its own last step less the head's
+    (`resid`); markers that follow the jaw also take the jaw markers' motion beyond the head's.
+    Anchors are where they were found; other markers keep `pred`.
+
+    Returns (n, 2) and True, or `pred` and False with fewer than 3 reference anchors or when
+    they are collinear.
+    """
+    n = xy.shape[0]
+    out = pred.copy()
+    rig = np.zeros(len(anchors), dtype=np.bool_)
+    for t in range(len(anchors)):
+        rig[t] = rigid[anchors[t]]
+    k = int(rig.sum())
+    if k < 3:
+        return out, False
+    src = np.empty((k, 2))
+    dst = np.empty((k, 2))
+    u = 0
+    for t in range(len(anchors)):
+        if rig[t]:
+            src[u] = xy[anchors[t]]
+            dst[u] = at[t]
+            u += 1
+    a = affine_fit(src, dst)
+    if np.isnan(a[0, 0]):
+        return out, False
+    moved = np.empty((n, 2))
+    for i in range(n):
+        moved[i, 0] = a[0, 0] * xy[i, 0] + a[0, 1] * xy[i, 1] + a[0, 2]
+        moved[i, 1] = a[1, 0] * xy[i, 0] + a[1, 1] * xy[i, 1] + a[1, 2]
+    # The jaw's own motion in this frame, and in the last, beyond the head's.
+    jaw_now = np.zeros(2)
+    jaw_last = np.zeros(2)
+    nj = 0
+    for t in range(len(anchors)):
+        if not rig[t]:
+            j = anchors[t]
+            jaw_now += at[t] - moved[j]
+            jaw_last += resid[j]
+            nj += 1
+    for i in range(n):
+        if not found[i] or rigid[i] or jaw[i]:
+            continue
+        if nj and follows_jaw[i]:
+            for c in range(2):
+                out[i, c] = (
+                    moved[i, c] + jaw_now[c] / nj + gain * (resid[i, c] - jaw_last[c] / nj)
+                )
+        else:
+            for c in range(2):
+                out[i, c] = moved[i, c] + gain * resid[i, c]
+    for t in range(len(anchors)):
+        out[anchors[t]] = at[t]
+    return out, True

@@ -29,6 +29,7 @@ from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
 from facecap.process.kernels import (
     affine_fit,
+    carry,
     conflicts,
     light_models,
     nearest_lights,
@@ -287,7 +288,7 @@ class Tracker:
         found &= peak >= p.min_peak_share * self.neutral_peak
         found &= peak >= dp.min_peak
         found = self._resolve_conflicts(xy, peak, pred, found)
-        if (~found).mean() > p.rescan_share:
+        if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             isolated[:] = 0  # whole-frame detection measures with the one peak fraction
         # A step is only measured between two sightings: a lost marker's stored position is a
@@ -322,25 +323,21 @@ class Tracker:
         self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
     ) -> np.ndarray | None:
         """Predictions carried by the motion the `anchors` (indices of reference and chin
-        markers, found at `at` in this frame) show since the last frame; None with fewer than
-        3 reference markers."""
-        rig = self.rigid[anchors]
-        if np.count_nonzero(rig) < 3:
-            return None
-        head = _affine(self.xy[anchors[rig]], at[rig])
-        moved = _apply_affine(head, self.xy)  # by the head's motion alone
-        carried = moved + gain * self.resid_xy
-        jaw = anchors[~rig]
-        ride = self.follows_jaw & self.found
-        if len(jaw) and ride.any():
-            jaw_now = (at[~rig] - moved[jaw]).sum(axis=0) / len(jaw)  # sum: cheaper than mean
-            jaw_last = self.resid_xy[jaw].sum(axis=0) / len(jaw)
-            carried[ride] = moved[ride] + jaw_now + gain * (self.resid_xy[ride] - jaw_last)
-        out = pred.copy()
-        move = self.found & ~self.rigid & ~self.jaw
-        out[move] = carried[move]
-        out[anchors] = at
-        return out
+        markers, found at `at` in this frame) show since the last frame (`kernels.carry`);
+        None with fewer than 3 reference markers."""
+        out, ok = carry(
+            self.xy,
+            pred,
+            np.asarray(anchors, np.int64),
+            np.ascontiguousarray(at, np.float64),
+            self.rigid,
+            self.jaw,
+            self.follows_jaw,
+            self.found,
+            self.resid_xy,
+            gain,
+        )
+        return out if ok else None
 
     def _measure(self, image: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, ...]:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.
