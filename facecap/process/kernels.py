@@ -18,6 +18,7 @@ import numpy as np
 from numba import njit
 
 SQRT2 = math.sqrt(2.0)
+SQRT_PI = math.sqrt(math.pi)
 
 
 @njit(cache=True, nogil=True)
@@ -475,12 +476,58 @@ def carry(
             continue
         if nj and follows_jaw[i]:
             for c in range(2):
-                out[i, c] = (
-                    moved[i, c] + jaw_now[c] / nj + gain * (resid[i, c] - jaw_last[c] / nj)
-                )
+                out[i, c] = moved[i, c] + jaw_now[c] / nj + gain * (resid[i, c] - jaw_last[c] / nj)
         else:
             for c in range(2):
                 out[i, c] = moved[i, c] + gain * resid[i, c]
     for t in range(len(anchors)):
         out[anchors[t]] = at[t]
     return out, True
+
+
+@njit(cache=True, nogil=True)
+def spot_model(
+    q: np.ndarray, x: np.ndarray, y: np.ndarray, offset: np.ndarray, columns: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Spots and their second reflections at pixels (x, y) (p,): b + a·disc(cx, cy, r, s) +
+    gain·a·disc(cx + dx, cy + dy, ratio·r, s + extra), a disc being ½ erfc((ρ − r) / (√2 s));
+    each row of q (m, 9) is (cx, cy, r, s, a, b, gain, extra, ratio); offset = (dx, dy).
+
+    Returns the values (m, p) and the derivatives (m, p, columns) by the first `columns` (0, 6
+    or 9) parameters.
+    """
+    m, p = q.shape[0], x.shape[0]
+    value = np.empty((m, p))
+    grad = np.zeros((m, p, columns))
+    for j in range(m):
+        cx, cy, r, s, a, b = q[j, 0], q[j, 1], q[j, 2], q[j, 3], q[j, 4], q[j, 5]
+        gain, extra, ratio = q[j, 6], q[j, 7], q[j, 8]
+        value[j] = b
+        for second in range(2):
+            ox = offset[0] if second else 0.0
+            oy = offset[1] if second else 0.0
+            rr = r * ratio if second else r
+            ss = s + extra if second else s
+            w = gain if second else 1.0
+            dr = ratio if second else 1.0
+            du_dd = 1.0 / (SQRT2 * ss)
+            for i in range(p):
+                ux, uy = x[i] - cx - ox, y[i] - cy - oy
+                dist = max(math.hypot(ux, uy), 1e-9)
+                u = (dist - rr) * du_dd
+                disc = 0.5 * math.erfc(u)
+                value[j, i] += a * w * disc
+                if columns == 0:
+                    continue
+                slope = -math.exp(-u * u) / SQRT_PI * (a * w)  # d(a·w·disc)/du
+                grad[j, i, 0] += slope * du_dd * (-ux / dist)
+                grad[j, i, 1] += slope * du_dd * (-uy / dist)
+                grad[j, i, 2] += slope * (-dr * du_dd)
+                grad[j, i, 3] += slope * (-u / ss)
+                grad[j, i, 4] += w * disc
+                grad[j, i, 5] = 1.0
+                if columns > 6 and second:
+                    grad[j, i, 6] = a * disc
+                    grad[j, i, 7] = slope * (-u / ss)
+                    grad[j, i, 8] = slope * (-r * du_dd)
+    return value, grad

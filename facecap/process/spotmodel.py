@@ -25,10 +25,9 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.special import erfc
 
 from facecap.process.detect import as_8bit_float, refine
-from facecap.process.kernels import phase_bias
+from facecap.process.kernels import phase_bias, spot_model
 
 log = logging.getLogger(__name__)
 
@@ -58,47 +57,15 @@ def bias_at(table: np.ndarray, xy: np.ndarray, which: np.ndarray | None = None) 
     return np.asarray(phase_bias(np.ascontiguousarray(table, np.float64), w, xy))
 
 
-def _disc(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float, s: float) -> np.ndarray:
-    """A uniform disc of radius r with an edge blurred by sigma s, peak 1."""
-    return 0.5 * erfc((np.hypot(x - cx, y - cy) - r) / (np.sqrt(2.0) * s))
-
-
-def _spot(q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection) -> np.ndarray:
-    cx, cy, r, s, a, b = q
-    dx, dy = refl.offset_px
-    second = _disc(x, y, cx + dx, cy + dy, r * refl.radius_ratio, s + refl.extra_blur_px)
-    return b + a * _disc(x, y, cx, cy, r, s) + refl.gain * a * second
-
-
-def _spot_gradient(
-    q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection
-) -> tuple[np.ndarray, np.ndarray]:
-    """`_spot` and its derivatives by (cx, cy, r, s, a, b): (h, w) and (h, w, 6)."""
-    cx, cy, r, s, a, b = q
-    dx, dy = refl.offset_px
-    k, e, g = refl.radius_ratio, refl.extra_blur_px, refl.gain
-    grad = np.empty((*x.shape, 6))
-    total = np.full(x.shape, b, dtype=np.float64)
-    grad[..., 2:5] = 0.0
-    for ox, oy, rr, ss, w, dr in ((0.0, 0.0, r, s, 1.0, 1.0), (dx, dy, r * k, s + e, g, k)):
-        ux, uy = x - cx - ox, y - cy - oy
-        dist = np.maximum(np.hypot(ux, uy), 1e-9)
-        u = (dist - rr) / (np.sqrt(2.0) * ss)
-        disc = 0.5 * erfc(u)
-        slope = -np.exp(-u * u) / np.sqrt(np.pi) * (a * w)  # d(a·w·disc)/du
-        total += a * w * disc
-        du_dd = 1.0 / (np.sqrt(2.0) * ss)
-        if ox == 0.0 and oy == 0.0 and w == 1.0:
-            grad[..., 0] = slope * du_dd * (-ux / dist)
-            grad[..., 1] = slope * du_dd * (-uy / dist)
-        else:
-            grad[..., 0] += slope * du_dd * (-ux / dist)
-            grad[..., 1] += slope * du_dd * (-uy / dist)
-        grad[..., 2] += slope * (-dr * du_dd)
-        grad[..., 3] += slope * (-u / ss)
-        grad[..., 4] += w * disc
-    grad[..., 5] = 1.0
-    return total, grad
+def _render(q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection) -> np.ndarray:
+    """The spot model (`kernels.spot_model`) for parameters q (m, 6) (cx, cy, r, s, a, b) at
+    pixel coordinates x, y (any shape): (m, *x.shape)."""
+    full = np.column_stack(
+        [q, np.tile([refl.gain, refl.extra_blur_px, refl.radius_ratio], (len(q), 1))]
+    )
+    fx, fy = (np.ascontiguousarray(v, np.float64).ravel() for v in (x, y))
+    value, _ = spot_model(full, fx, fy, np.asarray(refl.offset_px, np.float64), 0)
+    return np.asarray(value).reshape(len(q), *x.shape)
 
 
 def _window(img: np.ndarray, c: np.ndarray, offset: tuple[float, float]) -> tuple[np.ndarray, ...]:
@@ -122,21 +89,25 @@ def _fit(
 ) -> np.ndarray:
     """Least-squares spot parameters (cx, cy, r, s, a, b), plus the reflection's (gain, extra
     blur, radius ratio) when `refl` is None. Pixels the floor zeroed only say "below the floor"."""
-    x, y, z = _window(img, c, offset)
+    x, y, z = (v.ravel() for v in _window(img, c, offset))
     lit = z > floor
+    off = np.asarray(offset, np.float64)
+    full = np.zeros((1, 9))  # the parameters fitted, then the reflection's shape
+    if refl is not None:
+        full[0, 6:] = refl.gain, refl.extra_blur_px, refl.radius_ratio
 
     def residual(q: np.ndarray) -> np.ndarray:
-        shape = refl or Reflection(offset, float(q[6]), float(q[7]), float(q[8]))
-        m = _spot(q[:6], x, y, shape)
-        return np.where(lit, m - z, np.maximum(m - floor, 0.0)).ravel()
+        full[0, : len(q)] = q
+        m = spot_model(full, x, y, off, 0)[0][0]
+        return np.where(lit, m - z, np.maximum(m - floor, 0.0))
+
+    def jacobian(q: np.ndarray) -> np.ndarray:
+        full[0, : len(q)] = q
+        m, grad = (v[0] for v in spot_model(full, x, y, off, len(q)))
+        return np.where((lit | (m > floor))[:, None], grad, 0.0)
 
     q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
     if refl is not None:  # the spot alone: Levenberg-Marquardt on the exact Jacobian is quick
-
-        def jacobian(q: np.ndarray) -> np.ndarray:
-            m, grad = _spot_gradient(q, x, y, refl)
-            return np.where((lit | (m > floor))[..., None], grad, 0.0).reshape(-1, 6)
-
         sol = least_squares(residual, q0, jac=jacobian, method="lm", max_nfev=100)
         q = np.asarray(sol.x)
         ok = np.all(np.isfinite(q)) and np.hypot(*(q[:2] - c)) < 2.0
@@ -146,7 +117,8 @@ def _fit(
     hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0]
     if refl is None:
         q0, lo, hi = [*q0, 0.3, 0.5, 1.0], [*lo, 0.0, 0.0, 0.5], [*hi, 1.0, 3.0, 2.0]
-    return np.asarray(least_squares(residual, q0, bounds=(lo, hi), max_nfev=200).x)
+    sol = least_squares(residual, q0, jac=jacobian, bounds=(lo, hi), max_nfev=200)
+    return np.asarray(sol.x)
 
 
 def centre_bias(
@@ -188,24 +160,14 @@ def centre_bias(
     gain, blur, ratio = np.median(shapes, axis=0)
     refl = Reflection(offset, float(gain), float(blur), float(ratio))
     # Each marker's own spot, rendered at PHASES × PHASES sub-pixel phases and measured like a
-    # frame: the centroid's pull toward the pixel centre (pixel locking)
-    # depends on the phase.
-    # Big enough for refine's window around the spot and the reflection's reach into it.
-    span = 2 * (half + 2) + 1
-    gw = span + int(np.ceil(abs(offset[0])))
-    gh = span + int(np.ceil(abs(offset[1])))
-    grid_y, grid_x = np.mgrid[0:gh, 0:gw].astype(np.float64)
-    centre = np.array(
-        [
-            half + 2 + (abs(offset[0]) if offset[0] < 0 else 0.0),
-            half + 2 + (abs(offset[1]) if offset[1] < 0 else 0.0),
-        ]
-    )
-    # Rendered where the spot's sub-pixel position is (jx, jy) / PHASES.
+    # frame: the centroid's pull toward the pixel centre (pixel locking) depends on the phase.
+    # Only refine's window is rendered (its reflection's skirt reaches in through the model),
+    # with a pixel to spare: the spot's whole pixel sits at (half + 1, half + 1).
+    side = 2 * half + 3
+    grid_y, grid_x = np.mgrid[0:side, 0:side].astype(np.float64)
     step = np.arange(PHASES) / PHASES
     fy, fx = (a.ravel() for a in np.meshgrid(step, step, indexing="ij"))
-    at = np.floor(centre) + np.stack([fx, fy], axis=1)
-    cx, cy = at[:, 0, None, None], at[:, 1, None, None]
+    at = half + 1.0 + np.stack([fx, fy], axis=1)
     frames, owner = [], []
     for i in range(n):
         try:
@@ -213,16 +175,10 @@ def centre_bias(
         except ValueError:
             continue
         spots[i] = q[2:5]
-        r, s, a, b = q[2:]
-        shape = _disc(grid_x, grid_y, cx, cy, r, s) + refl.gain * _disc(
-            grid_x,
-            grid_y,
-            cx + offset[0],
-            cy + offset[1],
-            r * refl.radius_ratio,
-            s + refl.extra_blur_px,
-        )  # (phases, h, w), peak 1
-        spot = b + a * shape
+        # Peak 1 and no background at each phase, then scaled: (phases, h, w).
+        phased = np.column_stack([at, np.tile([*q[2:4], 1.0, 0.0], (len(at), 1))])
+        shape = _render(phased, grid_x, grid_y, refl)
+        spot = q[5] + q[4] * shape
         frames.append(np.where(spot > floor, spot, 0.0).astype(np.float32))
         owner.append(i)
     if not frames:
