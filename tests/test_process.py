@@ -157,6 +157,25 @@ def test_a_given_neutral_frame_is_used(takes, tmp_path):
     assert read_tracks(res.tracks_path)["frame"][0] == 20
 
 
+def test_the_neutral_frame_is_the_first_with_the_face_still(takes, tmp_path):
+    from facecap.session import SessionWriter, open_session
+
+    path, truth = takes["turn30"]
+    # The head turning for 20 frames, then still: the neutral frame is the first still one.
+    speed = np.hypot(*np.diff(truth.image_xy_px, axis=0).T).max(axis=0)
+    moving = [int(k) for k in np.flatnonzero(speed > 1.5)[:20]]
+    assert len(moving) == 20
+    order = moving + list(range(40))
+    spliced = tmp_path / "spliced.mcap"
+    with open_session(path) as src, SessionWriter(spliced, src.meta) as dst:
+        frames = {f.index: f for f in src.frames() if f.index in set(order)}
+        period = int(truth.time_ns[1] - truth.time_ns[0])
+        for k, i in enumerate(order):
+            dst.write_frame(frames[i].image, int(truth.time_ns[0]) + k * period, k)
+    res = process_session(spliced, tmp_path / "out")
+    assert res.neutral_frame == 20
+
+
 def test_layout_not_found_names_frame_sections_and_writes_a_png(takes, tmp_path):
     path, _ = takes["still"]
     p = ProcessParams(detect=DetectParams(threshold=230.0), neutral=NeutralParams(search_s=0.5))

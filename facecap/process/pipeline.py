@@ -31,6 +31,8 @@ from facecap.process.detect import (
     Method,
     estimate_reflection_offset,
     find_markers,
+    nearest_others,
+    refine,
 )
 from facecap.process.export import write_head_pose, write_tracks
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
@@ -139,6 +141,22 @@ def _identify_frame(frame: Frame, layout: Layout, p: ProcessParams) -> tuple[Det
     return det, identify(det.xy, layout)
 
 
+def _still(frame: Frame, buffered: list[Any], p: ProcessParams) -> bool:
+    """Every marker of the candidate neutral frame (`buffered[0]`) is found again in `frame`,
+    bright like a marker, within the stillness tolerance of where it was."""
+    start, last = buffered[0][1], buffered[-1][1]
+    d = p.detect
+    xy, peak, _ = refine(
+        frame.image,
+        last,
+        half=d.window_half_px,
+        peak_fraction=d.peak_fraction,
+        others=nearest_others(last),
+    )
+    bright = bool((peak >= np.maximum(d.min_peak, 0.5 * buffered[0][2])).all())
+    return bright and float(np.max(np.hypot(*(xy - start).T))) <= p.neutral.still_px
+
+
 def find_neutral(
     frames: Iterator[Frame], layout: Layout, p: ProcessParams, path: Path, out_dir: Path
 ) -> tuple[_Neutral, list[Frame], int]:
@@ -162,6 +180,12 @@ def find_neutral(
             continue
         if t > (n.time_s or 0.0) + n.search_s and n.frame is None:
             break
+        if buffered and _still(frame, buffered, p):
+            # Confirmed by refining where the markers were, not by searching the whole frame.
+            buffered.append((frame, *buffered[-1][1:]))
+            if len(buffered) > n.still_frames:
+                return _Neutral(*buffered[0]), [b[0] for b in buffered[1:]], int(t0)
+            continue
         det, ident = _identify_frame(frame, layout, p)
         looked += 1
         if best is None or ident.found > best[0]:
