@@ -375,6 +375,7 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=1, help="synthetic face seed")
     ap.add_argument("--long-seconds", type=float, default=60.0, help="the memory test's long take")
     ap.add_argument("--repeat", type=int, default=3, help="speed runs to take the median of")
+    ap.add_argument("--speed-only", action="store_true", help="skip the accuracy tables")
     args = ap.parse_args()
     one_core()
     warnings.filterwarnings("ignore", module="trackpy")
@@ -385,13 +386,23 @@ def main() -> None:
     started = time.perf_counter()
     with tempfile.TemporaryDirectory() as tmp_name:
         tmp = Path(tmp_name)
-        takes = synth_takes(tmp, args.seconds, args.seed)
+        if args.speed_only:
+            path = tmp / "speech.mcap"
+            res = synthesize("speech", path, SynthParams(seconds=args.seconds, seed=args.seed))
+            takes = [Take("speech", path, GroundTruth.load(res.truth_path))]
+        else:
+            takes = synth_takes(tmp, args.seconds, args.seed)
         speech = next(t for t in takes if t.name == "speech")
         long_path = tmp / "speech_long.mcap"
         synthesize("speech", long_path, SynthParams(seconds=args.long_seconds, seed=args.seed))
         mem = memory(
             [(f"{args.seconds:g} s", speech.path), (f"{args.long_seconds:g} s", long_path)], tmp
         )
+        if args.speed_only:
+            print("## Speed")
+            print()
+            print_speed(speed(speech, long_path, tmp, args.repeat), speech, args.repeat)
+            return
         print(f"## Accuracy: {args.seconds:g} s takes, 640×480, seed {args.seed}, ", end="")
         print("second reflection and noise on (30 fps unless @fps)")
         print()

@@ -531,3 +531,68 @@ def spot_model(
                     grad[j, i, 7] = slope * (-u / ss)
                     grad[j, i, 8] = slope * (-r * du_dd)
     return value, grad
+
+
+@njit(cache=True, nogil=True)
+def fit_spot(
+    x: np.ndarray,
+    y: np.ndarray,
+    z: np.ndarray,
+    floor: float,
+    q0: np.ndarray,
+    offset: np.ndarray,
+    max_iterations: int,
+) -> np.ndarray:
+    """Least-squares fit of `spot_model`'s first 6 parameters (the reflection's shape, q0[6:],
+    held) to pixels z at (x, y) (p,), by Levenberg-Marquardt on the exact Jacobian. A pixel at
+    or below `floor` was zeroed by the pixel floor: it only says "not above the floor" (its
+    residual is the model's excess over the floor, when there is one).
+
+    Returns the parameters (9,).
+    """
+    p = x.shape[0]
+    q = q0.copy().reshape(1, 9)
+    lit = z > floor
+
+    def residual(value: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r = np.empty(p)
+        jac = grad.copy()
+        for i in range(p):
+            if lit[i]:
+                r[i] = value[i] - z[i]
+            else:
+                r[i] = max(value[i] - floor, 0.0)
+                if value[i] <= floor:
+                    jac[i, :] = 0.0
+        return r, jac
+
+    value, grad = spot_model(q, x, y, offset, 6)
+    r, jac = residual(value[0], grad[0])
+    cost = (r * r).sum()
+    lam = 1e-3
+    for _ in range(max_iterations):
+        a = jac.T @ jac
+        g = jac.T @ r
+        step_done = False
+        while lam < 1e10:
+            m = a.copy()
+            for k in range(6):
+                m[k, k] += lam * max(a[k, k], 1e-12)
+            delta = np.linalg.solve(m, -g)
+            trial = q.copy()
+            trial[0, :6] += delta
+            value_t, grad_t = spot_model(trial, x, y, offset, 6)
+            r_t, jac_t = residual(value_t[0], grad_t[0])
+            cost_t = (r_t * r_t).sum()
+            if cost_t < cost:
+                converged = cost - cost_t <= 1e-12 * cost or np.abs(delta).max() < 1e-9
+                q, r, jac, cost = trial, r_t, jac_t, cost_t
+                lam = max(lam / 3.0, 1e-12)
+                step_done = True
+                if converged:
+                    return q[0]
+                break
+            lam *= 4.0
+        if not step_done:
+            break
+    return q[0]

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from facecap.process.detect import as_8bit_float, refine
-from facecap.process.kernels import phase_bias, spot_model
+from facecap.process.kernels import fit_spot, phase_bias, spot_model
 
 log = logging.getLogger(__name__)
 
@@ -108,8 +108,8 @@ def _fit(
 
     q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
     if refl is not None:  # the spot alone: Levenberg-Marquardt on the exact Jacobian is quick
-        sol = least_squares(residual, q0, jac=jacobian, method="lm", max_nfev=100)
-        q = np.asarray(sol.x)
+        full[0, :6] = q0
+        q = np.asarray(fit_spot(x, y, z, floor, full[0], off, 100))[:6]
         ok = np.all(np.isfinite(q)) and np.hypot(*(q[:2] - c)) < 2.0
         if ok and 0.5 < q[2] < 20.0 and 0.05 < q[3] < 5.0:
             return q
