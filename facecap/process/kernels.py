@@ -541,12 +541,13 @@ def fit_spot(
     floor: float,
     q0: np.ndarray,
     offset: np.ndarray,
+    fitted: int,
     max_iterations: int,
 ) -> np.ndarray:
-    """Least-squares fit of `spot_model`'s first 6 parameters (the reflection's shape, q0[6:],
-    held) to pixels z at (x, y) (p,), by Levenberg-Marquardt on the exact Jacobian. A pixel at
-    or below `floor` was zeroed by the pixel floor: it only says "not above the floor" (its
-    residual is the model's excess over the floor, when there is one).
+    """Least-squares fit of `spot_model`'s first `fitted` parameters (6: the reflection's
+    shape, q0[6:], held; 9: fitted too) to pixels z at (x, y) (p,), by Levenberg-Marquardt on
+    the exact Jacobian. A pixel at or below `floor` was zeroed by the pixel floor: it only says
+    "not above the floor" (its residual is the model's excess over the floor, if any).
 
     Returns the parameters (9,).
     """
@@ -566,7 +567,7 @@ def fit_spot(
                     jac[i, :] = 0.0
         return r, jac
 
-    value, grad = spot_model(q, x, y, offset, 6)
+    value, grad = spot_model(q, x, y, offset, fitted)
     r, jac = residual(value[0], grad[0])
     cost = (r * r).sum()
     lam = 1e-3
@@ -576,12 +577,12 @@ def fit_spot(
         step_done = False
         while lam < 1e10:
             m = a.copy()
-            for k in range(6):
+            for k in range(fitted):
                 m[k, k] += lam * max(a[k, k], 1e-12)
             delta = np.linalg.solve(m, -g)
             trial = q.copy()
-            trial[0, :6] += delta
-            value_t, grad_t = spot_model(trial, x, y, offset, 6)
+            trial[0, :fitted] += delta
+            value_t, grad_t = spot_model(trial, x, y, offset, fitted)
             r_t, jac_t = residual(value_t[0], grad_t[0])
             cost_t = (r_t * r_t).sum()
             if cost_t < cost:

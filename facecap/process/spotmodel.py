@@ -107,16 +107,16 @@ def _fit(
         return np.where((lit | (m > floor))[:, None], grad, 0.0)
 
     q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
-    if refl is not None:  # the spot alone: Levenberg-Marquardt on the exact Jacobian is quick
-        full[0, :6] = q0
-        q = np.asarray(fit_spot(x, y, z, floor, full[0], off, 100))[:6]
-        ok = np.all(np.isfinite(q)) and np.hypot(*(q[:2] - c)) < 2.0
-        if ok and 0.5 < q[2] < 20.0 and 0.05 < q[3] < 5.0:
-            return q
     lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0]
     hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0]
     if refl is None:
         q0, lo, hi = [*q0, 0.3, 0.5, 1.0], [*lo, 0.0, 0.0, 0.5], [*hi, 1.0, 3.0, 2.0]
+    # Levenberg-Marquardt on the exact Jacobian is quick; where it ends outside the bounds
+    # (a poor start, a clipped spot), the bounded trust-region fit decides.
+    full[0, : len(q0)] = q0
+    q = np.asarray(fit_spot(x, y, z, floor, full[0], off, len(q0), 100))[: len(q0)]
+    if np.all(np.isfinite(q)) and np.all((q > lo) & (q < hi)):
+        return q
     sol = least_squares(residual, q0, jac=jacobian, bounds=(lo, hi), max_nfev=200)
     return np.asarray(sol.x)
 
