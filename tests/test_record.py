@@ -142,7 +142,9 @@ def test_frames_lost_by_the_camera_are_sequence_gaps(tmp_path):
 
 
 def test_a_full_queue_drops_and_counts_but_never_blocks_capture(tmp_path):
-    camera = FakeCamera(fps=100, frames=100, width=320, height=240)  # a chunk, a write a frame
+    # A chunk and a 30 ms write a frame, a frame every 20 ms: the writer falls behind. (At
+    # 100 fps a loaded machine's stall of ~40 ms also made the camera itself skip a frame.)
+    camera = FakeCamera(fps=50, frames=100, width=320, height=240)
     out = tmp_path / "slow.mcap"
     r = record(
         RecordParams(out, queue_s=0.1, chunk_size_bytes=1 << 16, fsync=False),
