@@ -1,18 +1,22 @@
 """Frame-to-frame marker tracking: small windows around predicted positions, no identity switches.
 
-Each frame, every marker's position is predicted from its last motion (a share of its last
-frame-to-frame step); a marker that is lost is predicted where the head pose (a homography of the
-reference markers, or a similarity of all tracked markers) carries its neutral position. Only the
-pixels above the threshold inside the face's bounding box are looked at. They are shared out
-among the markers as in the original design's half-distance rule — a pixel belongs to the marker
-whose prediction is nearest, and only within half the distance from that prediction to the nearest
-other marker's — and each marker's share is re-centred a few times (Lloyd iterations), which
-follows fast motion past the point where a fixed window would lose it, while a marker can never
-take a pixel that is nearer another marker: identities do not switch. The centre is then refined
-to sub-pixel precision (`detect.refine`). A marker with too few pixels, too dim, on top of another
-marker, or where another marker's second reflection falls, is reported lost for that frame and
-looked for again in the next. When more than half are lost, the whole frame is scanned and matched
-to the predictions.
+Each frame, the reference markers and the chin are found first; the head's motion they show
+carries every other marker's prediction (plus a share of its own last step), and the lower lip
+rides on the jaw's. A marker that is lost is predicted where an affine camera, fitted to the
+found markers on the layout's 3-D positions, images it (or, with few found, where the head's
+homography carries its neutral position). Only the pixels above the threshold inside the face's
+bounding box are looked at. They are shared out among the markers as in the original design's
+half-distance rule — a pixel belongs to the marker whose prediction is nearest, and only within
+half the distance from that prediction to the nearest other marker's — and each marker's share
+is re-centred (Lloyd iterations), which follows fast motion past the point where a fixed window
+would lose it, while a marker can never take a pixel that is nearer another marker: identities
+do not switch. The centre is then refined to sub-pixel precision (`detect.refine`: a lower peak
+fraction for an isolated spot; another spot or reflection overlapping it subtracted as its
+fitted model), and the spot model's bias at the centre's sub-pixel phase is taken off what is
+reported. A marker with too few pixels, too dim, on top of another marker, or where another
+marker's second reflection falls, is reported lost for that frame and looked for again in the
+next. When more than half are lost, the whole frame is scanned and matched to the predictions.
+The per-frame loops are compiled (`kernels`).
 """
 
 from __future__ import annotations
