@@ -179,7 +179,12 @@ class Tracker:
         self.merge_d2 = (
             self.params.merge_share * 0.5 * (self.diameter[:, None] + self.diameter[None, :])
         ) ** 2
-        self.reflection = None if reflection_offset_px is None else np.asarray(reflection_offset_px)
+        # The second reflection's offset (dx, dy) as the kernels take it: NaN for a rig without.
+        self.reflection = (
+            np.full(2, np.nan)
+            if reflection_offset_px is None
+            else np.asarray(reflection_offset_px, dtype=np.float64)
+        )
         self.xy = self.neutral_xy.copy()
         self.step_xy = np.zeros_like(self.xy)
         self.resid_xy = np.zeros_like(self.xy)  # last step less the head's motion
@@ -199,7 +204,11 @@ class Tracker:
         n = len(self.xy)
         self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias)
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
-        self.reflection_model = reflection_model
+        # Its shape (gain, extra blur px, radius ratio); gain 0 when it was not fitted.
+        r = reflection_model
+        self.reflection_shape = (
+            np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
+        )
 
     def _head_pose(self) -> np.ndarray:
         use = self.found & self.rigid
@@ -315,12 +324,10 @@ class Tracker:
             )
             cam = self._camera(self.xy, self.found)
             if cam is not None:
-                self.disp_camera[newly_lost] = (
-                    self.xy[newly_lost] - self._image(cam, newly_lost)
-                )
+                self.disp_camera[newly_lost] = self.xy[newly_lost] - self._image(cam, newly_lost)
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
-        bias = bias_at(self.bias, xy, np.minimum(isolated, self.bias.shape[1] - 1))
+        bias = bias_at(self.bias, xy, isolated)
         return np.where(found[:, None], xy - bias, np.nan), found
 
     def _carried(
@@ -359,8 +366,7 @@ class Tracker:
             image, thr, pred, p.reach_share, p.min_reach_px, p.max_reach_px, rank, p.iterations
         )
         found = 4 * count >= p.min_pixels
-        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
-        lights, src = nearest_lights(centres, found, refl.astype(np.float64), 3)
+        lights, src = nearest_lights(centres, found, self.reflection, 3)
         # Isolated: no light but its own reflection (which the centre bias holds) in reach.
         near = np.hypot(*(lights - centres[:, None, :]).transpose(2, 0, 1))
         own = src == 2 * np.arange(len(src))[:, None] + 1
@@ -394,10 +400,9 @@ class Tracker:
         done = np.zeros(len(xy), dtype=bool)
         if self.spots is None:
             return done
-        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
-        lights, src = nearest_lights(xy, ok, refl.astype(np.float64), 3)
+        lights, src = nearest_lights(xy, ok, self.reflection, 3)
         models = light_models(
-            xy, src, lights, self.spots, peak / self.neutral_peak, self._reflection_shape()
+            xy, src, lights, self.spots, peak / self.neutral_peak, self.reflection_shape
         )
         again = ok & (models[:, :, 2] > 0).any(axis=1)
         if not again.any():
@@ -420,11 +425,6 @@ class Tracker:
         done[idx] = True
         return done
 
-    def _reflection_shape(self) -> np.ndarray:
-        """(gain, extra blur px, radius ratio) of the second reflection; gain 0 when unknown."""
-        r = self.reflection_model
-        return np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
-
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
     ) -> np.ndarray:
@@ -432,9 +432,8 @@ class Tracker:
         lost, then the one predicted nearer. A spot where a brighter marker's second reflection
         falls is that reflection, not a marker."""
         found = found.copy()
-        refl = np.full(2, np.nan) if self.reflection is None else self.reflection
         pairs, on_reflection = conflicts(
-            xy, found, peak, self.merge_d2, refl.astype(np.float64), self.detect.reflection_ratio
+            xy, found, peak, self.merge_d2, self.reflection, self.detect.reflection_ratio
         )
         nearness = None
         for a, b in pairs.tolist():
