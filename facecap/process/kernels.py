@@ -534,6 +534,26 @@ def spot_model(
 
 
 @njit(cache=True, nogil=True)
+def censored(
+    value: np.ndarray, grad: np.ndarray, z: np.ndarray, floor: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (p,) and Jacobian (p, k) of a model's `value` (p,) and derivatives `grad`
+    (p, k) against pixels z (p,) cut by a pixel floor: a pixel at or below `floor` only says
+    "not above the floor", so its residual is the model's excess over the floor, if any."""
+    p = value.shape[0]
+    r = np.empty(p)
+    jac = grad.copy()
+    for i in range(p):
+        if z[i] > floor:
+            r[i] = value[i] - z[i]
+        else:
+            r[i] = max(value[i] - floor, 0.0)
+            if value[i] <= floor:
+                jac[i, :] = 0.0
+    return r, jac
+
+
+@njit(cache=True, nogil=True)
 def fit_spot(
     x: np.ndarray,
     y: np.ndarray,
@@ -546,29 +566,13 @@ def fit_spot(
 ) -> np.ndarray:
     """Least-squares fit of `spot_model`'s first `fitted` parameters (6: the reflection's
     shape, q0[6:], held; 9: fitted too) to pixels z at (x, y) (p,), by Levenberg-Marquardt on
-    the exact Jacobian. A pixel at or below `floor` was zeroed by the pixel floor: it only says
-    "not above the floor" (its residual is the model's excess over the floor, if any).
+    the exact Jacobian, on the residuals `censored` by the pixel floor.
 
     Returns the parameters (9,).
     """
-    p = x.shape[0]
     q = q0.copy().reshape(1, 9)
-    lit = z > floor
-
-    def residual(value: np.ndarray, grad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        r = np.empty(p)
-        jac = grad.copy()
-        for i in range(p):
-            if lit[i]:
-                r[i] = value[i] - z[i]
-            else:
-                r[i] = max(value[i] - floor, 0.0)
-                if value[i] <= floor:
-                    jac[i, :] = 0.0
-        return r, jac
-
     value, grad = spot_model(q, x, y, offset, fitted)
-    r, jac = residual(value[0], grad[0])
+    r, jac = censored(value[0], grad[0], z, floor)
     cost = (r * r).sum()
     lam = 1e-3
     for _ in range(max_iterations):
@@ -583,7 +587,7 @@ def fit_spot(
             trial = q.copy()
             trial[0, :fitted] += delta
             value_t, grad_t = spot_model(trial, x, y, offset, fitted)
-            r_t, jac_t = residual(value_t[0], grad_t[0])
+            r_t, jac_t = censored(value_t[0], grad_t[0], z, floor)
             cost_t = (r_t * r_t).sum()
             if cost_t < cost:
                 converged = cost - cost_t <= 1e-12 * cost or np.abs(delta).max() < 1e-9

@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from facecap.process.detect import as_8bit_float, refine
-from facecap.process.kernels import fit_spot, phase_bias, spot_model
+from facecap.process.kernels import censored, fit_spot, phase_bias, spot_model
 
 log = logging.getLogger(__name__)
 
@@ -90,21 +90,21 @@ def _fit(
     """Least-squares spot parameters (cx, cy, r, s, a, b), plus the reflection's (gain, extra
     blur, radius ratio) when `refl` is None. Pixels the floor zeroed only say "below the floor"."""
     x, y, z = (v.ravel() for v in _window(img, c, offset))
-    lit = z > floor
     off = np.asarray(offset, np.float64)
     full = np.zeros((1, 9))  # the parameters fitted, then the reflection's shape
     if refl is not None:
         full[0, 6:] = refl.gain, refl.extra_blur_px, refl.radius_ratio
 
-    def residual(q: np.ndarray) -> np.ndarray:
+    def censored_fit(q: np.ndarray, columns: int) -> tuple[np.ndarray, np.ndarray]:
         full[0, : len(q)] = q
-        m = spot_model(full, x, y, off, 0)[0][0]
-        return np.where(lit, m - z, np.maximum(m - floor, 0.0))
+        value, grad = spot_model(full, x, y, off, columns)
+        return censored(value[0], grad[0], z, floor)
+
+    def residual(q: np.ndarray) -> np.ndarray:
+        return np.asarray(censored_fit(q, 0)[0])
 
     def jacobian(q: np.ndarray) -> np.ndarray:
-        full[0, : len(q)] = q
-        m, grad = (v[0] for v in spot_model(full, x, y, off, len(q)))
-        return np.where((lit | (m > floor))[:, None], grad, 0.0)
+        return np.asarray(censored_fit(q, len(q))[1])
 
     q0 = [c[0], c[1], 3.0, 0.9, max(float(z.max()) - 10.0, 1.0), 10.0]
     lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0]
