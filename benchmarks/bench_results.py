@@ -17,14 +17,17 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
-
-from facecap.fap import FAP_NAMES, faps_from_displacements, head_faps
 from facecap.layout import load_layout
 from facecap.process.export import write_tracks
-from facecap.process.pipeline import ProcessParams, fapu_profile, process_session, track_session
+from facecap.process.pipeline import (
+    ProcessParams,
+    fapu_profile,
+    process_session,
+    take_faps,
+    track_session,
+    write_take_results,
+)
 from facecap.process.rectify import rectify
-from facecap.process.results import write_results
 from facecap.report import (
     fap_figure,
     head_figure,
@@ -52,7 +55,8 @@ def main() -> None:
             "turn30", root / "take.mcap", SynthParams(seconds=args.seconds, seed=args.seed)
         ).session_path
         out = root / "out"
-        t_process = cpu(lambda: process_session(session, out))  # what the report reads
+        process_session(session, out)  # loads the compiled kernels; and what the report reads
+        t_process = cpu(lambda: process_session(session, out))
         layout, p = load_layout(None), ProcessParams()
         holder: dict[str, object] = {}
         t_track = cpu(lambda: holder.update(take=track_session(session, layout, p, out)))
@@ -60,9 +64,7 @@ def main() -> None:
         assert hasattr(take, "xy")
         rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps)
         profile = fapu_profile(layout, rect.neutral_mm, None)
-        faps, values = faps_from_displacements(rect.disp_mm, layout, profile)
-        numbers = [f.number for f in faps] + [48, 49, 50]
-        values = np.concatenate([values, head_faps(rect.ypr_deg)], axis=1)
+        numbers, values = take_faps(layout, rect, profile, p.rectify.method)
         frames = len(take.frame)
 
         def tracks() -> None:
@@ -77,19 +79,15 @@ def main() -> None:
             )
 
         def results() -> None:
-            write_results(
+            write_take_results(
                 root / "bench.results.mcap",
-                names=layout.names,
-                frame=take.frame,
-                time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
-                xy_px=take.xy,
-                found=take.found,
-                rxy_px=rect.rxy_px,
-                fap_names=[FAP_NAMES[n] for n in numbers],
-                fap_values=values,
-                ypr_deg=rect.ypr_deg,
-                shift_mm=rect.shift_mm,
-                diameter_px=take.neutral.diameter,
+                session,
+                take,
+                rect,
+                layout,
+                numbers,
+                values,
+                p.rectify.method,
             )
 
         outputs = load_outputs(out, "take")

@@ -36,7 +36,7 @@ from facecap.process.detect import (
 )
 from facecap.process.export import write_head_pose, write_tracks
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
-from facecap.process.rectify import RectifyMethod, RectifyParams, rectify
+from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
 from facecap.process.spotmodel import Reflection, bias_at, centre_bias
 from facecap.process.track import SeedTracker, Tracker, TrackParams
@@ -343,6 +343,54 @@ def track_session(
     )
 
 
+def take_faps(
+    layout: Layout, rect: Rectified, profile: FapuProfile, method: RectifyMethod
+) -> tuple[list[int], np.ndarray]:
+    """A take's FAPs per tracked frame from its head-motion removal (`rectify`'s result):
+    numbers ascending and values (F, K), in FAPU — with pose3d also the head's yaw, pitch and
+    roll as FAPs 48-50 (AU)."""
+    faps, values = faps_from_displacements(rect.disp_mm, layout, profile)
+    numbers = [f.number for f in faps]
+    if method is RectifyMethod.POSE3D:
+        numbers += [48, 49, 50]
+        values = np.concatenate([values, head_faps(rect.ypr_deg)], axis=1)
+    order = np.argsort(numbers)
+    return [numbers[i] for i in order], values[:, order]
+
+
+def write_take_results(
+    out_path: Path,
+    session_path: Path,
+    take: TrackedTake,
+    rect: Rectified,
+    layout: Layout,
+    numbers: list[int],
+    values: np.ndarray,
+    method: RectifyMethod,
+) -> None:
+    """``X.results.mcap`` of a tracked take (`results.write_results`), on the camera's times."""
+    pose = method is RectifyMethod.POSE3D
+    write_results(
+        out_path,
+        names=layout.names,
+        frame=take.frame,
+        time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
+        xy_px=take.xy,
+        found=take.found,
+        rxy_px=rect.rxy_px,
+        fap_names=[FAP_NAMES[n] for n in numbers],
+        fap_values=values,
+        ypr_deg=rect.ypr_deg if pose else None,
+        shift_mm=rect.shift_mm if pose else None,
+        diameter_px=take.neutral.diameter,
+        metadata={
+            "session": str(session_path),
+            "image_topic": take.image_topic,
+            "layout": layout.name,
+        },
+    )
+
+
 def fapu_profile(layout: Layout, neutral_mm: np.ndarray, path: str | None) -> FapuProfile:
     """The subject's FAPU: MW0 from the neutral lip corners, the rest from `path` or defaults."""
     values: dict[str, float] = {}
@@ -407,14 +455,7 @@ def process_session(
     t1 = time.perf_counter()
     rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps or 30.0)
     profile = fapu_profile(layout, rect.neutral_mm, p.fap.profile_path)
-    faps, values = faps_from_displacements(rect.disp_mm, layout, profile)
-    numbers = [f.number for f in faps]
-    if p.rectify.method is RectifyMethod.POSE3D:
-        numbers += [48, 49, 50]
-        values = np.concatenate([values, head_faps(rect.ypr_deg)], axis=1)
-    order = np.argsort(numbers)
-    numbers = [numbers[i] for i in order]
-    values = values[:, order]
+    numbers, values = take_faps(layout, rect, profile, p.rectify.method)
     t2 = time.perf_counter()
     stem = path.stem
     report_path = out / f"{stem}.report.json"
@@ -427,21 +468,7 @@ def process_session(
         with atomic_output(head_path) as tmp:
             write_head_pose(tmp, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm)
     results_path = out / f"{stem}.results.mcap"
-    write_results(
-        results_path,
-        names=layout.names,
-        frame=take.frame,
-        time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
-        xy_px=take.xy,
-        found=take.found,
-        rxy_px=rect.rxy_px,
-        fap_names=[FAP_NAMES[n] for n in numbers],
-        fap_values=values,
-        ypr_deg=rect.ypr_deg if p.rectify.method is RectifyMethod.POSE3D else None,
-        shift_mm=rect.shift_mm if p.rectify.method is RectifyMethod.POSE3D else None,
-        diameter_px=take.neutral.diameter,
-        metadata={"session": str(path), "image_topic": take.image_topic, "layout": layout.name},
-    )
+    write_take_results(results_path, path, take, rect, layout, numbers, values, p.rectify.method)
     fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
     # FAP frame k is at k / fps from the first video frame, like the WAV's sample k·rate/fps.
     grid_times = np.concatenate([[0.0], take.time_s]) if take.time_s[0] > 0 else take.time_s
