@@ -20,7 +20,6 @@ slows facecap's many small allocations (see the README).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import tempfile
@@ -28,7 +27,13 @@ import time
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
-from facecap.process.batch import BatchEvent, BatchResult, EventKind, process_batch
+from facecap.process.batch import (
+    BatchEvent,
+    BatchResult,
+    EventKind,
+    output_digests,
+    process_batch,
+)
 from facecap.synth import SynthParams, synthesize
 
 
@@ -36,21 +41,6 @@ def _synth(args: tuple[Path, float, int]) -> Path:
     folder, seconds, seed = args
     path = folder / f"take{seed:02d}.mcap"
     return synthesize("speech", path, SynthParams(seconds=seconds, seed=seed)).session_path
-
-
-def digests(folder: Path) -> dict[str, str]:
-    """sha256 of every output; reports without their timings."""
-    out = {}
-    for f in sorted(folder.iterdir()):
-        if f.name == "summary.csv" or f.name.startswith("."):
-            continue
-        data = f.read_bytes()
-        if f.name.endswith(".report.json"):
-            report = json.loads(data)
-            del report["timings_s"]
-            data = json.dumps(report, sort_keys=True).encode()
-        out[f.name] = hashlib.sha256(data).hexdigest()
-    return out
 
 
 def take_seconds(folder: Path) -> float:
@@ -92,7 +82,7 @@ def main() -> None:
             result = process_batch(takes, out, progress=note, **how)  # type: ignore[arg-type]
             wall = time.perf_counter() - started
             assert not result.failed, result.failed
-            same = digests(out)
+            same = output_digests(out)
             if not baseline:
                 baseline.update(same)
             differ = sorted(

@@ -23,6 +23,7 @@ from facecap.process.batch import (
     EventKind,
     TakeStatus,
     find_takes,
+    output_digests,
     process_batch,
 )
 from facecap.process.config import build_params, load_config, parse_set, valid_keys
@@ -51,21 +52,6 @@ def reference(takes, tmp_path_factory):
     before = {p.stem: hashlib.sha256(p.read_bytes()).hexdigest() for p in takes}
     result = process_batch(takes, out, jobs=1, progress=events.append)
     return out, result, events, before
-
-
-def outputs(folder):
-    """sha256 of every output, reports without their timings (they differ run to run)."""
-    digests = {}
-    for f in sorted(Path(folder).rglob("*")):
-        if f.name == "summary.csv" or not f.is_file():
-            continue
-        data = f.read_bytes()
-        if f.name.endswith(".report.json"):
-            report = json.loads(data)
-            del report["timings_s"]
-            data = json.dumps(report, sort_keys=True).encode()
-        digests[f.relative_to(folder).as_posix()] = hashlib.sha256(data).hexdigest()
-    return digests
 
 
 def summary(folder):
@@ -131,7 +117,7 @@ def test_progress_is_a_line_redrawn_on_a_terminal_or_json_lines(reference, tmp_p
 def test_two_workers_give_the_outputs_of_one(takes, reference, tmp_path):
     result = process_batch(takes, tmp_path, jobs=2)
     assert [o.status for o in result.outcomes] == [TakeStatus.OK] * 4
-    assert outputs(tmp_path) == outputs(reference[0])
+    assert output_digests(tmp_path) == output_digests(reference[0])
 
 
 def test_a_dask_cluster_gives_the_outputs_of_one_worker(takes, reference, tmp_path):
@@ -141,7 +127,7 @@ def test_a_dask_cluster_gives_the_outputs_of_one_worker(takes, reference, tmp_pa
     ) as cluster:
         result = process_batch(takes, tmp_path, scheduler=cluster.scheduler_address)
     assert [o.status for o in result.outcomes] == [TakeStatus.OK] * 4
-    assert outputs(tmp_path) == outputs(reference[0])
+    assert output_digests(tmp_path) == output_digests(reference[0])
 
 
 def test_an_unreachable_scheduler_or_no_dask_is_one_line(takes, tmp_path, monkeypatch):
@@ -178,7 +164,7 @@ def test_a_corrupt_take_fails_alone_and_a_rerun_skips_the_finished(takes, refere
     assert rows["bad"]["status"] == "failed" and rows["bad"]["frames"] == ""
     assert "bad.mcap is damaged: a chunk cannot be read" in rows["bad"]["error"]
     assert not [f for f in out.iterdir() if f.name.startswith("bad.")]
-    assert outputs(out) == outputs(reference[0])
+    assert output_digests(out) == output_digests(reference[0])
     assert bad.read_bytes() == damaged_copy(takes[1], tmp_path / "again.mcap").read_bytes()
 
     r = CliRunner().invoke(main, args)
@@ -226,7 +212,7 @@ def test_a_killed_worker_fails_its_take_and_a_rerun_finishes_only_it(takes, refe
     again = process_batch(takes, tmp_path, jobs=2, progress=events.append)
     assert [o.status.value for o in again.outcomes] == ["skipped", "ok", "skipped", "skipped"]
     assert {e.take for e in events if e.kind is EventKind.FRAMES} == {victim}
-    assert outputs(tmp_path) == outputs(reference[0])
+    assert output_digests(tmp_path) == output_digests(reference[0])
 
 
 def test_ctrl_c_keeps_finished_takes_and_leaves_nothing_that_looks_finished(
@@ -260,13 +246,13 @@ def test_ctrl_c_keeps_finished_takes_and_leaves_nothing_that_looks_finished(
         assert "interrupted" in rows[t]["error"]
         assert not [s for s in OUTPUT_SUFFIXES if (out / f"{t}{s}").exists()]
     assert not list(out.glob(".*")) and not list(out.glob("*.part"))
-    ref = outputs(reference[0])
-    assert outputs(out) == {k: v for k, v in ref.items() if k.split(".")[0] in done}
+    ref = output_digests(reference[0])
+    assert output_digests(out) == {k: v for k, v in ref.items() if k.split(".")[0] in done}
 
     again = process_batch(takes, out, jobs=1)
     skipped = {Path(o.take).stem for o in again.outcomes if o.status is TakeStatus.SKIPPED}
     assert skipped == done and not again.failed
-    assert outputs(out) == ref
+    assert output_digests(out) == ref
 
 
 def test_changed_parameters_or_a_missing_output_redo_only_those_takes(takes, reference, tmp_path):

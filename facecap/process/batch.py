@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import csv
 import glob
+import hashlib
 import io
 import json
 import logging
@@ -50,6 +51,7 @@ __all__ = [
     "TakeOutcome",
     "TakeStatus",
     "find_takes",
+    "output_digests",
     "process_batch",
     "run_take",
     "stale_reason",
@@ -57,7 +59,8 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: ``OUT/summary.csv``'s header.
+#: The batch's summary, ``OUT/summary.csv``, and its header.
+SUMMARY_NAME = "summary.csv"
 SUMMARY_COLUMNS = (
     "take",
     "output",
@@ -273,6 +276,24 @@ def _is_session(p: Path, out_dir: Path) -> bool:
         and not p.name.endswith(".results.mcap")
         and out_dir not in p.resolve().parents
     )
+
+
+def output_digests(out_dir: str | Path) -> dict[str, str]:
+    """sha256 of every output below `out_dir`, by path relative to it (summary.csv left out),
+    reports without their timings, which differ run to run: what is the same whenever the
+    same takes are processed with the same parameters — in one process, in workers, on Dask."""
+    root = Path(out_dir)
+    digests = {}
+    for f in sorted(root.rglob("*")):
+        if f.name == SUMMARY_NAME or not f.is_file():
+            continue
+        data = f.read_bytes()
+        if f.name.endswith(".report.json"):
+            report = json.loads(data)
+            del report["timings_s"]
+            data = json.dumps(report, sort_keys=True).encode()
+        digests[f.relative_to(root).as_posix()] = hashlib.sha256(data).hexdigest()
+    return digests
 
 
 def find_takes(inputs: Sequence[str | Path], out_dir: str | Path) -> list[Take]:
@@ -748,7 +769,7 @@ def process_batch(
         if _main_thread():
             signal.signal(signal.SIGTERM, previous)
     outcomes = [batch.outcomes.get(i) or _unfinished(t, wall_start) for i, t in enumerate(takes)]
-    summary = out / "summary.csv"
+    summary = out / SUMMARY_NAME
     write_summary(outcomes, summary)
     result = BatchResult(outcomes, summary, time.perf_counter() - started, interrupted)
     batch.emit(BatchEvent(EventKind.DONE, result=result))
