@@ -126,8 +126,13 @@ def _say(ctx: click.Context, text: str) -> None:
     help="Real mocap .npz (xyz_mm, marker_names, rate_hz) to drive the face, e.g. "
     "shared/data/animface/CheeksMoCap.npz; the scenario still moves the head.",
 )
-@click.option("--layout", "layout_path", type=click.Path(dir_okay=False), default=None,
-              help="Marker layout TOML to wear (default: the built-in 23-marker layout).")
+@click.option(
+    "--layout",
+    "layout_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Marker layout TOML to wear (default: the built-in 23-marker layout).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly

@@ -69,6 +69,7 @@ def test_the_reflection_is_fitted_and_its_pull_taken_off(still):
     # mean error over the frames (its bias: the face is still) is gone too.
     corrected = _measured(frames, truth, p, bias)
     assert abs(corrected[..., 1].mean()) < 0.006
+
     def bias_rms(e):
         return float(np.sqrt((e.mean(axis=0) ** 2).sum(axis=1).mean()))
 

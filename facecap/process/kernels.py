@@ -601,3 +601,192 @@ def fit_spot(
         if not step_done:
             break
     return q[0]
+
+
+#: ½ erfc(u) and its derivative, tabulated for `fit_spots` (a libm erfc and exp per pixel and
+#: light would be most of a frame's time): u in [-DISC_U, DISC_U], DISC_STEPS steps per unit.
+DISC_U, DISC_STEPS = 6.0, 512
+_U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
+DISC_TABLE = np.ascontiguousarray(
+    np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
+)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _disc(u: float, table: np.ndarray) -> tuple[float, float]:
+    """½ erfc(u) and its derivative, from `DISC_TABLE` (linear interpolation)."""
+    t = (u + DISC_U) * DISC_STEPS
+    if t <= 0.0:
+        return 1.0, 0.0
+    last = table.shape[0] - 1
+    if t >= last:
+        return 0.0, 0.0
+    j = int(t)
+    w = t - j
+    return (
+        table[j, 0] + w * (table[j + 1, 0] - table[j, 0]),
+        table[j, 1] + w * (table[j + 1, 1] - table[j, 1]),
+    )
+
+
+@njit(cache=True, nogil=True)
+def _solve6(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
+    """Solve the 6×6 system a·x = b into `out` (Gaussian elimination with partial pivoting;
+    a and b are overwritten); False when singular."""
+    n = 6
+    for c in range(n):
+        p = c
+        for r in range(c + 1, n):
+            if abs(a[r, c]) > abs(a[p, c]):
+                p = r
+        if abs(a[p, c]) < 1e-12:
+            return False
+        if p != c:
+            for k in range(n):
+                a[c, k], a[p, k] = a[p, k], a[c, k]
+            b[c], b[p] = b[p], b[c]
+        for r in range(c + 1, n):
+            f = a[r, c] / a[c, c]
+            for k in range(c, n):
+                a[r, k] -= f * a[c, k]
+            b[r] -= f * b[c]
+    for c in range(n - 1, -1, -1):
+        s = b[c]
+        for k in range(c + 1, n):
+            s -= a[c, k] * out[k]
+        out[c] = s / a[c, c]
+    return True
+
+
+@njit(cache=True, nogil=True, fastmath=True)
+def fit_spots(
+    pixels: np.ndarray,
+    width: int,
+    height: int,
+    xy: np.ndarray,
+    shape: np.ndarray,
+    todo: np.ndarray,
+    reflection: np.ndarray,
+    offset: np.ndarray,
+    floor: float,
+    scale: float,
+    half: int,
+    lights: np.ndarray,
+    models: np.ndarray,
+    steps: np.ndarray,
+    free_shape: np.ndarray,
+    table: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each marker's spot model fitted to its (2·half + 1)² window by `steps` (n,) Gauss-Newton
+    steps.
+
+    The model (`spot_model`'s): b + a·disc(cx, cy, r, s) plus the marker's second reflection,
+    gain·a·disc(cx + dx, cy + dy, ratio·r, s + extra), plus the other lights that reach the
+    window (held fixed: `lights` (n, k, 2) positions, `models` (n, k, 3) radius, edge blur,
+    amplitude; amplitude 0 for none); residuals censored at the pixel `floor` as `censored`
+    does. Markers with `todo` (n,) False are left as they are; where `free_shape` (n,) is
+    False only the centre and amplitude are fitted, the radius, blur and background held.
+
+    xy (n, 2) and shape (n, 4) (r, s, a, b) are the start (the centroid and the marker's last
+    fitted shape); reflection = (gain, extra blur, radius ratio) at `offset` (dx, dy), gain 0
+    for a rig without; pixels: the flat frame, times `scale` in 8-bit units.
+
+    Returns the fitted centres (n, 2) and shapes (n, 4), and which fits held (n,): every step
+    solvable, the shape in bounds and the centre within 2 px of its start (as far as a
+    centroid cut off at a neighbour that is not there any more can be off).
+    """
+    n, k = xy.shape[0], lights.shape[1]
+    out_xy = xy.copy()
+    out_shape = shape.copy()
+    ok = np.zeros(n, dtype=np.bool_)
+    jtj = np.empty((6, 6))
+    jtr = np.empty(6)
+    g = np.empty(6)
+    step = np.empty(6)
+    gain, extra, ratio = reflection[0], reflection[1], reflection[2]
+    for i in range(n):
+        if not todo[i]:
+            continue
+        cx, cy = xy[i, 0], xy[i, 1]
+        r, s, a, b = shape[i, 0], shape[i, 1], shape[i, 2], shape[i, 3]
+        x0 = min(max(int(np.rint(cx)), half), width - half - 1)
+        y0 = min(max(int(np.rint(cy)), half), height - half - 1)
+        held = True
+        for _ in range(steps[i]):
+            jtj[:, :] = 0.0
+            jtr[:] = 0.0
+            inv0 = 1.0 / (SQRT2 * s)
+            s1 = s + extra
+            inv1 = 1.0 / (SQRT2 * s1)
+            r1 = ratio * r
+            for yy in range(y0 - half, y0 + half + 1):
+                row = yy * width
+                for xx in range(x0 - half, x0 + half + 1):
+                    z = pixels[row + xx] * scale
+                    # The fixed lights first: only the model's value depends on them.
+                    value = b
+                    for t in range(k):
+                        amp = models[i, t, 2]
+                        if amp > 0.0:
+                            ex, ey = xx - lights[i, t, 0], yy - lights[i, t, 1]
+                            d = math.sqrt(ex * ex + ey * ey)
+                            v, _ = _disc((d - models[i, t, 0]) / (SQRT2 * models[i, t, 1]), table)
+                            value += amp * v
+                    ux, uy = xx - cx, yy - cy
+                    d0 = max(math.sqrt(ux * ux + uy * uy), 1e-9)
+                    u0 = (d0 - r) * inv0
+                    v0, dv0 = _disc(u0, table)
+                    vx, vy = ux - offset[0], uy - offset[1]
+                    d1 = max(math.sqrt(vx * vx + vy * vy), 1e-9)
+                    u1 = (d1 - r1) * inv1
+                    v1, dv1 = _disc(u1, table)
+                    if gain <= 0.0:
+                        v1 = dv1 = 0.0
+                    value += a * (v0 + gain * v1)
+                    if z > floor:
+                        res = value - z
+                    elif value > floor:
+                        res = value - floor
+                    else:
+                        continue  # "below the floor", and so is the model: no information
+                    # d(value)/d(cx, cy, r, s, a, b)
+                    p0, p1 = a * dv0 * inv0, a * gain * dv1 * inv1
+                    g[0] = -(p0 * ux / d0 + p1 * vx / d1)
+                    g[1] = -(p0 * uy / d0 + p1 * vy / d1)
+                    g[2] = -(p0 + p1 * ratio)
+                    g[3] = -(a * dv0 * u0 / s + a * gain * dv1 * u1 / s1)
+                    g[4] = v0 + gain * v1
+                    g[5] = 1.0
+                    for p in range(6):
+                        jtr[p] += g[p] * res
+                        for q in range(p, 6):
+                            jtj[p, q] += g[p] * g[q]
+            for p in range(6):
+                for q in range(p):
+                    jtj[p, q] = jtj[q, p]
+                jtj[p, p] *= 1.0 + 1e-6
+                jtj[p, p] += 1e-9
+                jtr[p] = -jtr[p]
+            if not free_shape[i]:
+                for p in (2, 3, 5):  # held: no step
+                    jtj[p, :] = 0.0
+                    jtj[:, p] = 0.0
+                    jtj[p, p] = 1.0
+                    jtr[p] = 0.0
+            if not _solve6(jtj, jtr, step):
+                held = False
+                break
+            cx += step[0]
+            cy += step[1]
+            r += step[2]
+            s += step[3]
+            a += step[4]
+            b += step[5]
+            if not (0.5 < r < 20.0 and 0.2 < s < 5.0 and a > 0.0):
+                held = False
+                break
+        if held and math.hypot(cx - xy[i, 0], cy - xy[i, 1]) < 2.0:
+            out_xy[i, 0], out_xy[i, 1] = cx, cy
+            out_shape[i, 0], out_shape[i, 1], out_shape[i, 2], out_shape[i, 3] = r, s, a, b
+            ok[i] = True
+    return out_xy, out_shape, ok

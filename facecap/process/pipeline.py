@@ -268,6 +268,7 @@ def track_session(
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
         bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 1, 2)), None, None
+        floor = 0.0
         if p.detect.method is not Method.SEED and p.detect.centre_bias:
             image = neutral.frame.image
             floor = (session.meta.pixel_floor if session.meta is not None else 0) / (
@@ -292,10 +293,11 @@ def track_session(
                 neutral.diameter,
                 p.detect,
                 p.track,
-                neutral.reflection,
+                neutral.reflection if refl_model is None else refl_model.offset_px,
                 centre_bias=bias,
                 spots=shapes,
                 reflection_model=refl_model,
+                pixel_floor=floor,
             )
         )
         shape = neutral.frame.image.shape

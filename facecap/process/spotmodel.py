@@ -121,6 +121,38 @@ def _fit(
     return np.asarray(sol.x)
 
 
+def _fit_reflection(
+    img: np.ndarray, c: np.ndarray, floor: float, offset: tuple[float, float]
+) -> np.ndarray:
+    """The reflection's shape and place under marker `c`: (gain, extra blur, radius ratio, dx,
+    dy), fitted with the marker's spot from `_fit`'s start, `offset` the rough estimate
+    (`detect.estimate_reflection_offset` is good to about a pixel, not to a hundredth)."""
+    q = _fit(img, c, floor, None, offset)
+    x, y, z = (v.ravel() for v in _window(img, c, offset))
+    nothing = np.zeros(2)
+
+    def parts(p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        full = np.ascontiguousarray(p[:9]).reshape(1, 9)
+        value, grad = spot_model(full, x, y, np.ascontiguousarray(p[9:11]), 9)
+        # The reflection alone, as a spot at (cx + dx, cy + dy): its centre derivatives are
+        # the offset's.
+        alone = np.array(
+            [[p[0] + p[9], p[1] + p[10], p[8] * p[2], p[3] + p[7], p[6] * p[4], 0.0, 0, 0, 1]]
+        )
+        _, g2 = spot_model(alone, x, y, nothing, 6)
+        res, jac = censored(value[0], np.hstack([grad[0], g2[0][:, :2]]), z, floor)
+        return np.asarray(res), np.asarray(jac)
+
+    p0 = np.concatenate([q, offset])
+    lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0, 0.0, 0.0, 0.5, offset[0] - 2, offset[1] - 2]
+    hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0, 1.0, 3.0, 2.0, offset[0] + 2, offset[1] + 2]
+    p0 = np.clip(p0, np.add(lo, 1e-6), np.subtract(hi, 1e-6))
+    sol = least_squares(
+        lambda p: parts(p)[0], p0, jac=lambda p: parts(p)[1], bounds=(lo, hi), max_nfev=100
+    )
+    return np.asarray(sol.x[6:11])
+
+
 def centre_bias(
     image: np.ndarray,
     xy: np.ndarray,
@@ -132,8 +164,8 @@ def centre_bias(
     anchors: np.ndarray,
 ) -> tuple[np.ndarray, Reflection | None, np.ndarray]:
     """Each marker's centre bias as `refine` measures it, the fitted reflection, and each
-    marker's fitted spot (n, 3): radius, edge blur (sigma) px and amplitude (8-bit units), NaN
-    where it could not be fitted.
+    marker's fitted spot (n, 4): radius, edge blur (sigma) px, amplitude and background (8-bit
+    units), NaN where it could not be fitted.
 
     The bias is a table (n, f, PHASES, PHASES, 2) px, for each of f peak fractions: entry
     [i, w, jy, jx] is marker i's bias, measured with peak fraction w, when its true position's
@@ -147,17 +179,18 @@ def centre_bias(
     n = len(xy)
     fractions = np.atleast_1d(np.asarray(peak_fraction, np.float64))
     table = np.zeros((n, len(fractions), PHASES, PHASES, 2))
-    spots = np.full((n, 3), np.nan)
+    spots = np.full((n, 4), np.nan)
     if offset_px is None or len(anchors) == 0:
         return table, None, spots
     img = as_8bit_float(image)
     offset = (float(offset_px[0]), float(offset_px[1]))
     try:
-        shapes = np.array([_fit(img, xy[i], floor, None, offset)[6:] for i in anchors])
+        shapes = np.array([_fit_reflection(img, xy[i], floor, offset) for i in anchors])
     except ValueError as e:  # a window cut by the image border
         log.info("no centre-bias model: %s", e)
         return table, None, spots
-    gain, blur, ratio = np.median(shapes, axis=0)
+    gain, blur, ratio, dx, dy = np.median(shapes, axis=0)
+    offset = (float(dx), float(dy))
     refl = Reflection(offset, float(gain), float(blur), float(ratio))
     # Each marker's own spot, rendered at PHASES × PHASES sub-pixel phases and measured like a
     # frame: the centroid's pull toward the pixel centre (pixel locking) depends on the phase.
@@ -174,7 +207,7 @@ def centre_bias(
             q = _fit(img, xy[i], floor, refl, offset)
         except ValueError:
             continue
-        spots[i] = q[2:5]
+        spots[i] = q[2:6]
         # Peak 1 and no background at each phase, then scaled: (phases, h, w).
         phased = np.column_stack([at, np.tile([*q[2:4], 1.0, 0.0], (len(at), 1))])
         shape = _render(phased, grid_x, grid_y, refl)

@@ -32,14 +32,25 @@ from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
 from facecap.process.kernels import (
+    DISC_TABLE,
     affine_fit,
     carry,
     conflicts,
+    fit_spots,
     light_models,
     nearest_lights,
     share_out,
 )
 from facecap.process.spotmodel import Reflection, bias_at
+
+#: How a reported centre was measured (`Tracker._measure`).
+CENTROID, ISOLATED_CENTROID, FITTED = 0, 1, 2
+#: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
+FIT_STEPS = 1
+#: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
+OVERLAPPED_FIT_STEPS = 3
+#: A fitted spot's radius and blur stay within these shares of its neutral spot's.
+SHAPE_RANGE = (0.5, 2.0)
 
 
 class Status(Enum):
@@ -151,10 +162,14 @@ class Tracker:
     centre_bias : (n, 2), (n, f, k, k, 2) or None: px to take off every reported centre, one per
         marker or a table over the sub-pixel phase (`spotmodel.centre_bias`), for the peak
         fraction of a spot among others and, when f = 2, of an isolated one.
-    spots : (n, 3) or None, each marker's neutral spot: radius, edge blur (px), amplitude
-        (`spotmodel`; NaN where unknown): a spot overlapped by another or by its reflection is
-        measured with that one's model subtracted.
+    spots : (n, 4) or None, each marker's neutral spot: radius, edge blur (px), amplitude and
+        background (`spotmodel`; NaN where unknown): each frame, the spot model is fitted to
+        every marker with a known spot, starting from its last fitted shape, the other lights
+        that reach its window held as their models; where a fit fails, the centroid is
+        reported, a spot overlapped by another or by its reflection measured with that one's
+        model subtracted, less the centre bias.
     reflection_model : spotmodel.Reflection or None, the second reflection's shape.
+    pixel_floor : float, the session's pixel floor (8-bit units; 0 for none).
     """
 
     def __init__(
@@ -169,6 +184,7 @@ class Tracker:
         centre_bias: np.ndarray | None = None,
         spots: np.ndarray | None = None,
         reflection_model: Reflection | None = None,
+        pixel_floor: float = 0.0,
     ):
         self.layout, self.detect, self.params = layout, detect, params
         self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
@@ -204,11 +220,22 @@ class Tracker:
         n = len(self.xy)
         self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias)
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
+        # Each marker's spot as last fitted (r, s, a, b), which starts the next frame's fit.
+        self.shape = None if self.spots is None else self.spots.copy()
+        self.fittable = (
+            np.zeros(n, dtype=bool) if self.spots is None else np.isfinite(self.spots).all(axis=1)
+        )
+        self.pixel_floor = float(pixel_floor)
         # Its shape (gain, extra blur px, radius ratio); gain 0 when it was not fitted.
         r = reflection_model
         self.reflection_shape = (
             np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
         )
+        # The fit's reflection: gain 0 (none) for a rig without.
+        has_reflection = not np.isnan(self.reflection[0])
+        self.fit_reflection = self.reflection_shape if has_reflection else np.zeros(3)
+        self.fit_offset = self.reflection if has_reflection else np.zeros(2)
+        self.ones = np.ones(n)
 
     def _head_pose(self) -> np.ndarray:
         use = self.found & self.rigid
@@ -279,16 +306,16 @@ class Tracker:
         carried = self._carried(pred, anchors[held], q[held], gain)
         if carried is not None and held.all():
             pred = carried
-            xy, count, peak, isolated = self._measure(image, pred)
+            xy, count, peak, how = self._measure(image, pred)
         else:
             # An anchor was not where its own motion put it (a dropped frame, a jolt): find
             # every marker from its own motion first, then again from the anchors'.
-            xy, count, peak, isolated = self._measure(image, pred)
+            xy, count, peak, how = self._measure(image, pred)
             seen = (self.rigid | self.jaw) & self.found & (4 * count >= p.min_pixels)
             carried = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
             if carried is not None and np.abs(carried - pred).max() > 1.0:
                 pred = carried
-                xy, count, peak, isolated = self._measure(image, pred)
+                xy, count, peak, how = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together: neither centre can be measured until they part.
         area = 4 * count
@@ -303,7 +330,7 @@ class Tracker:
         found = self._resolve_conflicts(xy, peak, pred, found)
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
-            isolated[:] = 0  # whole-frame detection measures with the one peak fraction
+            how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -327,7 +354,9 @@ class Tracker:
                 self.disp_camera[newly_lost] = self.xy[newly_lost] - self._image(cam, newly_lost)
         self.xy = np.where(found[:, None], xy, pred)
         self.found = found
-        bias = bias_at(self.bias, xy, isolated)
+        # A fitted centre has no bias; a centroid has its peak fraction's.
+        bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
+        bias[how == FITTED] = 0.0
         return np.where(found[:, None], xy - bias, np.nan), found
 
     def _carried(
@@ -354,8 +383,9 @@ class Tracker:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.
 
         Returns sub-pixel centres (n, 2), share-out pixel counts (n,, on every other row and
-        column), peaks above the local background (n,) and which were measured as isolated
-        spots (n,) int: 1 with the isolated peak fraction, 0 with the other.
+        column), peaks above the local background (n,) and how each centre was measured (n,)
+        int: FITTED, or a centroid with the isolated peak fraction (ISOLATED_CENTROID) or the
+        other (CENTROID).
         """
         p, dp = self.params, self.detect
         thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
@@ -386,10 +416,87 @@ class Tracker:
         wandered = np.hypot(*(xy - centres).T) > 2.0
         xy[wandered] = centres[wandered]
         # Twice: the second round subtracts models placed and scaled by the first's centres and
-        # peaks, themselves measured with their neighbours taken off.
+        # peaks, themselves measured with their neighbours taken off. These centroids start the
+        # spot fits, and stand where a fit fails.
         deblended = self._deblend(image, xy, peak, found & ~wandered)
         deblended |= self._deblend(image, xy, peak, found & ~wandered)
-        return xy, count, peak, (isolated & ~deblended).astype(np.int64)
+        fitted = self._fit(image, xy, found & ~wandered, found & ~wandered)
+        # Where that failed and the centroid went more than a pixel from the share-out's centre
+        # (cut off at a neighbour that covers it, say), the fit starts again from there.
+        again = found & ~wandered & ~fitted & (np.hypot(*(xy - centres).T) > 1.0)
+        if again.any():
+            start = np.where(again[:, None], centres, xy)
+            refitted = self._fit(image, start, found & ~wandered, again)
+            xy[refitted] = start[refitted]
+            fitted |= refitted
+        how = np.where(isolated & ~deblended, ISOLATED_CENTROID, CENTROID)
+        return xy, count, peak, np.where(fitted, FITTED, how)
+
+    def _fit(
+        self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
+    ) -> np.ndarray:
+        """Fit the spot model (`kernels.fit_spots`) to the markers `which` (n,) with a known
+        spot, from their centres `xy` (updated in place; `ok`: every marker found, which the
+        fits see as neighbours) and last fitted shapes; returns which fits
+        held (n,) bool. The markers another light overlaps are fitted again with their
+        neighbours at their fitted places. A fit whose radius or blur leaves `SHAPE_RANGE` of
+        the neutral spot's (two spots run together, a glint) does not hold."""
+        held = np.zeros(len(xy), dtype=bool)
+        todo = which & self.fittable
+        if self.shape is None or not todo.any():
+            return held
+        overlapped = self._fit_round(image, xy, ok, todo, held, OVERLAPPED_FIT_STEPS)
+        again = todo & held & overlapped
+        if again.any():
+            self._fit_round(image, xy, ok, again, held, FIT_STEPS)
+        return held
+
+    def _fit_round(
+        self,
+        image: np.ndarray,
+        xy: np.ndarray,
+        ok: np.ndarray,
+        todo: np.ndarray,
+        held: np.ndarray,
+        overlapped_steps: int,
+    ) -> np.ndarray:
+        """One round of `_fit` over `todo`, `xy` and `held` updated in place; returns which
+        markers another light overlaps (n,) bool."""
+        assert self.shape is not None and self.spots is not None
+        lights, src = nearest_lights(xy, ok, self.reflection, 3)
+        models = light_models(xy, src, lights, self.shape, self.ones, self.reflection_shape)
+        # Another light's skirt in the window is modelled; one on the disc itself (a reflection
+        # on a lip corner) would take the shape with it: then only the centre and amplitude move.
+        modelled = models[:, :, 2] > 0
+        overlapped = modelled.any(axis=1)
+        near = np.hypot(*(lights - xy[:, None, :]).transpose(2, 0, 1))
+        covered = (modelled & (near < self.shape[:, :1] + models[:, :, 0])).any(axis=1)
+        h, w = image.shape
+        fxy, shape, fit = fit_spots(
+            np.ascontiguousarray(image).ravel(),
+            w,
+            h,
+            xy,
+            self.shape,
+            todo,
+            self.fit_reflection,
+            self.fit_offset,
+            self.pixel_floor,
+            1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
+            self.detect.window_half_px,
+            lights,
+            models,
+            np.where(overlapped, overlapped_steps, FIT_STEPS),
+            ~covered,
+            DISC_TABLE,
+        )
+        lo, hi = SHAPE_RANGE
+        fit &= (shape[:, :2] > lo * self.spots[:, :2]).all(axis=1)
+        fit &= (shape[:, :2] < hi * self.spots[:, :2]).all(axis=1)
+        xy[fit] = fxy[fit]
+        self.shape[fit] = shape[fit]
+        held[todo] = fit[todo]
+        return np.asarray(overlapped, dtype=bool)
 
     def _deblend(
         self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray
