@@ -790,3 +790,83 @@ def fit_spots(
             out_shape[i, 0], out_shape[i, 1], out_shape[i, 2], out_shape[i, 3] = r, s, a, b
             ok[i] = True
     return out_xy, out_shape, ok
+
+
+@njit(cache=True, nogil=True)
+def fit_markers(
+    pixels: np.ndarray,
+    width: int,
+    height: int,
+    xy: np.ndarray,
+    ok: np.ndarray,
+    todo: np.ndarray,
+    shape: np.ndarray,
+    neutral: np.ndarray,
+    reflection_offset: np.ndarray,
+    reflection: np.ndarray,
+    floor: float,
+    scale: float,
+    half: int,
+    steps: int,
+    overlapped_steps: int,
+    shape_range: np.ndarray,
+    table: np.ndarray,
+) -> np.ndarray:
+    """`fit_spots` for a frame's markers `todo` (n,), with the other found markers (`ok`) and
+    their second reflections (`nearest_lights`, `light_models` of the last fitted `shape`s)
+    held as models; `xy` (n, 2) and `shape` (n, 4) are updated in place where a fit holds.
+
+    A marker another light overlaps starts from a poorer centroid: it gets `overlapped_steps`
+    steps (the others `steps`), and is fitted again with its neighbours at their fitted places;
+    one with a light on its disc itself (a reflection on a lip corner) fits only its centre and
+    amplitude. A fit whose radius or blur leaves `shape_range` (lo, hi) times the `neutral`
+    spot's (n, 4) does not hold. reflection_offset (dx, dy), NaN for a rig without;
+    reflection: its gain, extra blur, radius ratio.
+
+    Returns which fits held (n,) bool.
+    """
+    n = xy.shape[0]
+    held = np.zeros(n, dtype=np.bool_)
+    with_reflection = not np.isnan(reflection_offset[0])
+    fit_reflection = reflection.copy() if with_reflection else np.zeros(3)
+    fit_offset = reflection_offset.copy() if with_reflection else np.zeros(2)
+    ones = np.ones(n)
+    count = np.empty(n, dtype=np.int64)
+    free = np.empty(n, dtype=np.bool_)
+    overlapped = np.zeros(n, dtype=np.bool_)
+    todo = todo.copy()
+    for round_ in range(2):
+        lights, src = nearest_lights(xy, ok, reflection_offset, 3)
+        models = light_models(xy, src, lights, shape, ones, reflection)
+        for i in range(n):
+            overlapped[i] = False
+            free[i] = True
+            for t in range(models.shape[1]):
+                if models[i, t, 2] > 0.0:
+                    overlapped[i] = True
+                    d = math.hypot(lights[i, t, 0] - xy[i, 0], lights[i, t, 1] - xy[i, 1])
+                    if d < shape[i, 0] + models[i, t, 0]:
+                        free[i] = False
+            count[i] = overlapped_steps if overlapped[i] and round_ == 0 else steps
+        fxy, fshape, fit = fit_spots(
+            pixels, width, height, xy, shape, todo, fit_reflection, fit_offset, floor, scale,
+            half, lights, models, count, free, table,
+        )  # fmt: skip
+        again = False
+        for i in range(n):
+            if not todo[i]:
+                continue
+            good = fit[i]
+            for p in range(2):
+                v = fshape[i, p]
+                good = good and shape_range[0] * neutral[i, p] < v < shape_range[1] * neutral[i, p]
+            held[i] = good
+            if good:
+                xy[i, 0], xy[i, 1] = fxy[i, 0], fxy[i, 1]
+                for p in range(4):
+                    shape[i, p] = fshape[i, p]
+            todo[i] = good and not free[i]
+            again |= todo[i]
+        if not again:
+            break
+    return held

@@ -35,7 +35,7 @@ log = logging.getLogger(__name__)
 FIT_HALF_PX = 6
 MAX_BIAS_PX = 0.15
 #: Sub-pixel phases per axis at which the bias is measured.
-PHASES = 6
+PHASES = 4
 
 
 @dataclass(frozen=True)
@@ -143,14 +143,15 @@ def _fit_reflection(
         res, jac = censored(value[0], np.hstack([grad[0], g2[0][:, :2]]), z, floor)
         return np.asarray(res), np.asarray(jac)
 
+    # From the fit at the rough offset, a few Levenberg-Marquardt steps with the offset free.
     p0 = np.concatenate([q, offset])
-    lo = [c[0] - 2, c[1] - 2, 0.5, 0.2, 1.0, -50.0, 0.0, 0.0, 0.5, offset[0] - 2, offset[1] - 2]
-    hi = [c[0] + 2, c[1] + 2, 20.0, 5.0, 2000.0, 255.0, 1.0, 3.0, 2.0, offset[0] + 2, offset[1] + 2]
-    p0 = np.clip(p0, np.add(lo, 1e-6), np.subtract(hi, 1e-6))
     sol = least_squares(
-        lambda p: parts(p)[0], p0, jac=lambda p: parts(p)[1], bounds=(lo, hi), max_nfev=100
+        lambda p: parts(p)[0], p0, jac=lambda p: parts(p)[1], method="lm", max_nfev=12
     )
-    return np.asarray(sol.x[6:11])
+    out = np.asarray(sol.x[6:11])
+    if not np.all(np.isfinite(out)) or np.abs(out[3:] - offset).max() > 2.0:
+        return np.asarray(p0[6:11])  # no better than the rough estimate
+    return out
 
 
 def centre_bias(

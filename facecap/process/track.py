@@ -36,7 +36,7 @@ from facecap.process.kernels import (
     affine_fit,
     carry,
     conflicts,
-    fit_spots,
+    fit_markers,
     light_models,
     nearest_lights,
     share_out,
@@ -48,9 +48,11 @@ CENTROID, ISOLATED_CENTROID, FITTED = 0, 1, 2
 #: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
-OVERLAPPED_FIT_STEPS = 3
+OVERLAPPED_FIT_STEPS = 2
+#: Half size of the fitted window (px): a spot (radius ~3.5 px, edge blur ~1) fills it.
+FIT_HALF_PX = 5
 #: A fitted spot's radius and blur stay within these shares of its neutral spot's.
-SHAPE_RANGE = (0.5, 2.0)
+SHAPE_RANGE = np.array([0.5, 2.0])
 
 
 class Status(Enum):
@@ -231,11 +233,6 @@ class Tracker:
         self.reflection_shape = (
             np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
         )
-        # The fit's reflection: gain 0 (none) for a rig without.
-        has_reflection = not np.isnan(self.reflection[0])
-        self.fit_reflection = self.reflection_shape if has_reflection else np.zeros(3)
-        self.fit_offset = self.reflection if has_reflection else np.zeros(2)
-        self.ones = np.ones(n)
 
     def _head_pose(self) -> np.ndarray:
         use = self.found & self.rigid
@@ -435,68 +432,33 @@ class Tracker:
     def _fit(
         self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
     ) -> np.ndarray:
-        """Fit the spot model (`kernels.fit_spots`) to the markers `which` (n,) with a known
-        spot, from their centres `xy` (updated in place; `ok`: every marker found, which the
-        fits see as neighbours) and last fitted shapes; returns which fits
-        held (n,) bool. The markers another light overlaps are fitted again with their
-        neighbours at their fitted places. A fit whose radius or blur leaves `SHAPE_RANGE` of
-        the neutral spot's (two spots run together, a glint) does not hold."""
-        held = np.zeros(len(xy), dtype=bool)
+        """Fit the spot model to the markers `which` (n,) with a known spot (`kernels.
+        fit_markers`), from their centres `xy` (updated in place; `ok`: every marker found,
+        which the fits see as neighbours) and last fitted shapes; returns which fits held."""
         todo = which & self.fittable
-        if self.shape is None or not todo.any():
-            return held
-        overlapped = self._fit_round(image, xy, ok, todo, held, OVERLAPPED_FIT_STEPS)
-        again = todo & held & overlapped
-        if again.any():
-            self._fit_round(image, xy, ok, again, held, FIT_STEPS)
-        return held
-
-    def _fit_round(
-        self,
-        image: np.ndarray,
-        xy: np.ndarray,
-        ok: np.ndarray,
-        todo: np.ndarray,
-        held: np.ndarray,
-        overlapped_steps: int,
-    ) -> np.ndarray:
-        """One round of `_fit` over `todo`, `xy` and `held` updated in place; returns which
-        markers another light overlaps (n,) bool."""
-        assert self.shape is not None and self.spots is not None
-        lights, src = nearest_lights(xy, ok, self.reflection, 3)
-        models = light_models(xy, src, lights, self.shape, self.ones, self.reflection_shape)
-        # Another light's skirt in the window is modelled; one on the disc itself (a reflection
-        # on a lip corner) would take the shape with it: then only the centre and amplitude move.
-        modelled = models[:, :, 2] > 0
-        overlapped = modelled.any(axis=1)
-        near = np.hypot(*(lights - xy[:, None, :]).transpose(2, 0, 1))
-        covered = (modelled & (near < self.shape[:, :1] + models[:, :, 0])).any(axis=1)
+        if self.shape is None or self.spots is None or not todo.any():
+            return np.zeros(len(xy), dtype=bool)
         h, w = image.shape
-        fxy, shape, fit = fit_spots(
+        held = fit_markers(
             np.ascontiguousarray(image).ravel(),
             w,
             h,
             xy,
-            self.shape,
+            ok,
             todo,
-            self.fit_reflection,
-            self.fit_offset,
+            self.shape,
+            self.spots,
+            self.reflection,
+            self.reflection_shape,
             self.pixel_floor,
             1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
-            self.detect.window_half_px,
-            lights,
-            models,
-            np.where(overlapped, overlapped_steps, FIT_STEPS),
-            ~covered,
+            FIT_HALF_PX,
+            FIT_STEPS,
+            OVERLAPPED_FIT_STEPS,
+            SHAPE_RANGE,
             DISC_TABLE,
         )
-        lo, hi = SHAPE_RANGE
-        fit &= (shape[:, :2] > lo * self.spots[:, :2]).all(axis=1)
-        fit &= (shape[:, :2] < hi * self.spots[:, :2]).all(axis=1)
-        xy[fit] = fxy[fit]
-        self.shape[fit] = shape[fit]
-        held[todo] = fit[todo]
-        return np.asarray(overlapped, dtype=bool)
+        return np.asarray(held)
 
     def _deblend(
         self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray
