@@ -1061,6 +1061,8 @@ class SessionReader:
             return decoder
         if channel.message_encoding == "json":
             decoder = _decode_json
+        elif channel.message_encoding == "protobuf" and self._schema_name(channel) == RAW_IMAGE:
+            decoder = _decode_raw_image
         else:
             try:
                 decoder = self._protobuf.decoder_for(
@@ -1431,6 +1433,61 @@ _JSON_DEFAULTS: dict[str, Any] = {
     "sample_rate": 0,
     "number_of_channels": 0,
 }
+
+
+#: The foxglove.RawImage fields `_to_gray` reads, by protobuf field number.
+_RAW_IMAGE_FIELDS = {2: "width", 3: "height", 4: "encoding", 5: "step", 6: "data"}
+
+
+def _varint(data: bytes, i: int) -> tuple[int, int]:
+    """The protobuf varint at data[i:], and the offset after it."""
+    value = shift = 0
+    while True:
+        if i >= len(data):
+            raise ValueError("a varint runs past the end of the message")
+        byte = data[i]
+        i += 1
+        value |= (byte & 0x7F) << shift
+        if byte < 0x80:
+            return value, i
+        shift += 7
+        if shift > 63:
+            raise ValueError("a varint is longer than 10 bytes")
+
+
+def _decode_raw_image(data: bytes) -> SimpleNamespace:
+    """A protobuf foxglove.RawImage read straight off its wire format: the fields `_to_gray`
+    needs, the pixels a view of the message's bytes. The generated parser copies the pixels
+    and took a tenth of a tracked frame's time; this takes a hundredth. Integer fields are
+    taken as fixed32 (the schema's) or varint, unknown fields skipped; damage is a ValueError."""
+    view = memoryview(data)
+    fields: dict[str, Any] = {"width": 0, "height": 0, "step": 0, "encoding": "", "data": b""}
+    i, end = 0, len(data)
+    while i < end:
+        key, i = _varint(data, i)
+        number, wire = key >> 3, key & 7
+        value: Any
+        if wire == 0:
+            value, i = _varint(data, i)
+        elif wire in (1, 5):
+            size = 8 if wire == 1 else 4
+            value = int.from_bytes(data[i : i + size], "little")
+            i += size
+        elif wire == 2:
+            size, i = _varint(data, i)
+            value = view[i : i + size]
+            i += size
+        else:
+            raise ValueError(f"protobuf wire type {wire} of field {number}")
+        if i > end:
+            raise ValueError(f"field {number} runs past the end of the message")
+        name = _RAW_IMAGE_FIELDS.get(number)
+        if name is None:
+            continue
+        if (wire == 2) != (name in ("encoding", "data")):
+            raise ValueError(f"RawImage field {name} has protobuf wire type {wire}")
+        fields[name] = bytes(value).decode() if name == "encoding" else value
+    return SimpleNamespace(**fields)
 
 
 def _decode_json(data: bytes) -> SimpleNamespace:

@@ -638,7 +638,7 @@ def test_chosen_topic_must_exist_and_fit(tmp_path, option, topic, message):
                 "protobuf",
                 [(T0, b"\xff\xff\xff")],
             ),
-            "frame 0 in {path} cannot be decoded (Error parsing message",
+            "frame 0 in {path} cannot be decoded (a varint runs past the end of the message)",
         ),
     ],
 )
@@ -648,6 +648,30 @@ def test_unsupported_or_damaged_frame(tmp_path, stream, message):
     with open_session(path) as reader, pytest.raises(SessionError) as error:
         list(reader.frames())
     assert str(error.value).startswith(message.format(path=path))
+
+
+def test_raw_image_wire_reader_matches_protobuf():
+    """The hand-written RawImage reader gives what the generated parser gives, with every
+    field set (unknown and unread ones skipped), and refuses a message cut short."""
+    from google.protobuf.timestamp_pb2 import Timestamp
+
+    from facecap.session import _decode_raw_image
+
+    pixels = np.arange(48, dtype=np.uint8).tobytes()
+    message = RawImage(
+        timestamp=Timestamp(seconds=12, nanos=345),
+        frame_id="cam",
+        width=8,
+        height=6,
+        encoding="mono8",
+        step=8,
+        data=pixels,
+    ).SerializeToString()
+    got = _decode_raw_image(message)
+    assert (got.width, got.height, got.step, got.encoding) == (8, 6, 8, "mono8")
+    assert bytes(got.data) == pixels
+    with pytest.raises(ValueError):
+        _decode_raw_image(message[:-10])  # into the pixels
 
 
 def test_unsupported_audio_format(tmp_path):

@@ -485,6 +485,33 @@ def carry(
     return out, True
 
 
+#: ½ erfc(u) and its derivative, tabulated for `fit_spots` (a libm erfc and exp per pixel and
+#: light would be most of a frame's time): u in [-DISC_U, DISC_U], DISC_STEPS steps per unit.
+DISC_U, DISC_STEPS = 6.0, 512
+_U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
+DISC_TABLE = np.ascontiguousarray(
+    np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
+)
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _disc(u: float) -> tuple[float, float]:
+    """½ erfc(u) and its derivative, from `DISC_TABLE` (linear interpolation)."""
+    table = DISC_TABLE
+    t = (u + DISC_U) * DISC_STEPS
+    if t <= 0.0:
+        return 1.0, 0.0
+    last = table.shape[0] - 1
+    if t >= last:
+        return 0.0, 0.0
+    j = int(t)
+    w = t - j
+    return (
+        table[j, 0] + w * (table[j + 1, 0] - table[j, 0]),
+        table[j, 1] + w * (table[j + 1, 1] - table[j, 1]),
+    )
+
+
 @njit(cache=True, nogil=True)
 def spot_model(
     q: np.ndarray, x: np.ndarray, y: np.ndarray, offset: np.ndarray, columns: int
@@ -515,11 +542,11 @@ def spot_model(
                 ux, uy = x[i] - cx - ox, y[i] - cy - oy
                 dist = max(math.hypot(ux, uy), 1e-9)
                 u = (dist - rr) * du_dd
-                disc = 0.5 * math.erfc(u)
+                disc, ddisc = _disc(u)
                 value[j, i] += a * w * disc
                 if columns == 0:
                     continue
-                slope = -math.exp(-u * u) / SQRT_PI * (a * w)  # d(a·w·disc)/du
+                slope = ddisc * (a * w)  # d(a·w·disc)/du
                 grad[j, i, 0] += slope * du_dd * (-ux / dist)
                 grad[j, i, 1] += slope * du_dd * (-uy / dist)
                 grad[j, i, 2] += slope * (-dr * du_dd)
@@ -603,32 +630,6 @@ def fit_spot(
     return q[0]
 
 
-#: ½ erfc(u) and its derivative, tabulated for `fit_spots` (a libm erfc and exp per pixel and
-#: light would be most of a frame's time): u in [-DISC_U, DISC_U], DISC_STEPS steps per unit.
-DISC_U, DISC_STEPS = 6.0, 512
-_U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
-DISC_TABLE = np.ascontiguousarray(
-    np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
-)
-
-
-@njit(cache=True, nogil=True, inline="always")
-def _disc(u: float, table: np.ndarray) -> tuple[float, float]:
-    """½ erfc(u) and its derivative, from `DISC_TABLE` (linear interpolation)."""
-    t = (u + DISC_U) * DISC_STEPS
-    if t <= 0.0:
-        return 1.0, 0.0
-    last = table.shape[0] - 1
-    if t >= last:
-        return 0.0, 0.0
-    j = int(t)
-    w = t - j
-    return (
-        table[j, 0] + w * (table[j + 1, 0] - table[j, 0]),
-        table[j, 1] + w * (table[j + 1, 1] - table[j, 1]),
-    )
-
-
 @njit(cache=True, nogil=True)
 def _solve6(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> bool:
     """Solve the 6×6 system a·x = b into `out` (Gaussian elimination with partial pivoting;
@@ -675,7 +676,6 @@ def fit_spots(
     models: np.ndarray,
     steps: np.ndarray,
     free_shape: np.ndarray,
-    table: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each marker's spot model fitted to its (2·half + 1)² window by `steps` (n,) Gauss-Newton
     steps.
@@ -730,16 +730,16 @@ def fit_spots(
                         if amp > 0.0:
                             ex, ey = xx - lights[i, t, 0], yy - lights[i, t, 1]
                             d = math.sqrt(ex * ex + ey * ey)
-                            v, _ = _disc((d - models[i, t, 0]) / (SQRT2 * models[i, t, 1]), table)
+                            v, _ = _disc((d - models[i, t, 0]) / (SQRT2 * models[i, t, 1]))
                             value += amp * v
                     ux, uy = xx - cx, yy - cy
                     d0 = max(math.sqrt(ux * ux + uy * uy), 1e-9)
                     u0 = (d0 - r) * inv0
-                    v0, dv0 = _disc(u0, table)
+                    v0, dv0 = _disc(u0)
                     vx, vy = ux - offset[0], uy - offset[1]
                     d1 = max(math.sqrt(vx * vx + vy * vy), 1e-9)
                     u1 = (d1 - r1) * inv1
-                    v1, dv1 = _disc(u1, table)
+                    v1, dv1 = _disc(u1)
                     if gain <= 0.0:
                         v1 = dv1 = 0.0
                     value += a * (v0 + gain * v1)
@@ -810,7 +810,6 @@ def fit_markers(
     steps: int,
     overlapped_steps: int,
     shape_range: np.ndarray,
-    table: np.ndarray,
 ) -> np.ndarray:
     """`fit_spots` for a frame's markers `todo` (n,), with the other found markers (`ok`) and
     their second reflections (`nearest_lights`, `light_models` of the last fitted `shape`s)
@@ -850,7 +849,7 @@ def fit_markers(
             count[i] = overlapped_steps if overlapped[i] and round_ == 0 else steps
         fxy, fshape, fit = fit_spots(
             pixels, width, height, xy, shape, todo, fit_reflection, fit_offset, floor, scale,
-            half, lights, models, count, free, table,
+            half, lights, models, count, free,
         )  # fmt: skip
         again = False
         for i in range(n):

@@ -32,7 +32,6 @@ from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, refine
 from facecap.process.kernels import (
-    DISC_TABLE,
     affine_fit,
     carry,
     conflicts,
@@ -456,7 +455,6 @@ class Tracker:
             FIT_STEPS,
             OVERLAPPED_FIT_STEPS,
             SHAPE_RANGE,
-            DISC_TABLE,
         )
         return np.asarray(held)
 
