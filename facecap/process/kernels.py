@@ -869,3 +869,74 @@ def fit_markers(
         if not again:
             break
     return held
+
+
+@njit(cache=True, nogil=True)
+def isolated_spots(
+    lights: np.ndarray, src: np.ndarray, centres: np.ndarray, reach: float
+) -> np.ndarray:
+    """(n,) True where no light of `nearest_lights` but the marker's own reflection lies
+    within `reach` px of its centre."""
+    n, k = src.shape
+    out = np.ones(n, dtype=np.bool_)
+    for i in range(n):
+        for t in range(k):
+            if src[i, t] < 0 or src[i, t] == 2 * i + 1:
+                continue
+            if math.hypot(lights[i, t, 0] - centres[i, 0], lights[i, t, 1] - centres[i, 1]) < reach:
+                out[i] = False
+    return out
+
+
+@njit(cache=True, nogil=True)
+def deblend(
+    pixels: np.ndarray,
+    width: int,
+    height: int,
+    xy: np.ndarray,
+    peak: np.ndarray,
+    ok: np.ndarray,
+    spots: np.ndarray,
+    neutral_peak: np.ndarray,
+    reflection_offset: np.ndarray,
+    reflection: np.ndarray,
+    half: int,
+    peak_fraction: float,
+    scale: float,
+    rounds: int,
+) -> np.ndarray:
+    """`rounds` times: measure again (`refine_spots`, one window) each marker `ok` that another
+    found marker's spot or any second reflection overlaps (`light_models` of the neutral
+    `spots`, scaled by peak now / `neutral_peak`), with those lights subtracted; a centre that
+    moves more than 2 px is not taken. `xy` (n, 2) and `peak` (n,) are updated in place.
+
+    Returns which markers were measured so (n,) bool.
+    """
+    n = xy.shape[0]
+    done = np.zeros(n, dtype=np.bool_)
+    base = np.zeros(n, dtype=np.int64)
+    for _ in range(rounds):
+        lights, src = nearest_lights(xy, ok, reflection_offset, 3)
+        models = light_models(xy, src, lights, spots, peak / neutral_peak, reflection)
+        again = np.zeros(n, dtype=np.bool_)
+        for i in range(n):
+            if ok[i]:
+                for t in range(models.shape[1]):
+                    again[i] |= models[i, t, 2] > 0.0
+        idx = np.flatnonzero(again)
+        if len(idx) == 0:
+            break
+        fraction = np.full(len(idx), peak_fraction)
+        fine, fine_peak, _ = refine_spots(
+            pixels, width, height, base[: len(idx)], xy[idx], half, fraction, scale,
+            lights[idx], models[idx], 1,
+        )  # fmt: skip
+        for m in range(len(idx)):
+            i = idx[m]
+            # Up to 2 px (as far as refine may wander from the share-out): a reflection cut off
+            # at the bisector within a pixel of a marker's centre had halved its spot.
+            if math.hypot(fine[m, 0] - xy[i, 0], fine[m, 1] - xy[i, 1]) <= 2.0:
+                xy[i, 0], xy[i, 1] = fine[m, 0], fine[m, 1]
+                peak[i] = fine_peak[m]
+                done[i] = True
+    return done

@@ -35,8 +35,9 @@ from facecap.process.kernels import (
     affine_fit,
     carry,
     conflicts,
+    deblend,
     fit_markers,
-    light_models,
+    isolated_spots,
     nearest_lights,
     share_out,
 )
@@ -394,9 +395,7 @@ class Tracker:
         found = 4 * count >= p.min_pixels
         lights, src = nearest_lights(centres, found, self.reflection, 3)
         # Isolated: no light but its own reflection (which the centre bias holds) in reach.
-        near = np.hypot(*(lights - centres[:, None, :]).transpose(2, 0, 1))
-        own = src == 2 * np.arange(len(src))[:, None] + 1
-        isolated = ~((near < 2 * dp.window_half_px + 2) & ~own).any(axis=1)
+        isolated = isolated_spots(lights, src, centres, 2.0 * dp.window_half_px + 2.0)
         if self.bias.shape[1] < 2:
             isolated[:] = False  # no bias measured for the isolated fraction
         xy, peak, _ = refine(
@@ -415,7 +414,6 @@ class Tracker:
         # peaks, themselves measured with their neighbours taken off. These centroids start the
         # spot fits, and stand where a fit fails.
         deblended = self._deblend(image, xy, peak, found & ~wandered)
-        deblended |= self._deblend(image, xy, peak, found & ~wandered)
         fitted = self._fit(image, xy, found & ~wandered, found & ~wandered)
         # Where that failed and the centroid went more than a pixel from the share-out's centre
         # (cut off at a neighbour that covers it, say), the fit starts again from there.
@@ -462,35 +460,28 @@ class Tracker:
         self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray
     ) -> np.ndarray:
         """Measure again, in place, the spots that another spot or reflection overlaps, with
-        the others' models (their neutral spot, scaled by their peak now) subtracted; returns
-        which were (n,) bool."""
-        done = np.zeros(len(xy), dtype=bool)
+        the others' models (their neutral spot, scaled by their peak now) subtracted, twice
+        (`kernels.deblend`); returns which were (n,) bool."""
         if self.spots is None:
-            return done
-        lights, src = nearest_lights(xy, ok, self.reflection, 3)
-        models = light_models(
-            xy, src, lights, self.spots, peak / self.neutral_peak, self.reflection_shape
+            return np.zeros(len(xy), dtype=bool)
+        h, w = image.shape
+        done = deblend(
+            np.ascontiguousarray(image).ravel(),
+            w,
+            h,
+            xy,
+            peak,
+            ok,
+            self.spots,
+            self.neutral_peak,
+            self.reflection,
+            self.reflection_shape,
+            self.detect.window_half_px,
+            self.detect.peak_fraction,
+            1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
+            2,
         )
-        again = ok & (models[:, :, 2] > 0).any(axis=1)
-        if not again.any():
-            return done
-        dp = self.detect
-        fine, fine_peak, _ = refine(
-            image,
-            xy[again],
-            half=dp.window_half_px,
-            peak_fraction=dp.peak_fraction,
-            others=lights[again],
-            models=models[again],
-            iterations=1,
-        )
-        # Up to 2 px (as far as refine may wander from the share-out): a reflection cut off
-        # at the bisector within a pixel of a marker's centre had halved its spot.
-        keep = np.hypot(*(fine - xy[again]).T) <= 2.0
-        idx = np.flatnonzero(again)[keep]
-        xy[idx], peak[idx] = fine[keep], fine_peak[keep]
-        done[idx] = True
-        return done
+        return np.asarray(done)
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
