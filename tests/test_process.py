@@ -56,8 +56,9 @@ def test_tracking_keeps_identities_and_finds_visible_markers(takes, tmp_path, na
     assert s["switches"] == 0
     assert s["on_hidden"] == 0
     assert s["lost"] <= 0.005
-    # Issue 4's target is 0.025 px; seed 1234 measures 0.021 (speech) and 0.026 (turn30).
-    assert s["rms"] < {"speech": 0.025, "turn30": 0.029}[name]
+    # Issue 4's target is 0.025 px; seed 1234 measures 0.018 (speech) and 0.0205 (turn30) with
+    # each spot fitted every frame (0.021 and 0.026 with centroids less a neutral-frame bias).
+    assert s["rms"] < {"speech": 0.021, "turn30": 0.023}[name]
     assert res.frames == len(truth.time_ns)
 
 
@@ -77,6 +78,9 @@ def test_a_head_turned_45_degrees_or_coming_closer_keeps_every_identity(
     assert s["switches"] == 0
     assert s["on_hidden"] == 0
     assert s["lost"] <= 0.01
+    # Measured: 0.028 / 0.026 / 0.025 px (0.072 for mixed with neutral-frame biases: the spots
+    # grow as the head comes closer, and the fit follows them).
+    assert s["rms"] < {"turn45": 0.031, "mixed": 0.03}[name]
 
 
 def test_a_reflection_on_a_marker_is_subtracted_not_cut_off(tmp_path):
@@ -87,7 +91,7 @@ def test_a_reflection_on_a_marker_is_subtracted_not_cut_off(tmp_path):
     truth = GroundTruth.load(r.truth_path)
     s = score(process_session(r.session_path, tmp_path / "out").tracks_path, truth)
     assert s["switches"] == 0
-    assert s["rms"] < 0.03
+    assert s["rms"] < 0.024  # measured 0.0205
 
 
 def test_dropped_frames_are_bridged_by_the_motion_model(takes, tmp_path):

@@ -93,3 +93,71 @@ def test_without_a_reflection_nothing_is_taken_off(still):
     )
     assert refl is None
     assert not bias.any()
+
+
+def _spots_frame(xy, radius, sigma, peak, floor=40):
+    """A noise-free 8-bit frame of markers at `xy` (n, 2) with the rig's reflection 9 px below
+    (gain 0.3, extra blur 0.6 px, 1.1× the radius), cut at the pixel `floor`."""
+    from facecap.synth.render import Spots, add_spots
+
+    n = len(xy)
+    signal = np.zeros((120, 200), np.float32)
+    add_spots(signal, Spots(xy[:, None], np.full(n, radius), np.full(n, sigma), np.full(n, peak)))
+    below = xy[:, None] + np.array([0.0, 9.0])
+    add_spots(
+        signal,
+        Spots(below, np.full(n, 1.1 * radius), np.full(n, sigma + 0.6), np.full(n, 0.3 * peak)),
+    )
+    image = np.clip(np.rint(signal), 0, 255).astype(np.uint8)
+    image[image < floor] = 0
+    return image
+
+
+def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
+    """A head turned 45° moves markers off the focal plane: blurrier (0.8 → 1.1 px), smaller
+    and dimmer than on the neutral frame. The centroid's pull toward the reflection grows with
+    the blur, so the bias measured on the neutral frame no longer fits; the spot model fitted
+    each frame (`kernels.fit_markers`, as tracking does) follows the new shape and has no pull."""
+    from facecap.process.kernels import fit_markers
+    from facecap.process.track import FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE
+
+    rng = np.random.default_rng(7)
+    grid = np.array([[40.0, 40.0], [90.0, 40.0], [140.0, 40.0], [65.0, 80.0]])
+    neutral_xy = grid + rng.random((4, 2))
+    bias, refl, spots = centre_bias(
+        _spots_frame(neutral_xy, 3.48, 0.8, 190.0),
+        neutral_xy,
+        (0.0, 8.3),  # the rough estimate, off by 0.7 px as the detector's can be
+        floor=40.0,
+        half=6,
+        peak_fraction=(0.35, 0.25),
+        anchors=np.arange(4),
+    )
+    assert refl is not None
+    assert refl.offset_px == pytest.approx((0.0, 9.0), abs=0.05)
+    shape = spots.copy()
+    reflection = np.array([refl.gain, refl.extra_blur_px, refl.radius_ratio])
+    centroid_err, fit_err = [], []
+    for k in range(8):
+        truth = grid + rng.random((4, 2))
+        image = _spots_frame(truth, 3.3, 1.1, 140.0)
+        others = np.full((4, 3, 2), np.nan)
+        others[:, 0] = truth + np.array(refl.offset_px)
+        xy = refine(image, truth + 0.1, half=6, peak_fraction=0.25, others=others, iterations=1)[0]
+        which = np.ones(4, np.int64)  # isolated spots: the table's second peak fraction
+        centroid_err.append(xy - bias_at(bias, xy, which) - truth)
+        ok = np.ones(4, dtype=bool)
+        held = fit_markers(
+            image.ravel(), 200, 120, xy, ok, ok, shape, spots, np.array(refl.offset_px),
+            reflection, 40.0, 1.0, FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE,
+        )  # fmt: skip
+        assert held.all()
+        if k >= 2:  # the shape, carried from frame to frame, has caught up
+            fit_err.append(xy - truth)
+    centroid_err, fit_err = np.array(centroid_err), np.array(fit_err)
+    assert centroid_err[..., 1].mean() > 0.01  # pulled down, toward the reflection
+    fit_rms = float(np.sqrt((fit_err**2).sum(axis=-1).mean()))
+    assert fit_rms < 0.003  # what is left: the 8-bit rounding of the frame
+    assert centroid_err[..., 1].mean() > 4 * fit_rms
+    assert shape[:, 1] == pytest.approx(1.1, abs=0.03)  # the fitted blur followed
+    assert shape[:, 0] == pytest.approx(3.3, abs=0.05)

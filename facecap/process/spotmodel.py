@@ -181,9 +181,16 @@ def centre_bias(
     fractions = np.atleast_1d(np.asarray(peak_fraction, np.float64))
     table = np.zeros((n, len(fractions), PHASES, PHASES, 2))
     spots = np.full((n, 4), np.nan)
-    if offset_px is None or len(anchors) == 0:
-        return table, None, spots
     img = as_8bit_float(image)
+    if offset_px is None or len(anchors) == 0:
+        # No reflection to pull the centroids: no bias, but the spots still start the fits.
+        none = Reflection((0.0, 0.0), 0.0, 0.0, 1.0)
+        for i in range(n):
+            try:
+                spots[i] = _fit(img, xy[i], floor, none, none.offset_px)[2:6]
+            except ValueError:  # a window cut by the image border
+                continue
+        return table, None, spots
     offset = (float(offset_px[0]), float(offset_px[1]))
     try:
         shapes = np.array([_fit_reflection(img, xy[i], floor, offset) for i in anchors])
