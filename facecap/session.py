@@ -17,6 +17,7 @@ import dataclasses
 import enum
 import errno
 import io
+import itertools
 import json
 import math
 import operator
@@ -61,6 +62,22 @@ try:
     from zstandard import ZstdError
 except ImportError:  # mcap reads zstd chunks only with it
     ZstdError = McapError  # type: ignore[misc,assignment]
+#: MCAP record opcodes `SessionReader._chunk_messages` parses.
+_CHUNK_OPCODE, _MESSAGE_OPCODE = 0x06, 0x05
+
+
+def _zstd_decompressor() -> Any:
+    import zstandard
+
+    return zstandard.ZstdDecompressor()
+
+
+def _lz4_decompress(data: bytes) -> bytes:
+    import lz4.frame
+
+    return bytes(lz4.frame.decompress(data))
+
+
 #: What reading a damaged chunk raises: a bad record, a CRC, zstd, or lz4 (RuntimeError).
 _DAMAGED = (McapError, struct.error, ZstdError, RuntimeError)
 
@@ -815,6 +832,16 @@ class SessionReader:
         # Iterate through the index only when it has chunks: without, mcap falls back to
         # streaming on the shared file handle, which interleaved iterators would disturb.
         self._indexed = indexed if summary is not None and summary.chunk_indexes else None
+        # Chunks that follow one another in time are read by `_chunk_messages`.
+        self._chunk_index = sorted(
+            summary.chunk_indexes if self._indexed is not None and summary else [],
+            key=lambda c: c.chunk_start_offset,
+        )
+        self._in_order = bool(self._chunk_index) and all(
+            a.message_end_time <= b.message_start_time
+            for a, b in itertools.pairwise(self._chunk_index)
+        )
+        self._channels = summary.channels if summary is not None else {}
         if indexed is not None and summary is not None:
             schemas, channels = summary.schemas, summary.channels
             records = list(indexed.iter_metadata())
@@ -999,6 +1026,15 @@ class SessionReader:
     ) -> Iterator[tuple[Channel, Message]]:
         """Yield the raw messages of ``topics``: in log-time order through the index, else in
         file order (the same for any recorder that writes in capture order)."""
+        if self._indexed is not None and self._in_order:
+            try:
+                yield from self._chunk_messages(topics, start_ns, stop_ns)
+            except _DAMAGED as e:
+                raise SessionError(
+                    f"{self.path} is damaged: a chunk cannot be read ({type(e).__name__}: {e}); "
+                    "copy the file again from where it was recorded"
+                ) from None
+            return
         if self._indexed is not None:
             # log_time_order=False would read every chunk before yielding anything (mcap 1.6
             # queues all chunk indexes ahead of their messages); time order streams.
@@ -1023,6 +1059,74 @@ class SessionReader:
                     yield channel, message
             except (McapError, struct.error):
                 return  # the cut: every complete chunk has been yielded (warned at open)
+
+    def _chunk_messages(
+        self, topics: list[str], start_ns: int | None, stop_ns: int | None
+    ) -> Iterator[tuple[Channel, Message]]:
+        """`_messages` through the index when its chunks follow one another in time (what
+        every recorder that writes in capture order makes): each chunk read, decompressed and
+        its message records parsed here, in log-time order — what mcap's reader yields, at a
+        third of its cost per frame (it merges the chunks in a heap and parses record by
+        record through a stream)."""
+        wanted = {i: c for i, c in self._channels.items() if c.topic in topics}
+        zstd = None
+        for chunk in self._chunk_index:
+            if not wanted.keys() & chunk.message_index_offsets.keys():
+                continue
+            if stop_ns is not None and chunk.message_start_time >= stop_ns:
+                break
+            if start_ns is not None and chunk.message_end_time < start_ns:
+                continue
+            self._file.seek(chunk.chunk_start_offset)
+            record = self._file.read(chunk.chunk_length)
+            if len(record) < chunk.chunk_length or record[0] != _CHUNK_OPCODE:
+                raise McapError(f"no chunk record at offset {chunk.chunk_start_offset}")
+            size = struct.unpack_from("<Q", record, 25)[0]
+            name_length = struct.unpack_from("<I", record, 37)[0]
+            compression = record[41 : 41 + name_length].decode()
+            at = 41 + name_length
+            (length,) = struct.unpack_from("<Q", record, at)
+            body = record[at + 8 : at + 8 + length]
+            if compression == "zstd":
+                zstd = zstd or _zstd_decompressor()
+                data = zstd.decompress(body, max_output_size=size)
+            elif compression == "lz4":
+                data = _lz4_decompress(body)
+            elif compression == "":
+                data = body
+            else:
+                raise McapError(f"unknown chunk compression {compression!r}")
+            found = []
+            i, end = 0, len(data)
+            while i + 9 <= end:
+                opcode = data[i]
+                (length,) = struct.unpack_from("<Q", data, i + 1)
+                if opcode == _MESSAGE_OPCODE:
+                    channel_id, sequence, log_time, publish_time = struct.unpack_from(
+                        "<HIQQ", data, i + 9
+                    )
+                    channel = wanted.get(channel_id)
+                    if (
+                        channel is not None
+                        and (start_ns is None or log_time >= start_ns)
+                        and (stop_ns is None or log_time < stop_ns)
+                    ):
+                        payload = data[i + 31 : i + 9 + length]
+                        message = Message(
+                            channel_id=channel_id,
+                            sequence=sequence,
+                            log_time=log_time,
+                            publish_time=publish_time,
+                            data=payload,
+                        )
+                        found.append((log_time, channel, message))
+                i += 9 + length
+            if i != end:
+                raise McapError(f"the chunk at offset {chunk.chunk_start_offset} is cut short")
+            if any(a[0] > b[0] for a, b in itertools.pairwise(found)):
+                found.sort(key=lambda m: m[0])  # stable: ties keep the file's order
+            for _, channel, message in found:
+                yield channel, message
 
     def _choose(self, channels: list[Channel], topic: str | None, kind: _Kind) -> Channel | None:
         """Pick the channel to read: the chosen topic, the only candidate, or the default."""

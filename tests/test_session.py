@@ -915,3 +915,35 @@ def test_flush_rule_bounds_the_loss_to_a_second(tmp_path, monkeypatch):
     assert len(syncs) == 4
     assert writer.bytes_written == Path(path).stat().st_size
     assert len(_gray_frames(path)) == 90
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4", "none"])
+def test_frames_read_from_chunks_in_order_or_not(tmp_path, compression):
+    """Chunks that follow one another in time are read by facecap's own chunk reader; chunks
+    that overlap (another producer writing out of order) by mcap's merging reader. Either way
+    the frames come in log-time order, the same as mcap's reader gives them."""
+    from mcap.writer import CompressionType
+
+    stream = _raw_proto("/cam", [np.full((4, 4), i, np.uint8) for i in range(12)], "mono8")
+    kind = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
+    for name, order in (
+        ("in-order", range(12)),
+        ("shuffled", [3, 0, 1, 2, 7, 4, 5, 6, 11, 8, 9, 10]),
+    ):
+        path = tmp_path / f"{name}.mcap"
+        with open(path, "wb") as f:
+            writer = Writer(f, chunk_size=200, compression=kind[compression])
+            writer.start()
+            channel = writer.register_channel(
+                "/cam", "protobuf", writer.register_schema(*stream[1:4])
+            )
+            for i in order:  # chunks of about 4 frames
+                time_ns, data = stream[5][i]
+                writer.add_message(channel, time_ns, data, time_ns, sequence=i)
+            writer.finish()
+        with open_session(path) as reader:
+            assert reader._in_order == (name == "in-order")
+            frames = list(reader.frames())
+        assert [f.sequence for f in frames] == list(range(12))
+        assert [int(f.image[0, 0]) for f in frames] == list(range(12))
+        assert [f.index for f in frames] == list(range(12))
