@@ -119,7 +119,8 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
     the blur, so the bias measured on the neutral frame no longer fits; the spot model fitted
     each frame (`kernels.fit_markers`, as tracking does) follows the new shape and has no pull."""
     from facecap.process.kernels import fit_markers
-    from facecap.process.track import FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE
+    from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
+    from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
 
     rng = np.random.default_rng(7)
     grid = np.array([[40.0, 40.0], [90.0, 40.0], [140.0, 40.0], [65.0, 80.0]])

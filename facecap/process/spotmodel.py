@@ -27,7 +27,7 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from facecap.process.detect import as_8bit_float, refine
-from facecap.process.kernels import censored, fit_spot, phase_bias, spot_model
+from facecap.process.kernels import censored, fit_markers, fit_spot, phase_bias, spot_model
 
 log = logging.getLogger(__name__)
 
@@ -36,6 +36,13 @@ FIT_HALF_PX = 6
 MAX_BIAS_PX = 0.15
 #: Sub-pixel phases per axis at which the bias is measured.
 PHASES = 4
+#: Half size of the window a spot is fitted in each frame (px): a spot (radius ~3.5 px, edge
+#: blur ~1) fills it.
+FIT_HALF_PX = 5
+#: A fitted spot's radius and blur stay within these shares of its neutral spot's.
+SHAPE_RANGE = np.array([0.5, 2.0])
+#: Gauss-Newton steps of the neutral frame's fits (from the reference markers' median spot).
+NEUTRAL_FIT_STEPS = 8
 
 
 @dataclass(frozen=True)
@@ -124,8 +131,8 @@ def _fit(
 def _fit_reflection(
     img: np.ndarray, c: np.ndarray, floor: float, offset: tuple[float, float]
 ) -> np.ndarray:
-    """The reflection's shape and place under marker `c`: (gain, extra blur, radius ratio, dx,
-    dy), fitted with the marker's spot from `_fit`'s start, `offset` the rough estimate
+    """Marker `c`'s spot and its reflection's shape and place: (cx, cy, r, s, a, b, gain, extra
+    blur, radius ratio, dx, dy), fitted from `_fit`'s start, `offset` the rough estimate
     (`detect.estimate_reflection_offset` is good to about a pixel, not to a hundredth)."""
     q = _fit(img, c, floor, None, offset)
     x, y, z = (v.ravel() for v in _window(img, c, offset))
@@ -146,12 +153,60 @@ def _fit_reflection(
     # From the fit at the rough offset, a few Levenberg-Marquardt steps with the offset free.
     p0 = np.concatenate([q, offset])
     sol = least_squares(
-        lambda p: parts(p)[0], p0, jac=lambda p: parts(p)[1], method="lm", max_nfev=12
+        lambda p: parts(p)[0], p0, jac=lambda p: parts(p)[1], method="lm", max_nfev=5
     )
-    out = np.asarray(sol.x[6:11])
-    if not np.all(np.isfinite(out)) or np.abs(out[3:] - offset).max() > 2.0:
-        return np.asarray(p0[6:11])  # no better than the rough estimate
+    out = np.asarray(sol.x)
+    if not np.all(np.isfinite(out)) or np.abs(out[9:] - offset).max() > 2.0:
+        return np.asarray(p0)  # no better than the rough estimate
     return out
+
+
+def _fit_or_none(img: np.ndarray, c: np.ndarray, floor: float, refl: Reflection) -> np.ndarray:
+    """`_fit`, or an empty array where the window is cut by the image border."""
+    try:
+        return _fit(img, c, floor, refl, refl.offset_px)
+    except ValueError:
+        return np.empty(0)
+
+
+def _fit_spots(
+    image: np.ndarray,
+    img: np.ndarray,
+    xy: np.ndarray,
+    floor: float,
+    refl: Reflection,
+    start: np.ndarray,
+) -> np.ndarray:
+    """Every marker's spot (n, 4) (r, s, a, b) on the neutral frame, fitted as tracking fits
+    it (`kernels.fit_markers`, its other lights held as models) from `start` (the reference
+    markers' median spot); a marker whose fit fails gets `_fit`'s (NaN where that fails too)."""
+    n = len(xy)
+    shape = np.tile(np.asarray(start, np.float64), (n, 1))
+    h, w = image.shape
+    with_reflection = refl.gain > 0
+    ok = np.ones(n, dtype=bool)
+    held = fit_markers(
+        np.ascontiguousarray(image).ravel(),
+        w,
+        h,
+        np.array(xy, dtype=np.float64),
+        ok,
+        ok,
+        shape,
+        shape.copy(),
+        np.asarray(refl.offset_px if with_reflection else (np.nan, np.nan), np.float64),
+        np.array([refl.gain, refl.extra_blur_px, refl.radius_ratio]),
+        floor,
+        1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
+        FIT_HALF_PX,
+        NEUTRAL_FIT_STEPS,
+        NEUTRAL_FIT_STEPS,
+        SHAPE_RANGE,
+    )
+    for i in np.flatnonzero(~held):
+        q = _fit_or_none(img, xy[i], floor, refl)
+        shape[i] = q[2:6] if q.size else np.nan
+    return shape
 
 
 def centre_bias(
@@ -180,26 +235,23 @@ def centre_bias(
     n = len(xy)
     fractions = np.atleast_1d(np.asarray(peak_fraction, np.float64))
     table = np.zeros((n, len(fractions), PHASES, PHASES, 2))
-    spots = np.full((n, 4), np.nan)
     img = as_8bit_float(image)
     if offset_px is None or len(anchors) == 0:
         # No reflection to pull the centroids: no bias, but the spots still start the fits.
         none = Reflection((0.0, 0.0), 0.0, 0.0, 1.0)
-        for i in range(n):
-            try:
-                spots[i] = _fit(img, xy[i], floor, none, none.offset_px)[2:6]
-            except ValueError:  # a window cut by the image border
-                continue
-        return table, None, spots
+        fitted = [q for q in (_fit_or_none(img, xy[i], floor, none) for i in anchors) if q.size]
+        start = np.median(fitted, axis=0)[2:6] if fitted else np.array([3.0, 0.9, 150.0, 0.0])
+        return table, None, _fit_spots(image, img, xy, floor, none, start)
     offset = (float(offset_px[0]), float(offset_px[1]))
     try:
         shapes = np.array([_fit_reflection(img, xy[i], floor, offset) for i in anchors])
     except ValueError as e:  # a window cut by the image border
         log.info("no centre-bias model: %s", e)
-        return table, None, spots
-    gain, blur, ratio, dx, dy = np.median(shapes, axis=0)
+        return table, None, np.full((n, 4), np.nan)
+    gain, blur, ratio, dx, dy = np.median(shapes[:, 6:], axis=0)
     offset = (float(dx), float(dy))
     refl = Reflection(offset, float(gain), float(blur), float(ratio))
+    spots = _fit_spots(image, img, xy, floor, refl, np.median(shapes[:, 2:6], axis=0))
     # Each marker's own spot, rendered at PHASES × PHASES sub-pixel phases and measured like a
     # frame: the centroid's pull toward the pixel centre (pixel locking) depends on the phase.
     # Only refine's window is rendered (its reflection's skirt reaches in through the model),
@@ -210,16 +262,12 @@ def centre_bias(
     fy, fx = (a.ravel() for a in np.meshgrid(step, step, indexing="ij"))
     at = half + 1.0 + np.stack([fx, fy], axis=1)
     frames, owner = [], []
-    for i in range(n):
-        try:
-            q = _fit(img, xy[i], floor, refl, offset)
-        except ValueError:
-            continue
-        spots[i] = q[2:6]
+    for i in np.flatnonzero(np.isfinite(spots).all(axis=1)):
+        r, s, a, b = spots[i]
         # Peak 1 and no background at each phase, then scaled: (phases, h, w).
-        phased = np.column_stack([at, np.tile([*q[2:4], 1.0, 0.0], (len(at), 1))])
+        phased = np.column_stack([at, np.tile([r, s, 1.0, 0.0], (len(at), 1))])
         shape = _render(phased, grid_x, grid_y, refl)
-        spot = q[5] + q[4] * shape
+        spot = b + a * shape
         frames.append(np.where(spot > floor, spot, 0.0).astype(np.float32))
         owner.append(i)
     if not frames:

@@ -41,7 +41,7 @@ from facecap.process.kernels import (
     nearest_lights,
     share_out,
 )
-from facecap.process.spotmodel import Reflection, bias_at
+from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
 
 #: How a reported centre was measured (`Tracker._measure`).
 CENTROID, ISOLATED_CENTROID, FITTED = 0, 1, 2
@@ -49,10 +49,6 @@ CENTROID, ISOLATED_CENTROID, FITTED = 0, 1, 2
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
 OVERLAPPED_FIT_STEPS = 2
-#: Half size of the fitted window (px): a spot (radius ~3.5 px, edge blur ~1) fills it.
-FIT_HALF_PX = 5
-#: A fitted spot's radius and blur stay within these shares of its neutral spot's.
-SHAPE_RANGE = np.array([0.5, 2.0])
 
 
 class Status(Enum):
