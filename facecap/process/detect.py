@@ -67,8 +67,9 @@ class DetectParams:
         The same in tracking, for a spot with no other light (another marker or another's
         reflection) within 2·window_half_px + 2 px: more of its edge weighs in, less noise.
     centre_bias : bool
-        Take the pull of the second reflection off every tracked centre, measured once per take
-        on the neutral frame (`facecap.process.spotmodel`).
+        Measure tracked centres free of the second reflection's pull: the spot model
+        (`facecap.process.spotmodel`) fitted on the neutral frame and to every spot in every
+        frame. False: plain intensity centroids (pulled toward the reflection by ~0.02 px).
     min_size, min_new_density, min_density : seed method's square size and densities.
     """
 

@@ -864,7 +864,7 @@ def fit_markers(
                 xy[i, 0], xy[i, 1] = fxy[i, 0], fxy[i, 1]
                 for p in range(4):
                     shape[i, p] = fshape[i, p]
-            todo[i] = good and not free[i]
+            todo[i] = good and overlapped[i]
             again |= todo[i]
         if not again:
             break

@@ -4,18 +4,21 @@ The rig's bent filter images every marker a second time, dimmer and blurrier, a 
 below; where a pixel floor zeroed the faint pixels (``--floor``), the second image's upper skirt
 still lifts the marker's lower edge above the floor while its upper edge is cut. The intensity
 centroid (`detect.refine`) is then pulled toward the reflection by a few hundredths of a pixel,
-the same way in every frame. This module measures that pull once per take, on the neutral frame:
+and more as a spot blurs (a head turning away from the focal plane). This module fits, once per
+take on the neutral frame, what tracking then fits to every spot in every frame:
 
-1. fit the spot model — a blurred disc plus its reflection (gain, extra blur and size against
-   the marker's), censored at the floor — to each marker (the reflection's shape shared by all,
-   from the reference markers);
-2. render each fitted spot without noise at a grid of sub-pixel phases, floor it, measure it
-   with `refine` exactly as tracking does, and keep each phase's offset: the marker's centre
-   bias, which also holds the centroid's pull toward the nearest pixel centre (pixel locking,
-   about ±0.012 px on the synthetic face).
+1. the spot model — a blurred disc plus its reflection (gain, extra blur, size and offset
+   against the marker's), censored at the floor — fitted to the reference markers, which fixes
+   the reflection's shape and its offset for all (the detector's estimate of the offset is
+   good to about a pixel);
+2. every marker's own spot (radius, edge blur, amplitude, background), fitted as tracking fits
+   it (`kernels.fit_markers`), which starts the per-frame fits;
+3. for the centres whose per-frame fit fails, the centroid's bias: each fitted spot rendered
+   without noise at a grid of sub-pixel phases, floored, measured with `refine` exactly as
+   tracking does, each phase's offset kept (it holds the pull toward the nearest pixel centre,
+   pixel locking, about ±0.012 px on the synthetic face); read at a centre's phase by `bias_at`.
 
-Tracking subtracts the bias, read at each centre's sub-pixel phase (`bias_at`), from every
-centre. Without a reflection no model is fitted and nothing is done.
+Without a reflection the spots are fitted with none, and there is no bias.
 """
 
 from __future__ import annotations

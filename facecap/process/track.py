@@ -10,13 +10,17 @@ half-distance rule — a pixel belongs to the marker whose prediction is nearest
 half the distance from that prediction to the nearest other marker's — and each marker's share
 is re-centred (Lloyd iterations), which follows fast motion past the point where a fixed window
 would lose it, while a marker can never take a pixel that is nearer another marker: identities
-do not switch. The centre is then refined to sub-pixel precision (`detect.refine`: a lower peak
-fraction for an isolated spot; another spot or reflection overlapping it subtracted as its
-fitted model), and the spot model's bias at the centre's sub-pixel phase is taken off what is
-reported. A marker with too few pixels, too dim, on top of another marker, or where another
-marker's second reflection falls, is reported lost for that frame and looked for again in the
-next. When more than half are lost, the whole frame is scanned and matched to the predictions.
-The per-frame loops are compiled (`kernels`).
+do not switch. Each share's intensity centroid (`detect.refine`: a lower peak fraction for an
+isolated spot; another spot or reflection overlapping it subtracted as its model) starts the
+fit of the spot model (`spotmodel`: a blurred disc and its second reflection, the other lights
+that reach the window held as their models) by Gauss-Newton steps from the marker's shape in
+the last frame, so a spot that grows, shrinks or blurs as the head turns or comes closer is
+measured as it is now, with no pull toward its reflection or the pixel centre. Where a fit
+fails (0.1 % of centres on the synthetic takes), the centroid less the spot model's bias at its
+sub-pixel phase, measured on the neutral frame, is reported. A marker with too few pixels, too
+dim, on top of another marker, or where another marker's second reflection falls, is reported
+lost for that frame and looked for again in the next. When more than half are lost, the whole
+frame is scanned and matched to the predictions. The per-frame loops are compiled (`kernels`).
 """
 
 from __future__ import annotations
