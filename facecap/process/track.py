@@ -47,8 +47,8 @@ from facecap.process.kernels import (
 )
 from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
 
-#: How a reported centre was measured (`Tracker._measure`).
-CENTROID, ISOLATED_CENTROID, FITTED = 0, 1, 2
+#: How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
+CENTROID, ISOLATED_CENTROID, FITTED, FIT_FAILED = 0, 1, 2, 3
 #: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
@@ -280,8 +280,9 @@ class Tracker:
 
         Returns
         -------
-        xy : (n, 2) float64 positions, NaN where lost.
-        found : (n,) bool.
+        xy : (n, 2) float64 positions, NaN where not reported.
+        found : (n,) bool, reported: found, and measured (a spot whose model did not fit is
+            followed but not reported).
         """
         p, dp = self.params, self.detect
         frames = max(int(frames), 1)
@@ -354,7 +355,11 @@ class Tracker:
         # A fitted centre has no bias; a centroid has its peak fraction's.
         bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
         bias[how == FITTED] = 0.0
-        return np.where(found[:, None], xy - bias, np.nan), found
+        # A spot its model did not fit is followed (its centroid carries the track on) but not
+        # reported: the centroid is no better (the one such centre on turn45 seed 3 was 1.1 px
+        # off), and dropping it from the tracker's state would send it looking elsewhere.
+        reported = found & (how != FIT_FAILED)
+        return np.where(reported[:, None], xy - bias, np.nan), reported
 
     def _carried(
         self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
@@ -381,8 +386,8 @@ class Tracker:
 
         Returns sub-pixel centres (n, 2), share-out pixel counts (n,, on every other row and
         column), peaks above the local background (n,) and how each centre was measured (n,)
-        int: FITTED, or a centroid with the isolated peak fraction (ISOLATED_CENTROID) or the
-        other (CENTROID).
+        int: FITTED, FIT_FAILED (a known spot the model did not fit), or a centroid with the
+        isolated peak fraction (ISOLATED_CENTROID) or the other (CENTROID).
         """
         p, dp = self.params, self.detect
         thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
@@ -414,17 +419,21 @@ class Tracker:
         # peaks, themselves measured with their neighbours taken off. These centroids start the
         # spot fits, and stand where a fit fails.
         deblended = self._deblend(image, xy, peak, found & ~wandered)
-        fitted = self._fit(image, xy, found & ~wandered, found & ~wandered)
+        fitted = self._fit(image, xy, found, found)
         # Where that failed and the centroid went more than a pixel from the share-out's centre
         # (cut off at a neighbour that covers it, say), the fit starts again from there.
-        again = found & ~wandered & ~fitted & (np.hypot(*(xy - centres).T) > 1.0)
+        again = found & ~fitted & (np.hypot(*(xy - centres).T) > 1.0)
         if again.any():
             start = np.where(again[:, None], centres, xy)
-            refitted = self._fit(image, start, found & ~wandered, again)
+            refitted = self._fit(image, start, found, again)
             xy[refitted] = start[refitted]
             fitted |= refitted
         how = np.where(isolated & ~deblended, ISOLATED_CENTROID, CENTROID)
-        return xy, count, peak, np.where(fitted, FITTED, how)
+        # Only where another light is near: an isolated centroid, less its bias, stands.
+        failed = found & self.fittable & ~fitted & ~isolated
+        if self.shape is None:
+            failed[:] = False
+        return xy, count, peak, np.select([fitted, failed], [FITTED, FIT_FAILED], how)
 
     def _fit(
         self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
@@ -436,7 +445,7 @@ class Tracker:
         if self.shape is None or self.spots is None or not todo.any():
             return np.zeros(len(xy), dtype=bool)
         h, w = image.shape
-        held = fit_markers(
+        held, resid = fit_markers(
             np.ascontiguousarray(image).ravel(),
             w,
             h,
@@ -454,6 +463,7 @@ class Tracker:
             OVERLAPPED_FIT_STEPS,
             SHAPE_RANGE,
         )
+        self.last_resid = resid
         return np.asarray(held)
 
     def _deblend(
