@@ -148,7 +148,7 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
         which = np.ones(4, np.int64)  # isolated spots: the table's second peak fraction
         centroid_err.append(xy - bias_at(bias, xy, which) - truth)
         ok = np.ones(4, dtype=bool)
-        held, _ = fit_markers(
+        held = fit_markers(
             image.ravel(), 200, 120, xy, ok, ok, shape, spots, np.array(refl.offset_px),
             reflection, 40.0, 1.0, FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE,
         )  # fmt: skip

@@ -676,7 +676,7 @@ def fit_spots(
     models: np.ndarray,
     steps: np.ndarray,
     free_shape: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each marker's spot model fitted to its (2·half + 1)² window by `steps` (n,) Gauss-Newton
     steps.
 
@@ -691,9 +691,7 @@ def fit_spots(
     fitted shape); reflection = (gain, extra blur, radius ratio) at `offset` (dx, dy), gain 0
     for a rig without; pixels: the flat frame, times `scale` in 8-bit units.
 
-    Returns the fitted centres (n, 2) and shapes (n, 4), the fitted model's RMS residual over
-    the window's informative pixels (n,, 8-bit units; predicted from the last step's normal
-    equations), and which fits held (n,): every step
+    Returns the fitted centres (n, 2) and shapes (n, 4), and which fits held (n,): every step
     solvable, the shape in bounds and the centre within 2 px of its start (as far as a
     centroid cut off at a neighbour that is not there any more can be off).
     """
@@ -701,7 +699,6 @@ def fit_spots(
     out_xy = xy.copy()
     out_shape = shape.copy()
     ok = np.zeros(n, dtype=np.bool_)
-    resid = np.full(n, np.nan)
     jtj = np.empty((6, 6))
     jtr = np.empty(6)
     g = np.empty(6)
@@ -715,13 +712,9 @@ def fit_spots(
         x0 = min(max(int(np.rint(cx)), half), width - half - 1)
         y0 = min(max(int(np.rint(cy)), half), height - half - 1)
         held = True
-        ss = 0.0
-        used = 0
         for _ in range(steps[i]):
             jtj[:, :] = 0.0
             jtr[:] = 0.0
-            ss = 0.0
-            used = 0
             inv0 = 1.0 / (SQRT2 * s)
             s1 = s + extra
             inv1 = 1.0 / (SQRT2 * s1)
@@ -756,8 +749,6 @@ def fit_spots(
                         res = value - floor
                     else:
                         continue  # "below the floor", and so is the model: no information
-                    ss += res * res
-                    used += 1
                     # d(value)/d(cx, cy, r, s, a, b)
                     p0, p1 = a * dv0 * inv0, a * gain * dv1 * inv1
                     g[0] = -(p0 * ux / d0 + p1 * vx / d1)
@@ -785,8 +776,6 @@ def fit_spots(
             if not _solve6(jtj, jtr, step):
                 held = False
                 break
-            for p in range(6):  # the squared residual the step leaves (Gauss-Newton's model)
-                ss -= step[p] * jtr[p]
             cx += step[0]
             cy += step[1]
             r += step[2]
@@ -800,8 +789,7 @@ def fit_spots(
             out_xy[i, 0], out_xy[i, 1] = cx, cy
             out_shape[i, 0], out_shape[i, 1], out_shape[i, 2], out_shape[i, 3] = r, s, a, b
             ok[i] = True
-            resid[i] = math.sqrt(max(ss, 0.0) / max(used, 1))
-    return out_xy, out_shape, resid, ok
+    return out_xy, out_shape, ok
 
 
 @njit(cache=True, nogil=True)
@@ -822,7 +810,7 @@ def fit_markers(
     steps: int,
     overlapped_steps: int,
     shape_range: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> np.ndarray:
     """`fit_spots` for a frame's markers `todo` (n,), with the other found markers (`ok`) and
     their second reflections (`nearest_lights`, `light_models` of the last fitted `shape`s)
     held as models; `xy` (n, 2) and `shape` (n, 4) are updated in place where a fit holds.
@@ -834,11 +822,10 @@ def fit_markers(
     spot's (n, 4) does not hold. reflection_offset (dx, dy), NaN for a rig without;
     reflection: its gain, extra blur, radius ratio.
 
-    Returns which fits held (n,) bool and their RMS residuals (n,, NaN where none held).
+    Returns which fits held (n,) bool.
     """
     n = xy.shape[0]
     held = np.zeros(n, dtype=np.bool_)
-    resid = np.full(n, np.nan)
     with_reflection = not np.isnan(reflection_offset[0])
     fit_reflection = reflection.copy() if with_reflection else np.zeros(3)
     fit_offset = reflection_offset.copy() if with_reflection else np.zeros(2)
@@ -860,7 +847,7 @@ def fit_markers(
                     if d < shape[i, 0] + models[i, t, 0]:
                         free[i] = False
             count[i] = overlapped_steps if overlapped[i] and round_ == 0 else steps
-        fxy, fshape, fresid, fit = fit_spots(
+        fxy, fshape, fit = fit_spots(
             pixels, width, height, xy, shape, todo, fit_reflection, fit_offset, floor, scale,
             half, lights, models, count, free,
         )  # fmt: skip
@@ -874,7 +861,6 @@ def fit_markers(
                 good = good and shape_range[0] * neutral[i, p] < v < shape_range[1] * neutral[i, p]
             held[i] = good
             if good:
-                resid[i] = fresid[i]
                 xy[i, 0], xy[i, 1] = fxy[i, 0], fxy[i, 1]
                 for p in range(4):
                     shape[i, p] = fshape[i, p]
@@ -882,7 +868,7 @@ def fit_markers(
             again |= todo[i]
         if not again:
             break
-    return held, resid
+    return held
 
 
 @njit(cache=True, nogil=True)

@@ -188,7 +188,7 @@ def _fit_spots(
     h, w = image.shape
     with_reflection = refl.gain > 0
     ok = np.ones(n, dtype=bool)
-    held, _ = fit_markers(
+    held = fit_markers(
         np.ascontiguousarray(image).ravel(),
         w,
         h,

@@ -445,7 +445,7 @@ class Tracker:
         if self.shape is None or self.spots is None or not todo.any():
             return np.zeros(len(xy), dtype=bool)
         h, w = image.shape
-        held, resid = fit_markers(
+        held = fit_markers(
             np.ascontiguousarray(image).ravel(),
             w,
             h,
@@ -463,7 +463,6 @@ class Tracker:
             OVERLAPPED_FIT_STEPS,
             SHAPE_RANGE,
         )
-        self.last_resid = resid
         return np.asarray(held)
 
     def _deblend(
