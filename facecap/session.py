@@ -1030,10 +1030,7 @@ class SessionReader:
             try:
                 yield from self._chunk_messages(topics, start_ns, stop_ns)
             except _DAMAGED as e:
-                raise SessionError(
-                    f"{self.path} is damaged: a chunk cannot be read ({type(e).__name__}: {e}); "
-                    "copy the file again from where it was recorded"
-                ) from None
+                raise self._damaged(e) from None
             return
         if self._indexed is not None:
             # log_time_order=False would read every chunk before yielding anything (mcap 1.6
@@ -1044,10 +1041,7 @@ class SessionReader:
                 ):
                     yield channel, message
             except _DAMAGED as e:
-                raise SessionError(
-                    f"{self.path} is damaged: a chunk cannot be read ({type(e).__name__}: {e}); "
-                    "copy the file again from where it was recorded"
-                ) from None
+                raise self._damaged(e) from None
             return
         # Streaming: a handle of our own, so that several iterators can run side by side.
         with open(self.path, "rb") as f:
@@ -1059,6 +1053,12 @@ class SessionReader:
                     yield channel, message
             except (McapError, struct.error):
                 return  # the cut: every complete chunk has been yielded (warned at open)
+
+    def _damaged(self, error: Exception) -> SessionError:
+        return SessionError(
+            f"{self.path} is damaged: a chunk cannot be read ({type(error).__name__}: {error}); "
+            "copy the file again from where it was recorded"
+        )
 
     def _chunk_messages(
         self, topics: list[str], start_ns: int | None, stop_ns: int | None
