@@ -310,6 +310,22 @@ def speed(take: Take, long: Path, tmp: Path, repeat: int) -> list[tuple[str, flo
     return rows
 
 
+def _pinned_speed(take: Take, long: Path, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
+    one_core()
+    warnings.filterwarnings("ignore", module="trackpy")
+    if tp is not None:
+        tp.quiet()
+    return speed(take, long, tmp, repeat)
+
+
+def fresh_speed(take: Take, long: Path, tmp: Path, repeat: int) -> list[tuple[str, float, str]]:
+    """`speed` in a fresh process, as `facecap process` runs: after the accuracy section this
+    process holds trackpy's and pandas' objects, whose garbage collection slowed every row
+    (reading the session alone by 2×) in a measured run."""
+    with multiprocessing.get_context("spawn").Pool(1) as pool:
+        return pool.apply(_pinned_speed, (take, long, tmp, repeat))
+
+
 def print_speed(rows: list[tuple[str, float, str]], take: Take, repeat: int) -> None:
     base = rows[0][1]
     fps = dict((r[0].split(":")[0], r[1]) for r in rows)
@@ -401,7 +417,7 @@ def main() -> None:
         if args.speed_only:
             print("## Speed")
             print()
-            print_speed(speed(speech, long_path, tmp, args.repeat), speech, args.repeat)
+            print_speed(fresh_speed(speech, long_path, tmp, args.repeat), speech, args.repeat)
             return
         print(f"## Accuracy: {args.seconds:g} s takes, 640×480, seed {args.seed}, ", end="")
         print("second reflection and noise on (30 fps unless @fps)")
@@ -419,7 +435,7 @@ def main() -> None:
         print()
         print("## Speed")
         print()
-        print_speed(speed(speech, long_path, tmp, args.repeat), speech, args.repeat)
+        print_speed(fresh_speed(speech, long_path, tmp, args.repeat), speech, args.repeat)
     print()
     print("## Memory: peak RSS of a fresh process running process_session on speech")
     print()

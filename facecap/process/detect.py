@@ -200,7 +200,8 @@ def refine(
         others = np.empty((n, 0, 2))
     others = np.ascontiguousarray(others, dtype=np.float64)
     models = np.empty((n, 0, 3)) if models is None else np.ascontiguousarray(models, np.float64)
-    fraction = np.ascontiguousarray(np.broadcast_to(np.asarray(peak_fraction, np.float64), (n,)))
+    fraction = np.asarray(peak_fraction, np.float64)
+    fraction = np.full(n, fraction) if fraction.ndim == 0 else np.ascontiguousarray(fraction)
     return refine_spots(pixels, w, h, base, g, half, fraction, scale, others, models, iterations)
 
 

@@ -433,7 +433,9 @@ class Tracker:
         failed = found & self.fittable & ~fitted & ~isolated
         if self.shape is None:
             failed[:] = False
-        return xy, count, peak, np.select([fitted, failed], [FITTED, FIT_FAILED], how)
+        how[failed] = FIT_FAILED
+        how[fitted] = FITTED
+        return xy, count, peak, how
 
     def _fit(
         self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
