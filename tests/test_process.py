@@ -1,5 +1,6 @@
 """facecap process up to tracks: identities, lost markers, hidden markers, the tracks.csv format."""
 
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -60,6 +61,9 @@ def test_tracking_keeps_identities_and_finds_visible_markers(takes, tmp_path, na
     # each spot fitted every frame (0.021 and 0.026 with centroids less a neutral-frame bias).
     assert s["rms"] < {"speech": 0.021, "turn30": 0.023}[name]
     assert res.frames == len(truth.time_ns)
+    # The reflection's offset tracking used, fitted (the synthetic rig's: 9 px straight down).
+    report = json.loads(res.report_path.read_text())
+    assert report["reflection_offset_px"] == pytest.approx([0.0, 9.0], abs=0.1)
 
 
 @pytest.mark.parametrize(

@@ -493,7 +493,14 @@ def process_session(
         "neutral_frame": int(take.neutral.frame.index),
         "frames": int(len(take.frame)),
         "skipped_frames": take.skipped,
-        "reflection_offset_px": take.neutral.reflection,
+        # The offset tracking used: the spot model's fit where there is one, which refines the
+        # detector's estimate (good to about a pixel), also reported.
+        "reflection_offset_px": (
+            take.neutral.reflection
+            if take.reflection_model is None
+            else list(take.reflection_model.offset_px)
+        ),
+        "reflection_offset_estimate_px": take.neutral.reflection,
         "centre_bias": _bias_report(take),
         "tracked_share": {name: float(s) for name, s in zip(layout.names, share, strict=True)},
         "tracked_share_all": float(share.mean()),
