@@ -98,6 +98,20 @@ def test_a_reflection_on_a_marker_is_subtracted_not_cut_off(tmp_path):
     assert s["rms"] < 0.024  # measured 0.0205
 
 
+def test_without_a_pixel_floor_dim_turned_markers_are_kept(tmp_path):
+    # Stored without a pixel floor the skin shows (~20 in 8-bit units): the share-out's
+    # threshold counts from the face's usual level, not from this frame's, or the dimmest
+    # markers of a head turned 45° fall under it (1.8 % lost on turn45 seed 1 that way).
+    params = SynthParams(seconds=6.0, seed=1, pixel_floor=0)
+    r = synthesize("turn45", tmp_path / "t.mcap", params)
+    truth = GroundTruth.load(r.truth_path)
+    s = score(process_session(r.session_path, tmp_path / "out").tracks_path, truth)
+    assert s["switches"] == 0
+    assert s["on_hidden"] == 0
+    assert s["lost"] <= 0.005
+    assert s["rms"] < 0.025  # measured 0.021 (10 s take)
+
+
 def test_dropped_frames_are_bridged_by_the_motion_model(takes, tmp_path):
     from facecap.session import SessionWriter, open_session
 

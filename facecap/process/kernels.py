@@ -146,19 +146,22 @@ def share_out(
     max_reach: float,
     rank: np.ndarray,
     iterations: int,
-) -> tuple[np.ndarray, np.ndarray]:
+    skin: float,
+) -> tuple[np.ndarray, np.ndarray, float]:
     """Share the bright pixels around markers out among them and re-centre each on its share
     (Lloyd iterations).
 
     A marker reaches `reach_share` of the distance from its centre to the nearest other's
     (clipped to [min_reach, max_reach] px). The box around all reaches is looked at on every
-    other row and column; a pixel is bright above `threshold` plus the median of every fourth
-    of those (the face's own background: a sync flash lifts the whole frame) and weighs its
-    value above that. A pixel goes to the nearest centre if within that centre's reach.
-    Markers of `rank` 0 share the pixels first; those of rank 1 may only take what no rank-0
-    marker claims, so a re-appearing marker never steals a tracked one's spot.
+    other row and column; a pixel is bright above `threshold` plus how far the median of every
+    fourth of those (the face's own background) lies above `skin`, the face's usual level (a
+    sync flash lifts the whole frame), and weighs its value above that. A pixel goes to the
+    nearest centre if within that centre's reach. Markers of `rank` 0 share the pixels first;
+    those of rank 1 may only take what no rank-0 marker claims, so a re-appearing marker never
+    steals a tracked one's spot.
 
-    Returns the new centres (m, 2) and each marker's pixel count (m,), on the coarse grid.
+    Returns the new centres (m, 2), each marker's pixel count (m,), on the coarse grid, and the
+    median (0 for an empty box).
     """
     m = centres.shape[0]
     h, w = image.shape
@@ -180,10 +183,11 @@ def share_out(
     out = centres.copy()
     count = np.zeros(m, dtype=np.int64)
     if x1 <= x0 or y1 <= y0:
-        return out, count
+        return out, count, 0.0
     sample = image[y0:y1:8, x0:x1:8].ravel().astype(np.float64)
     mid = len(sample) // 2
-    thr = threshold + np.partition(sample, mid)[mid]
+    level = np.partition(sample, mid)[mid]
+    thr = threshold + max(level - skin, 0.0)
     cap = ((y1 - y0 + 1) // 2) * ((x1 - x0 + 1) // 2)
     px = np.empty(cap)
     py = np.empty(cap)
@@ -232,7 +236,7 @@ def share_out(
             if owner[p] >= 0:
                 count[owner[p]] += 1
                 claimed[p] = True
-    return out, count
+    return out, count, level
 
 
 @njit(cache=True, nogil=True)

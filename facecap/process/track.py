@@ -228,6 +228,7 @@ class Tracker:
             np.zeros(n, dtype=bool) if self.spots is None else np.isfinite(self.spots).all(axis=1)
         )
         self.pixel_floor = float(pixel_floor)
+        self.skin = np.inf  # the face's background level (`share_out`), lowest seen so far
         # Its shape (gain, extra blur px, radius ratio); gain 0 when it was not fitted.
         r = reflection_model
         self.reflection_shape = (
@@ -394,9 +395,21 @@ class Tracker:
         # Markers tracked last frame share the pixels first; those that were lost may only
         # take what no tracked marker claims, so a re-appearing marker never steals a spot.
         rank = (~self.found).astype(np.int64)
-        centres, count = share_out(
-            image, thr, pred, p.reach_share, p.min_reach_px, p.max_reach_px, rank, p.iterations
+        centres, count, level = share_out(
+            image,
+            thr,
+            pred,
+            p.reach_share,
+            p.min_reach_px,
+            p.max_reach_px,
+            rank,
+            p.iterations,
+            self.skin,
         )
+        # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
+        # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
+        # turned markers that the same threshold keeps where the floor zeroed the skin.
+        self.skin = min(self.skin, level)
         found = 4 * count >= p.min_pixels
         lights, src = nearest_lights(centres, found, self.reflection, 3)
         # Isolated: no light but its own reflection (which the centre bias holds) in reach.
