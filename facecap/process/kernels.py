@@ -489,8 +489,8 @@ def carry(
     return out, True
 
 
-#: ½ erfc(u) and its derivative, tabulated for `fit_spots` (a libm erfc and exp per pixel and
-#: light would be most of a frame's time): u in [-DISC_U, DISC_U], DISC_STEPS steps per unit.
+#: ½ erfc(u) and its derivative, tabulated for `spot_model` and `fit_spots` (a libm erfc and exp
+#: per pixel and light would be most of a frame's fit): u in [-DISC_U, DISC_U], DISC_STEPS per unit.
 DISC_U, DISC_STEPS = 6.0, 512
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
