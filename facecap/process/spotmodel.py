@@ -34,13 +34,12 @@ from facecap.process.kernels import censored, fit_markers, fit_spot, phase_bias,
 
 log = logging.getLogger(__name__)
 
-#: Half size of the fitted window around a marker (px), and the largest bias believed (px).
-FIT_HALF_PX = 6
+#: The largest centre bias believed (px).
 MAX_BIAS_PX = 0.15
 #: Sub-pixel phases per axis at which the bias is measured.
 PHASES = 4
-#: Half size of the window a spot is fitted in each frame (px): a spot (radius ~3.5 px, edge
-#: blur ~1) fills it.
+#: Half size of the window a spot is fitted in (px), in every frame and (widened down to the
+#: reflection, `_window`) on the neutral frame: a spot (radius ~3.5 px, edge blur ~1) fills it.
 FIT_HALF_PX = 5
 #: A fitted spot's radius and blur stay within these shares of its neutral spot's.
 SHAPE_RANGE = np.array([0.5, 2.0])
