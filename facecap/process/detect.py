@@ -193,9 +193,8 @@ def refine(
         return np.empty((0, 2)), np.empty(0), np.empty(0, dtype=np.int64)
     if w < 2 * half + 1 or h < 2 * half + 1:
         raise ParameterError(f"a {w}×{h} frame is smaller than the {2 * half + 1} px window")
-    pixels = np.ascontiguousarray(image).ravel()
+    pixels, w, h, scale = frame_pixels(image)
     base = np.zeros(n, dtype=np.int64) if frame is None else np.asarray(frame, np.int64) * (h * w)
-    scale = 1.0 / 257.0 if image.dtype == np.uint16 else 1.0
     if others is None:
         others = np.empty((n, 0, 2))
     others = np.ascontiguousarray(others, dtype=np.float64)
@@ -203,6 +202,14 @@ def refine(
     fraction = np.asarray(peak_fraction, np.float64)
     fraction = np.full(n, fraction) if fraction.ndim == 0 else np.ascontiguousarray(fraction)
     return refine_spots(pixels, w, h, base, g, half, fraction, scale, others, models, iterations)
+
+
+def frame_pixels(image: np.ndarray) -> tuple[np.ndarray, int, int, float]:
+    """A frame (h, w) or stack (F, h, w) as the compiled kernels take it: its pixels laid out
+    flat, its width and height, and the scale that gives 8-bit units (1/257 for uint16)."""
+    h, w = image.shape[-2:]
+    scale = 1.0 / 257.0 if image.dtype == np.uint16 else 1.0
+    return np.ascontiguousarray(image).ravel(), int(w), int(h), scale
 
 
 def nearest_others(

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import least_squares
 
-from facecap.process.detect import as_8bit_float, refine
+from facecap.process.detect import as_8bit_float, frame_pixels, refine
 from facecap.process.kernels import censored, fit_markers, fit_spot, phase_bias, spot_model
 
 log = logging.getLogger(__name__)
@@ -184,11 +184,11 @@ def _fit_spots(
     markers' median spot); a marker whose fit fails gets `_fit`'s (NaN where that fails too)."""
     n = len(xy)
     shape = np.tile(np.asarray(start, np.float64), (n, 1))
-    h, w = image.shape
+    pixels, w, h, scale = frame_pixels(image)
     with_reflection = refl.gain > 0
     ok = np.ones(n, dtype=bool)
     held = fit_markers(
-        np.ascontiguousarray(image).ravel(),
+        pixels,
         w,
         h,
         np.array(xy, dtype=np.float64),
@@ -199,7 +199,7 @@ def _fit_spots(
         np.asarray(refl.offset_px if with_reflection else (np.nan, np.nan), np.float64),
         np.array([refl.gain, refl.extra_blur_px, refl.radius_ratio]),
         floor,
-        1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
+        scale,
         FIT_HALF_PX,
         NEUTRAL_FIT_STEPS,
         NEUTRAL_FIT_STEPS,

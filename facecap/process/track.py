@@ -34,7 +34,7 @@ from scipy.optimize import linear_sum_assignment
 
 from facecap.errors import check_fields
 from facecap.layout import Layout
-from facecap.process.detect import DetectParams, find_markers, refine
+from facecap.process.detect import DetectParams, find_markers, frame_pixels, refine
 from facecap.process.kernels import (
     affine_fit,
     carry,
@@ -459,9 +459,9 @@ class Tracker:
         todo = which & self.fittable
         if self.shape is None or self.spots is None or not todo.any():
             return np.zeros(len(xy), dtype=bool)
-        h, w = image.shape
+        pixels, w, h, scale = frame_pixels(image)
         held = fit_markers(
-            np.ascontiguousarray(image).ravel(),
+            pixels,
             w,
             h,
             xy,
@@ -472,7 +472,7 @@ class Tracker:
             self.reflection,
             self.reflection_shape,
             self.pixel_floor,
-            1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
+            scale,
             FIT_HALF_PX,
             FIT_STEPS,
             OVERLAPPED_FIT_STEPS,
@@ -488,9 +488,9 @@ class Tracker:
         (`kernels.deblend`); returns which were (n,) bool."""
         if self.spots is None:
             return np.zeros(len(xy), dtype=bool)
-        h, w = image.shape
+        pixels, w, h, scale = frame_pixels(image)
         done = deblend(
-            np.ascontiguousarray(image).ravel(),
+            pixels,
             w,
             h,
             xy,
@@ -502,7 +502,7 @@ class Tracker:
             self.reflection_shape,
             self.detect.window_half_px,
             self.detect.peak_fraction,
-            1.0 / 257.0 if image.dtype == np.uint16 else 1.0,
+            scale,
             2,
         )
         return np.asarray(done)
