@@ -16,8 +16,9 @@ fit of the spot model (`spotmodel`: a blurred disc and its second reflection, th
 that reach the window held as their models) by Gauss-Newton steps from the marker's shape in
 the last frame, so a spot that grows, shrinks or blurs as the head turns or comes closer is
 measured as it is now, with no pull toward its reflection or the pixel centre. Where a fit
-fails (0.1 % of centres on the synthetic takes), the centroid less the spot model's bias at its
-sub-pixel phase, measured on the neutral frame, is reported. A marker with too few pixels, too
+fails (0.1 % of centres on the synthetic takes), an isolated spot's centroid less the spot
+model's bias at its sub-pixel phase, measured on the neutral frame, is reported; a spot among
+others is followed on its centroid but not reported that frame. A marker with too few pixels, too
 dim, on top of another marker, or where another marker's second reflection falls, is reported
 lost for that frame and looked for again in the next. When more than half are lost, the whole
 frame is scanned and matched to the predictions. The per-frame loops are compiled (`kernels`).
@@ -167,9 +168,10 @@ class Tracker:
     spots : (n, 4) or None, each marker's neutral spot: radius, edge blur (px), amplitude and
         background (`spotmodel`; NaN where unknown): each frame, the spot model is fitted to
         every marker with a known spot, starting from its last fitted shape, the other lights
-        that reach its window held as their models; where a fit fails, the centroid is
-        reported, a spot overlapped by another or by its reflection measured with that one's
-        model subtracted, less the centre bias.
+        that reach its window held as their models, each starting from its centroid (a spot
+        overlapped by another or by its reflection measured with that one's model
+        subtracted); where a fit fails, an isolated spot's centroid less the centre bias is
+        reported, a spot among others is not.
     reflection_model : spotmodel.Reflection or None, the second reflection's shape.
     pixel_floor : float, the session's pixel floor (8-bit units; 0 for none).
     """
@@ -412,10 +414,10 @@ class Tracker:
         self.skin = min(self.skin, level)
         found = 4 * count >= p.min_pixels
         lights, src = nearest_lights(centres, found, self.reflection, 3)
-        # Isolated: no light but its own reflection (which the centre bias holds) in reach.
-        isolated = isolated_spots(lights, src, centres, 2.0 * dp.window_half_px + 2.0)
-        if self.bias.shape[1] < 2:
-            isolated[:] = False  # no bias measured for the isolated fraction
+        # Alone: no light but its own reflection (which the centre bias holds) in reach. Such a
+        # spot is measured with the isolated peak fraction where a bias was measured for it.
+        alone = isolated_spots(lights, src, centres, 2.0 * dp.window_half_px + 2.0)
+        isolated = alone & (self.bias.shape[1] >= 2)
         xy, peak, _ = refine(
             image,
             centres,
@@ -443,10 +445,7 @@ class Tracker:
             fitted |= refitted
         how = np.where(isolated & ~deblended, ISOLATED_CENTROID, CENTROID)
         # Only where another light is near: an isolated centroid, less its bias, stands.
-        failed = found & self.fittable & ~fitted & ~isolated
-        if self.shape is None:
-            failed[:] = False
-        how[failed] = FIT_FAILED
+        how[found & self.fittable & ~fitted & ~alone] = FIT_FAILED
         how[fitted] = FITTED
         return xy, count, peak, how
 
