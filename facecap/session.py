@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from types import SimpleNamespace, TracebackType
-from typing import IO, Any, NamedTuple, Self
+from typing import IO, Any, NamedTuple, Self, cast
 
 import cv2
 import numpy as np
@@ -1097,6 +1097,7 @@ class SessionReader:
             else:
                 raise McapError(f"unknown chunk compression {compression!r}")
             found = []
+            view = memoryview(data)  # payloads are views: a frame's pixels are not copied
             i, end = 0, len(data)
             while i + 9 <= end:
                 opcode = data[i]
@@ -1111,13 +1112,14 @@ class SessionReader:
                         and (start_ns is None or log_time >= start_ns)
                         and (stop_ns is None or log_time < stop_ns)
                     ):
-                        payload = data[i + 31 : i + 9 + length]
+                        payload = view[i + 31 : i + 9 + length]
                         message = Message(
                             channel_id=channel_id,
                             sequence=sequence,
                             log_time=log_time,
                             publish_time=publish_time,
-                            data=payload,
+                            # A view, not bytes: `_decode`'s readers all take the buffer.
+                            data=cast(bytes, payload),
                         )
                         found.append((log_time, channel, message))
                 i += 9 + length
@@ -1596,7 +1598,7 @@ def _decode_raw_image(data: bytes) -> SimpleNamespace:
 
 def _decode_json(data: bytes) -> SimpleNamespace:
     """Decode a JSON Foxglove message; ``data`` (base64 in JSON) becomes bytes."""
-    message = json.loads(data)
+    message = json.loads(bytes(data))
     if not isinstance(message, dict):
         raise ValueError("not a JSON object")
     fields = _JSON_DEFAULTS | message
