@@ -1,19 +1,26 @@
-"""Which found point is which marker: matching the layout's 2-D template.
+"""Which found point is which marker, by the layout's one rule: sections stacked top to bottom.
 
-The original design sorted the points by y into sections, then each section by x. That breaks
-when the head is tilted, cannot tell the upper from the lower lip when they line up, and confuses
-the corners of the reference square. Here the sort is only a first guess: the layout's neutral
-template (its markers' x, y, seen head-on) is fitted to the points by a similarity transform, then
-points and markers are matched by optimal assignment (Hungarian, with a "missing" option per
-marker), the transform is refitted on the matches (similarity, then affine for the foreshortening
-of a slightly turned head), and the two steps alternate until the matching holds. Several starts
-(the sort, the point cloud's principal axes) are tried and the best fit kept, so a head tilted
-20° at the start still comes out right.
+A layout's contract is its sections and their order: in the neutral head-on view each section lies
+wholly below the one before, and within a section the markers run left to right in the order of
+their template x (markers sharing a template x form a column, ordered top to bottom). Metric
+template positions are only a prior: faces differ in size and proportions, reference plates in
+size and slope, markers are stuck on by hand.
+
+`identify` searches the head's roll (the face's "up") over a grid; at each angle the points,
+sorted by height, are cut into sections by count, each section sorted by x into columns by count,
+each column by height (the original design's sort, generalised to a tilted head and to columns).
+An angle's assignment holds when every section lies wholly below the one before and every column
+wholly left of the next. Stray blobs (glints: at most `MAX_STRAYS` beyond the layout's count) are
+handled by trying every choice of which points to leave out. Among the assignments that hold, the
+one the template prior fits best (each section by an affine map of its own, so proportions may
+differ) wins; if none holds, or a section fits its template too badly, the frame is not
+identified: a wrong identification is never reported. A frame with markers missing cannot be
+complete; it is matched to the metric template (`_template_match`) only to say what was found.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -37,16 +44,18 @@ class Identification:
     transform : (2, 3) float64 affine map from template (mm, y up) to image pixels.
     residual_px : (n_markers,) float64 distance from each matched point to the fitted template.
     tolerance_px : float, the largest residual accepted as a match.
+    rejected : str, why a match of every marker was still not taken ("" when it was).
     """
 
     index: np.ndarray
     transform: np.ndarray
     residual_px: np.ndarray
     tolerance_px: float
+    rejected: str = ""
 
     @property
     def complete(self) -> bool:
-        return bool(np.all(self.index >= 0))
+        return bool(np.all(self.index >= 0)) and not self.rejected
 
     @property
     def found(self) -> int:
@@ -139,10 +148,10 @@ def _match(points: np.ndarray, pred: np.ndarray, tol: float) -> tuple[np.ndarray
     return index, float(cost[rows, cols].sum())
 
 
-def identify(
+def _template_match(
     points: np.ndarray, layout: Layout, *, guess: np.ndarray | None = None, tolerance: float = 0.35
 ) -> Identification:
-    """Match `points` (k, 2) to the markers of `layout`.
+    """Match `points` (k, 2) to the layout's metric template (similarity, then affine).
 
     Parameters
     ----------
@@ -199,6 +208,296 @@ def identify(
     return Identification(index, a, res, tol)
 
 
+#: Stray blobs (glints, lamps) beyond the layout's count that identification sees through.
+MAX_STRAYS = 3
+#: Head roll searched at the neutral frame (degrees, ±) and the grid's step.
+ROLL_SEARCH_DEG = 30.0
+ROLL_STEP_DEG = 1.5
+#: Template markers of a section whose x differ by less than this (mm) share a column.
+COLUMN_MM = 2.0
+#: A section whose markers lie farther than this share of its smallest template spacing (RMS,
+#: after its own affine fit, at the face's scale) from its template is not that section.
+SECTION_FIT = 0.6
+#: The rule holds in the neutral head-on view; a nodding or turned head may break it in the
+#: image by up to this share of the template's smallest spacing (a cost, not a failure).
+RULE_SLACK = 0.25
+#: Two orders whose costs differ by less than this are not told apart: not identified.
+AMBIGUOUS = 0.02
+#: Cost of keeping a blob per squared log of its area against the median blob's.
+SIZE_WEIGHT = 0.05
+#: Sections of one face agree on its roll within this (degrees) ...
+SECTION_ROLL_DEG = 20.0
+#: ... and on its scale within this factor (the reference plate's size is free).
+SECTION_SCALE = 1.8
+
+
+@dataclass(frozen=True)
+class _Structure:
+    """The layout's rule as index lists: sections top to bottom, columns left to right."""
+
+    sizes: tuple[int, ...]  # markers per section
+    # per section: (marker indices in column order, each column top to bottom; column sizes)
+    order: tuple[np.ndarray, ...]
+    columns: tuple[tuple[int, ...], ...]
+    spacing_mm: tuple[float, ...]  # each section's smallest template spacing
+
+
+def _structure(layout: Layout) -> _Structure:
+    tmpl = template_xy(layout)
+    sizes, order, columns, spacing = [], [], [], []
+    for s in range(len(layout.sections)):
+        members = np.flatnonzero(layout.section_index == s)
+        by_x = members[np.argsort(tmpl[members, 0], kind="stable")]
+        cols: list[list[int]] = []
+        for i in by_x.tolist():
+            if cols and tmpl[i, 0] - tmpl[cols[-1][0], 0] < COLUMN_MM:
+                cols[-1].append(i)
+            else:
+                cols.append([i])
+        cols = [sorted(c, key=lambda i: tmpl[i, 1]) for c in cols]
+        sizes.append(len(members))
+        order.append(np.array([i for c in cols for i in c], dtype=np.int64))
+        columns.append(tuple(len(c) for c in cols))
+        t = tmpl[members]
+        d = np.hypot(*(t[:, None] - t[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        spacing.append(float(d.min()) if len(members) > 1 else np.inf)
+    return _Structure(tuple(sizes), tuple(order), tuple(columns), tuple(spacing))
+
+
+def _rule_assignments(
+    points: np.ndarray, keep: np.ndarray, st: _Structure, angles: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """The sort at each roll angle for each choice of kept points, and how well the rule holds.
+
+    Besides the plain sort, each boundary between two sections is also tried with the points
+    on either side of it swapped: a nodding head can lift a marker just past the next
+    section's top in the image (the margin then says by how much).
+
+    Parameters
+    ----------
+    points : (k, 2) image points.
+    keep : (c, n) int, each row a choice of n of the k points.
+    st : the layout's structure.
+    angles : (a,) roll angles (radians) to undo.
+
+    Returns
+    -------
+    index : (a, c', n) int, for each marker (layout order) its point; c' = c × (1 + boundaries).
+    margin : (a, c') float, the smallest gap (px) between consecutive sections and columns;
+        the rule holds where it is > 0.
+    """
+    n = keep.shape[1]
+    c, s = np.cos(angles), np.sin(angles)
+    p = points[keep]  # (c, n, 2)
+    # Undo a roll of angle a: rotate image points by -a.
+    x = c[:, None, None] * p[None, ..., 0] + s[:, None, None] * p[None, ..., 1]
+    y = -s[:, None, None] * p[None, ..., 0] + c[:, None, None] * p[None, ..., 1]
+    sorted_y = np.argsort(y, axis=2, kind="stable")
+    variants = [sorted_y]
+    for b in np.cumsum(st.sizes)[:-1].tolist():
+        v = sorted_y.copy()
+        v[..., [b - 1, b]] = v[..., [b, b - 1]]
+        variants.append(v)
+    by_y = np.concatenate(variants, axis=1)
+    keep = np.concatenate([keep] * len(variants), axis=0)
+    x, y = np.concatenate([x] * len(variants), axis=1), np.concatenate([y] * len(variants), axis=1)
+    ys = np.take_along_axis(y, by_y, axis=2)
+    xs = np.take_along_axis(x, by_y, axis=2)
+    index = np.empty((len(angles), len(keep), n), dtype=np.int64)
+    margin = np.full((len(angles), len(keep)), np.inf)
+    start = 0
+    for sec, size in enumerate(st.sizes):
+        chunk = slice(start, start + size)
+        if start > 0:
+            gap = ys[..., start:].min(axis=2) - ys[..., :start].max(axis=2)
+            margin = np.minimum(margin, gap)
+        # Within the section: by x into columns, each column by y.
+        bx = np.argsort(xs[..., chunk], axis=2, kind="stable")
+        sec_pts = np.take_along_axis(by_y[..., chunk], bx, axis=2)
+        sec_x = np.take_along_axis(xs[..., chunk], bx, axis=2)
+        sec_y = np.take_along_axis(ys[..., chunk], bx, axis=2)
+        out = np.empty_like(sec_pts)
+        a = 0
+        for col in st.columns[sec]:
+            if a > 0:
+                margin = np.minimum(margin, sec_x[..., a] - sec_x[..., a - 1])
+            by = np.argsort(sec_y[..., a : a + col], axis=2, kind="stable")
+            out[..., a : a + col] = np.take_along_axis(sec_pts[..., a : a + col], by, axis=2)
+            a += col
+        rows = np.take_along_axis(np.broadcast_to(keep[None], (*out.shape[:2], n)), out, axis=2)
+        index[..., st.order[sec]] = rows
+        start += size
+    return index, margin
+
+
+def _fit_rms(src: np.ndarray, dst: np.ndarray) -> float:
+    """RMS residual of the best affine (≥ 4 points) or similarity (2-3) map src → dst."""
+    if len(src) < 2:
+        return 0.0
+    a = _affine(src, dst) if len(src) >= 4 else _similarity(src, dst)
+    return float(np.sqrt(np.mean(np.sum((_apply(a, src) - dst) ** 2, axis=1))))
+
+
+def _prior_cost(points: np.ndarray, index: np.ndarray, layout: Layout, st: _Structure) -> float:
+    """How well an assignment fits the template, section by section; inf when it cannot be.
+
+    Each section is mapped onto its points by a similarity of its own (so proportions may
+    differ); the sections must agree on the face's roll (within `SECTION_ROLL_DEG`) and scale
+    (within `SECTION_SCALE`; the reference plate's size is free), and each must keep its shape:
+    the RMS residual of an affine fit, in units of its smallest template spacing at the face's
+    scale, at most `SECTION_FIT`. The cost is the sum of the squared misfits.
+    """
+    tmpl = template_xy(layout)
+    rolls, scales, fits = [], [], []
+    for sec in range(len(st.sizes)):
+        members = st.order[sec]
+        if len(members) < 2:
+            continue
+        src, dst = tmpl[members], points[index[members]]
+        own = _similarity(src, dst)
+        scales.append(float(np.sqrt(abs(np.linalg.det(own[:, :2])))))
+        rolls.append(float(np.arctan2(own[1, 0], own[0, 0])))
+        fits.append((sec, _fit_rms(src, dst) if len(members) >= 3 else 0.0))
+    rigid_sections = {int(layout.section_index[i]) for i in np.flatnonzero(layout.rigid)}
+    soft = [k for k, (sec, _) in enumerate(fits) if sec not in rigid_sections] or list(
+        range(len(fits))
+    )
+    face_scale = float(np.median([scales[k] for k in soft]))
+    face_roll = float(np.angle(np.mean(np.exp(1j * np.array([rolls[k] for k in soft])))))
+    cost = 0.0
+    for k, (sec, rms) in enumerate(fits):
+        turn = abs(np.angle(np.exp(1j * (rolls[k] - face_roll))))
+        if np.degrees(turn) > SECTION_ROLL_DEG:
+            return np.inf
+        ratio = scales[k] / face_scale
+        if sec not in rigid_sections and not 1 / SECTION_SCALE <= ratio <= SECTION_SCALE:
+            return np.inf
+        misfit = rms / max(st.spacing_mm[sec] * face_scale, 1e-9)
+        if misfit > SECTION_FIT:
+            return np.inf
+        cost += misfit * misfit
+    return cost
+
+
+def _candidates(k: int, n: int) -> np.ndarray:
+    """(c, n) every choice of n of k points, in increasing order."""
+    from itertools import combinations
+
+    if k == n:
+        return np.arange(n, dtype=np.int64)[None]
+    drops = np.array(list(combinations(range(k), k - n)), dtype=np.int64)
+    keep = np.ones((len(drops), k), dtype=bool)
+    np.put_along_axis(keep, drops, False, axis=1)
+    return np.nonzero(keep)[1].reshape(len(drops), n)
+
+
+def _trim_strays(points: np.ndarray, n: int) -> np.ndarray:
+    """Indices of `points` without those far from the face (beyond 3× the median radius),
+    as long as at least n are left."""
+    med = np.median(points, axis=0)
+    r = np.hypot(*(points - med).T)
+    order = np.argsort(r)
+    far = r[order] > 3.0 * max(float(np.median(r)), 1e-9)
+    keep = order[~far] if (~far).sum() >= n else order[: max(n, int((~far).sum()))]
+    return np.sort(keep)
+
+
+def _face_px_per_mm(points: np.ndarray, layout: Layout) -> float:
+    """Rough image scale: the points' median nearest-neighbour distance against the template's."""
+
+    def nn(p: np.ndarray) -> float:
+        d = np.hypot(*(p[:, None] - p[None]).transpose(2, 0, 1))
+        np.fill_diagonal(d, np.inf)
+        return float(np.median(d.min(axis=1)))
+
+    return nn(points) / max(nn(template_xy(layout)), 1e-9)
+
+
+def _ranked(
+    pts: np.ndarray, layout: Layout, st: _Structure, roll_deg: float, area: np.ndarray | None
+) -> list[tuple[float, np.ndarray]]:
+    """Every distinct assignment the rule allows (within its slack), best first, with its cost.
+
+    With blob areas given, keeping a blob whose size is far from the markers' usual one costs
+    (markers of one face are of one size within tens of percent; strays rarely are)."""
+    m = len(layout)
+    if len(pts) < m:
+        return []
+    sub = _trim_strays(pts, m)
+    if len(sub) - m > MAX_STRAYS:
+        return []
+    keep = sub[_candidates(len(sub), m)]
+    step = np.radians(ROLL_STEP_DEG)
+    angles = np.arange(-np.radians(roll_deg), np.radians(roll_deg) + step / 2, step)
+    index, margin = _rule_assignments(pts, keep, st, angles)
+    unit = min(st.spacing_mm) * _face_px_per_mm(pts[sub], layout)
+    ok = margin > -RULE_SLACK * unit
+    if not ok.any():
+        return []
+    flat, gaps = index[ok], margin[ok]
+    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
+    widest = np.full(len(uniq), -np.inf)
+    np.maximum.at(widest, inverse.ravel(), gaps)
+    out = []
+    odd = np.zeros(len(pts))
+    if area is not None:
+        a = np.maximum(np.asarray(area, dtype=np.float64), 1.0)
+        odd = SIZE_WEIGHT * np.minimum(np.log(a / np.median(a)) ** 2, 9.0)
+    for idx, gap in zip(uniq, widest, strict=True):
+        cost = _prior_cost(pts, idx, layout, st) + (max(0.0, -gap) / unit) ** 2 / RULE_SLACK
+        cost += float(odd[idx].sum())
+        if np.isfinite(cost):
+            out.append((float(cost), idx))
+    out.sort(key=lambda c: c[0])
+    return out
+
+
+def identify(
+    points: np.ndarray,
+    layout: Layout,
+    *,
+    area_px: np.ndarray | None = None,
+    roll_deg: float = ROLL_SEARCH_DEG,
+) -> Identification:
+    """Match `points` (k, 2), one frame's candidate marker centres, to the markers of `layout`.
+
+    Parameters
+    ----------
+    points : (k, 2) float, candidate marker centres (image px).
+    layout : Layout
+    area_px : (k,) float, optional
+        Each point's blob area: with stray blobs present, an odd-sized one is the likelier
+        stray.
+    roll_deg : float
+        The head's roll (tilt) searched, ± degrees from upright.
+
+    Returns
+    -------
+    Identification: complete when the rule holds for one assignment of n of the points that
+    also fits the template's sections; otherwise incomplete (the markers the metric template
+    finds, for the error message; never a complete guess).
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    st = _structure(layout)
+    ranked = _ranked(pts, layout, st, roll_deg, area_px)
+    why = "no order of the points puts every section wholly below the one before"
+    if len(ranked) > 1 and ranked[1][0] - ranked[0][0] < AMBIGUOUS:
+        diff = ranked[0][1] != ranked[1][1]
+        names = ", ".join(layout.names[i] for i in np.flatnonzero(diff))
+        why, ranked = f"markers that cannot be told apart: {names}", []
+    if not ranked:
+        found = _template_match(pts, layout)
+        # The metric template only explains what was found; it never makes a frame complete.
+        return replace(found, rejected=why) if found.complete else found
+    index = ranked[0][1]
+    tmpl = template_xy(layout)
+    a = _affine(tmpl, pts[index])
+    res = np.hypot(*(_apply(a, tmpl) - pts[index]).T)
+    scale = float(np.sqrt(abs(np.linalg.det(a[:, :2]))))
+    return Identification(index, a, res, 0.35 * min(st.spacing_mm) * scale)
+
+
 def describe_mismatch(ident: Identification, layout: Layout, n_points: int) -> str:
     """'reference 4/4, eyebrow 5/6, ...; 2 points unexplained' for error messages."""
     parts = []
@@ -206,7 +505,8 @@ def describe_mismatch(ident: Identification, layout: Layout, n_points: int) -> s
         members = layout.section_index == s
         parts.append(f"{name} {int((ident.index[members] >= 0).sum())}/{int(members.sum())}")
     extra = n_points - ident.found
-    return ", ".join(parts) + (f"; {extra} point(s) unexplained" if extra else "")
+    text = ", ".join(parts) + (f"; {extra} point(s) unexplained" if extra else "")
+    return text + (f"; {ident.rejected}" if ident.rejected else "")
 
 
 def draw_found(

@@ -138,7 +138,7 @@ class _Neutral:
 
 def _identify_frame(frame: Frame, layout: Layout, p: ProcessParams) -> tuple[Detections, Any]:
     det = find_markers(frame.image, p.detect)
-    return det, identify(det.xy, layout)
+    return det, identify(det.xy, layout, area_px=det.area_px)
 
 
 def _still(frame: Frame, buffered: list[Any], p: ProcessParams) -> bool:
