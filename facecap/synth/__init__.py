@@ -13,13 +13,13 @@ from pathlib import Path
 import numpy as np
 
 from facecap.errors import check_fields
-from facecap.fap import faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.synth.audio import AudioTrack
 from facecap.synth.face import Face
 from facecap.synth.mocap import MocapMotion
 from facecap.synth.render import Camera, Optics, Spots, add_spots, finish, skin_image
 from facecap.synth.scenarios import NEUTRAL_S, RAMP_S, SCENARIOS, motion_for
+from facecap.synth.truefaps import true_faps
 from facecap.synth.truth import TRUTH_FORMAT, GroundTruth, truth_path
 
 __all__ = ["SCENARIOS", "GroundTruth", "SynthParams", "SynthResult", "SynthTake", "synthesize"]
@@ -279,10 +279,8 @@ class SynthTake:
         neutral_r, neutral_t = neutral.r_cam[0], neutral.t_cam_mm[0]
         neutral_cam = np.einsum("ij,tnj->tni", neutral_r, s.xyz_head_mm) + neutral_t
         disp = s.xyz_head_mm - self.face.neutral_mm[None]
-        faps, values = faps_from_displacements(disp, self.layout, self.face.fapu)
-        numbers = np.array([f.number for f in faps] + [48, 49, 50])
-        values = np.concatenate([values, head_faps(s.ypr_deg)], axis=1)
-        order = np.argsort(numbers)
+        # The true FAPs by a route of their own, not processing's `facecap.fap`.
+        numbers, values = true_faps(disp, self.layout, self.face.fapu.to_dict(), s.r_cam, neutral_r)
         meta = {
             "format": TRUTH_FORMAT,
             "scenario": self.scenario,
@@ -319,8 +317,8 @@ class SynthTake:
             head_t_mm=s.t_cam_mm,
             camera_matrix=self.camera.matrix,
             neutral_mm=self.face.neutral_mm,
-            fap_numbers=numbers[order],
-            fap_values=values[:, order],
+            fap_numbers=numbers,
+            fap_values=values,
             meta=meta,
         )
 
