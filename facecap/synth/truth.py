@@ -19,7 +19,8 @@ layout order (pixel centres at integer coordinates; head coordinates mm, +x subj
 ``camera_matrix``   (3, 3)          intrinsics K (no distortion)
 ``neutral_mm``      (n, 3)          this subject's neutral marker positions
 ``fap_numbers``     (K,) int        FAPs given in ``fap_values``, ascending
-``fap_values``      (F, K) float    true FAP values (FAPU; AU for 48-50), not rounded
+``fap_values``      (F, K) float    true FAP values (FAPU; AU for 48-50), not rounded, from
+                                    `facecap.synth.truefaps` (not processing's code)
 ``meta_json``       str             JSON: format, scenario, seed, fps, width, height, frames,
                                     marker_names, sections, rigid, fapu_mm, flash_frame,
                                     flash_time_ns, click_time_ns, click_sample,
