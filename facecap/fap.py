@@ -180,7 +180,9 @@ def faps_from_displacements(
     for j, f in enumerate(faps):
         w = layout.feature_point_weights(f.fp)
         assert w is not None  # drivable_faps kept only carried points
-        v = f.sign * (d[:, :, f.axis] @ w) / profile.unit_mm(f.unit)
+        # Only the point's own markers: another marker's NaN (lost) must not reach this FAP.
+        own = np.flatnonzero(w)
+        v = f.sign * (d[:, own, f.axis] @ w[own]) / profile.unit_mm(f.unit)
         out[:, j] = np.maximum(v, 0.0) if f.unidirectional else v
     return faps, out
 

@@ -345,3 +345,25 @@ def test_both_routes_agree_on_a_synthetic_take():
     assert sorted(numbers) == truth.fap_numbers.tolist()
     for j, n in enumerate(numbers):
         assert_allclose(truth.fap(n), values[:, j], atol=1e-6, err_msg=str(n))
+
+
+@pytest.mark.parametrize(
+    "lost,unknown",
+    [
+        ("brow_r_outer", [36]),  # 4.6
+        ("chin_l", [3, 15]),  # half of the chin bottom 2.1: the point is unknown
+        ("lip_corner_r", [7, 13, 54, 60]),  # 8.4
+    ],
+)
+@pytest.mark.parametrize("dims", [2, 3])
+def test_a_lost_marker_leaves_only_its_own_faps_unknown(lost, unknown, dims):
+    """The tracker gives a lost marker NaN; only the FAPs of its point become NaN."""
+    disp = displacements(dims)
+    disp[0, LAYOUT.index(lost)] = np.nan
+    faps, processing = faps_from_displacements(disp[..., :2], LAYOUT, FapuProfile())
+    truth = truefaps.displacement_faps(disp, LAYOUT, DEFAULT_MM)
+    for numbers, values in (([f.number for f in faps], processing), truth):
+        assert [n for j, n in enumerate(numbers) if np.isnan(values[0, j])] == unknown
+        assert not np.isnan(values[1]).any()
+        known = [j for j, n in enumerate(numbers) if n not in unknown]
+        assert off_by_hand([numbers[j] for j in known], values[:, known]) == []
