@@ -7,6 +7,8 @@ on MPEG-4 axes: +x toward the subject's left, +y up, +z toward the camera.
 
 from __future__ import annotations
 
+import json
+import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -188,6 +190,8 @@ def parse_layout(data: Mapping[str, Any], source: str) -> Layout:
         norm = float(np.linalg.norm(n))
         if norm == 0:
             raise LayoutError(f"{where}.normal: must not be zero")
+        if abs(norm - 1.0) < 1e-12:
+            norm = 1.0  # already unit (a written layout): keep it bit for bit
         markers.append(
             Marker(
                 name=str(m["name"]),
@@ -209,6 +213,93 @@ def parse_layout(data: Mapping[str, Any], source: str) -> Layout:
         description=str(data.get("description", "")),
         derived_points=derived,
     )
+
+
+_BARE_KEY = re.compile(r"[A-Za-z0-9_-]+")
+_LAYOUT_KEYS = ("name", "description", "reference_size_mm", "sections", "markers", "derived_points")
+
+
+def _toml_key(key: str) -> str:
+    return key if _BARE_KEY.fullmatch(key) else json.dumps(key)
+
+
+def _toml_value(value: Any, where: str) -> str:
+    if isinstance(value, bool | np.bool_):
+        return "true" if value else "false"
+    if isinstance(value, int | np.integer):
+        return str(int(value))
+    if isinstance(value, float | np.floating):
+        return repr(float(value))  # shortest text that reads back to the same float
+    if isinstance(value, str):
+        return json.dumps(value)  # JSON's escapes are all TOML basic-string escapes
+    if isinstance(value, Sequence | np.ndarray):
+        return "[" + ", ".join(_toml_value(v, where) for v in value) + "]"
+    raise LayoutError(f"{where}: cannot write {type(value).__name__} {value!r} as TOML")
+
+
+def _toml_table(name: str, table: Mapping[str, Any]) -> list[str]:
+    """`table` as ``[name]`` and its key = value lines, then its sub-tables."""
+    plain = {k: v for k, v in table.items() if not isinstance(v, Mapping)}
+    nested = {k: v for k, v in table.items() if isinstance(v, Mapping)}
+    lines = ["", f"[{name}]"] if plain or not nested else []
+    lines += [f"{_toml_key(k)} = {_toml_value(v, f'{name}.{k}')}" for k, v in plain.items()]
+    for k, v in nested.items():
+        lines += _toml_table(f"{name}.{_toml_key(k)}", v)
+    return lines
+
+
+def layout_toml(layout: Layout, extra: Mapping[str, Any] | None = None) -> str:
+    """`layout` as layout-file TOML, the inverse of `parse_layout`.
+
+    ``parse_layout(tomllib.loads(layout_toml(layout)), ...) == layout``: floats are written in
+    full, a marker's defaults (``fp = ""``, ``rigid``, ``jaw``, ``follows_jaw`` false) are left
+    out as in ``default.toml``.
+
+    Parameters
+    ----------
+    layout : Layout
+    extra : mapping, optional
+        More top-level keys to write (str, int, float, bool, lists of them, and mappings, which
+        become tables), e.g. a subject's FAPU distances; `parse_layout` ignores them.
+
+    Raises
+    ------
+    LayoutError
+        An `extra` key is one of the layout's own, or a value TOML cannot hold.
+    """
+    extra = dict(extra or {})
+    clash = sorted(set(extra) & set(_LAYOUT_KEYS))
+    if clash:
+        raise LayoutError(f"layout_toml: extra keys {clash} are the layout's own")
+    lines = [
+        f"name = {_toml_value(layout.name, 'name')}",
+        f"description = {_toml_value(layout.description, 'description')}",
+        f"reference_size_mm = {_toml_value(float(layout.reference_size_mm), 'reference_size_mm')}",
+        f"sections = {_toml_value(list(layout.sections), 'sections')}",
+    ]
+    lines += [
+        f"{_toml_key(k)} = {_toml_value(v, k)}"
+        for k, v in extra.items()
+        if not isinstance(v, Mapping)
+    ]
+    for m in layout.markers:
+        lines += ["", "[[markers]]", f"name = {_toml_value(m.name, 'name')}"]
+        lines.append(f"section = {_toml_value(m.section, m.name)}")
+        if m.fp:
+            lines.append(f"fp = {_toml_value(m.fp, m.name)}")
+        for flag in ("rigid", "jaw", "follows_jaw"):
+            if getattr(m, flag):
+                lines.append(f"{flag} = true")
+        lines.append(f"xyz_mm = {_toml_value([float(v) for v in m.xyz_mm], m.name)}")
+        lines.append(f"normal = {_toml_value([float(v) for v in m.normal], m.name)}")
+    if layout.derived_points:
+        lines += _toml_table(
+            "derived_points", {k: list(v) for k, v in layout.derived_points.items()}
+        )
+    for k, v in extra.items():
+        if isinstance(v, Mapping):
+            lines += _toml_table(_toml_key(k), v)
+    return "\n".join(lines) + "\n"
 
 
 def load_layout(path: str | Path | None = None) -> Layout:
