@@ -2,6 +2,8 @@
 
 ``SynthTake`` renders any instant of a scenario (the real-time recorder's synthetic source uses
 it); ``synthesize`` writes a whole take as a session file plus ``take.truth.npz`` beside it.
+``SynthParams.subject`` picks the face: the default one the processing was tuned on, or one drawn
+from a population (`facecap.synth.subject`).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from facecap.synth.face import Face
 from facecap.synth.mocap import MocapMotion
 from facecap.synth.render import Camera, Optics, Spots, add_spots, finish, skin_image
 from facecap.synth.scenarios import NEUTRAL_S, RAMP_S, SCENARIOS, motion_for
+from facecap.synth.subject import Anatomy, draw_subject
 from facecap.synth.truth import TRUTH_FORMAT, GroundTruth, truth_path
 
 __all__ = ["SCENARIOS", "GroundTruth", "SynthParams", "SynthResult", "SynthTake", "synthesize"]
@@ -28,9 +31,13 @@ __all__ = ["SCENARIOS", "GroundTruth", "SynthParams", "SynthResult", "SynthTake"
 #: of the frames and their timestamps.
 EPOCH_NS = 1_767_225_600_000_000_000
 AUDIO_BLOCK = 1024
-#: The nose as an occluder: a sphere in head coordinates (its front is the nose-tip marker).
-NOSE_CENTRE_MM = np.array([0.0, -14.0, 6.0])
-NOSE_RADIUS_MM = 14.0
+#: The average face's nose as an occluder: a sphere in head coordinates (its front is the
+#: nose-tip marker); a face's own is its ``anatomy``.
+NOSE_CENTRE_MM = np.array(Anatomy().nose_centre_mm)
+NOSE_RADIUS_MM = Anatomy().nose_radius_mm
+#: ``SynthParams.subject`` values besides a population subject's number.
+SUBJECT_DEFAULT = "default"
+SUBJECT_FROM_SEED = "seed"
 
 
 @dataclass(frozen=True)
@@ -55,6 +62,9 @@ class SynthParams:
     focal_px: float = 800.0
     distance_mm: float = 460.0
     optics: Optics = field(default_factory=Optics)
+    # "default": the face the processing was tuned on; "seed": the population subject drawn from
+    # `seed`; "17": population subject 17 whatever the seed.
+    subject: str = SUBJECT_DEFAULT
 
     def __post_init__(self) -> None:
         checks = [
@@ -86,8 +96,22 @@ class SynthParams:
                 0.0 <= self.flash_s < min(self.seconds, NEUTRAL_S),
                 "inside the neutral start",
             ),
+            (
+                "subject",
+                self.subject in (SUBJECT_DEFAULT, SUBJECT_FROM_SEED)
+                or (self.subject.isdigit() and self.subject.isascii() and len(self.subject) < 19),
+                '"default" (the face the processing was tuned on), "seed" (the population '
+                'subject drawn from the seed) or a population subject number such as "17"',
+            ),
         ]
         check_fields(self, "synth option ", checks)
+
+    @property
+    def subject_number(self) -> int | None:
+        """The population subject this take's face is, or None for the default face."""
+        if self.subject == SUBJECT_DEFAULT:
+            return None
+        return self.seed if self.subject == SUBJECT_FROM_SEED else int(self.subject)
 
     @property
     def camera(self) -> Camera:
@@ -130,7 +154,12 @@ class SynthTake:
         self.params = p = params or SynthParams()
         self.layout = layout or load_layout()
         self.motion = motion_for(scenario, p.seed, p.seconds)
-        self.face = Face.build(self.layout, np.random.default_rng([p.seed, 1]))
+        number = p.subject_number
+        self.face = (
+            Face.build(self.layout, np.random.default_rng([p.seed, 1]))
+            if number is None
+            else Face.from_subject(self.layout, draw_subject(self.layout, number))
+        )
         self.mocap = (
             MocapMotion.load(p.motion_file, self.layout, NEUTRAL_S + RAMP_S)
             if p.motion_file
@@ -147,8 +176,7 @@ class SynthTake:
             click_s=float(self.frame_times_s[self.flash_frame]),
             seed=p.seed,
         )
-        eyes = np.array([[32.0, 14.0, -12.0], [-32.0, 14.0, -12.0]])
-        self._glint_head_mm = eyes
+        self._glint_head_mm = np.array(self.face.anatomy.eyes_mm)
 
     def _frame_times(self) -> np.ndarray:
         p = self.params
@@ -188,13 +216,17 @@ class SynthTake:
         inside = (xy[..., 0] >= r) & (xy[..., 0] <= self.camera.width - 1 - r)
         inside &= (xy[..., 1] >= r) & (xy[..., 1] <= self.camera.height - 1 - r)
         # The nose as a sphere: a marker behind it, on the line of sight, is covered.
-        c = np.einsum("tij,j->ti", s.r_cam, NOSE_CENTRE_MM) + s.t_cam_mm  # (t, 3)
+        nose_mm, nose_r = (
+            np.array(self.face.anatomy.nose_centre_mm),
+            self.face.anatomy.nose_radius_mm,
+        )
+        c = np.einsum("tij,j->ti", s.r_cam, nose_mm) + s.t_cam_mm  # (t, 3)
         rel = c[:, None, :] - cam  # marker → nose centre
         ray = -cam  # marker → camera
         u = np.clip(np.sum(rel * ray, -1) / np.sum(ray * ray, -1), 0.0, 1.0)
         gap = np.linalg.norm(cam + u[..., None] * ray - c[:, None, :], axis=-1)
-        on_nose = np.linalg.norm(rel, axis=-1) < NOSE_RADIUS_MM + 3.0
-        free = (gap >= NOSE_RADIUS_MM) | on_nose
+        on_nose = np.linalg.norm(rel, axis=-1) < nose_r + 3.0
+        free = (gap >= nose_r) | on_nose
         seen = facing & inside & free
         # Discs that overlap: the farther marker is covered by the nearer.
         d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=-1)
@@ -247,11 +279,12 @@ class SynthTake:
         return image
 
     def _skin_ellipse(self, s: FrameState) -> tuple[np.ndarray, np.ndarray, float]:
-        centre = s.r_cam[0] @ np.array([0.0, -5.0, -20.0]) + s.t_cam_mm[0]
+        anatomy = self.face.anatomy
+        centre = s.r_cam[0] @ np.array(anatomy.skin_centre_mm) + s.t_cam_mm[0]
         px_per_mm = self.camera.focal_px / centre[2]
         return (
             self.camera.project(centre),
-            np.array([80.0, 115.0]) * px_per_mm,
+            np.array(anatomy.skin_axes_mm) * px_per_mm,
             float(-s.ypr_deg[0, 2]),
         )
 
@@ -270,6 +303,21 @@ class SynthTake:
         n = len(pts)
         xy = np.repeat(self.camera.project(cam.T)[:, None, :], self.params.motion_samples, axis=1)
         return Spots(xy, np.full(n, 0.7), np.full(n, 0.5), np.full(n, 255.0))
+
+    def subject_layout(self) -> Layout:
+        """The subject as a layout with its true geometry (`Face.as_layout`)."""
+        return self.face.as_layout()
+
+    @property
+    def subject_label(self) -> str:
+        """Who the subject is, in words (the session's ``subject``)."""
+        p = self.params
+        number = p.subject_number
+        if number is None:
+            return f"synthetic face, seed {p.seed}"
+        return f"synthetic population subject {number}" + (
+            " (from the seed)" if p.subject == SUBJECT_FROM_SEED else ""
+        )
 
     def truth(self) -> GroundTruth:
         """Ground truth at every frame time of the take."""
@@ -295,6 +343,7 @@ class SynthTake:
             "sections": [m.section for m in self.layout.markers],
             "rigid": [bool(r) for r in self.layout.rigid],
             "fapu_mm": self.face.fapu.to_dict(),
+            "subject": self.face.info(),
             "flash_frame": self.flash_frame,
             "flash_time_ns": int(self.time_ns(t[self.flash_frame])),
             "click_time_ns": int(self.time_ns(self.audio.click_s or 0.0)),
@@ -371,10 +420,15 @@ def synthesize(
         pixel_floor=p.pixel_floor,
         audio_sample_rate_hz=p.audio_rate_hz if p.audio_channels else 0,
         audio_channels=p.audio_channels,
-        subject=f"synthetic face, seed {p.seed}",
+        subject=take.subject_label,
         notes=SCENARIOS[scenario].description,
         clock_origin_ns=EPOCH_NS,
-        extra={"synth.scenario": scenario, "synth.seed": str(p.seed), "synth.truth": tpath.name},
+        extra={
+            "synth.scenario": scenario,
+            "synth.seed": str(p.seed),
+            "synth.subject": p.subject if p.subject_number is None else str(p.subject_number),
+            "synth.truth": tpath.name,
+        },
     )
     times_ns = take.time_ns(take.frame_times_s)
     audio_t0 = int(take.time_ns(take.audio.start_s))

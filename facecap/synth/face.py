@@ -5,19 +5,25 @@ camera; the forehead reference square spans z = 0). An expression is a set of ac
 action moves named markers along fixed vectors, and the jaw rotates the lower face about the
 temporomandibular axis, so the lower lip and chin swing down *and back* as a real jaw does.
 
-Magnitudes (mm at weight 1): inner brows up 12, jaw opening 40 at the lower lip, mouth width 55
-to 85 with a full smile, lip rounding brings the lips 8-11 forward, cheek lift 6.
+Magnitudes (mm at weight 1, for the average face; they scale with a subject's face): inner brows
+up 12, jaw opening 40 at the lower lip, mouth width 55 to 85 with a full smile, lip rounding brings
+the lips 8-11 forward, cheek lift 6.
+
+``Face.build`` makes the layout's average face with a little variation (the "default" subject);
+``Face.from_subject`` a face drawn from the population (`facecap.synth.subject`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
 from facecap.fap import FapuProfile
 from facecap.layout import Layout
+from facecap.synth.subject import Anatomy, Subject
 
 #: Action names and their ranges; weights outside are clipped.
 ACTIONS: dict[str, tuple[float, float]] = {
@@ -73,8 +79,9 @@ _BASIS: dict[str, dict[str, tuple[float, float, float]]] = {
 # Actions that move both sides; "brow_l" moves only the left, "brow_r" is its mirror.
 _SYMMETRIC = {"brow_squeeze", "smile", "pucker", "upper_lip", "lower_lip", "cheek"}
 
-# The jaw rotates about the x axis through this point (y, z), mm; weight 1 opens it this far.
-JAW_PIVOT_YZ_MM = (-20.0, -85.0)
+# The average face's jaw rotates about the x axis through this point (y, z), mm; weight 1 opens
+# it this far.
+JAW_PIVOT_YZ_MM = Anatomy().jaw_pivot_yz_mm
 JAW_MAX_DEG = 23.5
 _JAW_WEIGHT = {
     "chin_l": 1.0,
@@ -107,6 +114,46 @@ def _with_mirrors(table: Mapping[str, tuple[float, float, float]]) -> dict[str, 
     return out
 
 
+def _basis(layout: Layout) -> np.ndarray:
+    """(n_actions, n, 3) displacement per unit weight of each action, for the average face."""
+    names = layout.names
+    basis = np.zeros((len(ACTIONS), len(names), 3))
+    for a, action in enumerate(ACTIONS):
+        if action == "brow_r":
+            table = {_mirror(k) or k: np.asarray(v) * _FLIP_X for k, v in _BASIS["brow_l"].items()}
+        elif action in _SYMMETRIC:
+            table = _with_mirrors(_BASIS[action])
+        else:
+            table = {k: np.asarray(v, dtype=np.float64) for k, v in _BASIS.get(action, {}).items()}
+        for name, v in table.items():
+            if name in names:
+                basis[a, names.index(name)] = v
+    return basis
+
+
+def _jaw_weight(layout: Layout) -> np.ndarray:
+    jw = dict(_JAW_WEIGHT) | {_mirror(k) or k: w for k, w in _JAW_WEIGHT.items()}
+    return np.array([jw.get(n, 0.0) for n in layout.names])
+
+
+def _mouth_width_mm(layout: Layout, neutral_mm: np.ndarray) -> float | None:
+    """MW0: the lip corners' (8.3, 8.4) distance in x, or None without them."""
+    w3, w4 = layout.feature_point_weights("8.3"), layout.feature_point_weights("8.4")
+    if w3 is None or w4 is None:
+        return None
+    return float(np.abs((w3 - w4) @ neutral_mm[:, 0]))
+
+
+def _nose_to_mouth_mm(layout: Layout, neutral_mm: np.ndarray) -> float | None:
+    """MNS0 as the markers give it: the nose tip (9.3) over the mouth's middle, the mean of the
+    mid lips (8.1, 8.2), in y; None without them."""
+    tip = layout.feature_point_weights("9.3")
+    upper, lower = layout.feature_point_weights("8.1"), layout.feature_point_weights("8.2")
+    if tip is None or upper is None or lower is None:
+        return None
+    return float((tip - 0.5 * (upper + lower)) @ neutral_mm[:, 1])
+
+
 @dataclass(frozen=True)
 class Face:
     """A subject: neutral marker positions, normals, expression basis and FAPU.
@@ -119,6 +166,9 @@ class Face:
     basis : (n_actions, n, 3) float64, displacement per unit action weight.
     jaw_weight : (n,) float64, how much of the jaw rotation each marker follows.
     fapu : FapuProfile of this subject.
+    scale : float, the face's size against the layout's average face.
+    anatomy : Anatomy, the jaw pivot, nose, eyes and skin of this face.
+    subject : Subject or None, the population draw this face is (None: ``Face.build``'s).
     """
 
     layout: Layout
@@ -127,6 +177,9 @@ class Face:
     basis: np.ndarray
     jaw_weight: np.ndarray
     fapu: FapuProfile
+    scale: float = 1.0
+    anatomy: Anatomy = field(default_factory=Anatomy)
+    subject: Subject | None = None
 
     @classmethod
     def build(cls, layout: Layout, rng: np.random.Generator | None = None) -> Face:
@@ -144,33 +197,104 @@ class Face:
             centre = neutral[layout.rigid].mean(axis=0) if layout.rigid.any() else np.zeros(3)
             neutral[soft] = centre + (neutral[soft] - centre) * scale
             neutral[soft] += rng.normal(0.0, 0.8, size=(int(soft.sum()), 3))
-        names = layout.names
-        basis = np.zeros((len(ACTIONS), len(names), 3))
-        for a, action in enumerate(ACTIONS):
-            if action == "brow_r":
-                table = {
-                    _mirror(k) or k: np.asarray(v) * _FLIP_X for k, v in _BASIS["brow_l"].items()
-                }
-            elif action in _SYMMETRIC:
-                table = _with_mirrors(_BASIS[action])
-            else:
-                table = {
-                    k: np.asarray(v, dtype=np.float64) for k, v in _BASIS.get(action, {}).items()
-                }
-            for name, v in table.items():
-                if name in names:
-                    basis[a, names.index(name)] = v
-        jw = dict(_JAW_WEIGHT) | {_mirror(k) or k: w for k, w in _JAW_WEIGHT.items()}
-        jaw_weight = np.array([jw.get(n, 0.0) for n in names])
-        fp = layout.feature_point_weights
-        w3, w4 = fp("8.3"), fp("8.4")
-        mw0 = 55.0 * scale
-        if w3 is not None and w4 is not None:
-            mw0 = float(np.abs((w3 - w4) @ neutral[:, 0]))
+        mw0 = _mouth_width_mm(layout, neutral)
         fapu = FapuProfile(
-            es0_mm=64.0 * scale, ens0_mm=45.0 * scale, mns0_mm=17.0 * scale, mw0_mm=mw0
+            es0_mm=64.0 * scale,
+            ens0_mm=45.0 * scale,
+            mns0_mm=17.0 * scale,
+            mw0_mm=55.0 * scale if mw0 is None else mw0,
         )
-        return cls(layout, neutral, np.array(layout.normals), basis, jaw_weight, fapu)
+        return cls(
+            layout,
+            neutral,
+            np.array(layout.normals),
+            _basis(layout),
+            _jaw_weight(layout),
+            fapu,
+            scale=scale,
+        )
+
+    @classmethod
+    def from_subject(cls, layout: Layout, subject: Subject) -> Face:
+        """The face of population `subject` (`facecap.synth.subject.draw_subject`).
+
+        Its expressions move as far as the average face's times its scale; its FAPU are its own:
+        MW0 the lip corners' distance, MNS0 the nose tip's height over the mouth's middle (the
+        mean of the mid-lip markers), ES0 and ENS0 the average face's times its scale.
+        """
+        s = subject.scale
+        mw0 = _mouth_width_mm(layout, subject.neutral_mm)
+        mns0 = _nose_to_mouth_mm(layout, subject.neutral_mm)
+        fapu = FapuProfile(
+            es0_mm=64.0 * s,
+            ens0_mm=45.0 * s,
+            mns0_mm=17.0 * s if mns0 is None else mns0,
+            mw0_mm=55.0 * s if mw0 is None else mw0,
+        )
+        return cls(
+            layout,
+            np.array(subject.neutral_mm, dtype=np.float64),
+            np.array(subject.normals, dtype=np.float64),
+            _basis(layout) * s,
+            _jaw_weight(layout),
+            fapu,
+            scale=s,
+            anatomy=subject.anatomy,
+            subject=subject,
+        )
+
+    @property
+    def reference_size_mm(self) -> tuple[float, float]:
+        """(x, y) sides of this face's reference plate, mm."""
+        if self.subject is not None:
+            return self.subject.plate_size_mm
+        return (self.layout.reference_size_mm, self.layout.reference_size_mm)
+
+    def info(self) -> dict[str, Any]:
+        """What subject this is, JSON-ready (the ground truth's ``meta["subject"]``).
+
+        Always ``kind`` ("default" or "population"), ``id`` (the population number, or None),
+        ``scale``, ``reference_size_x_mm``, ``reference_size_y_mm``, ``reference_slope_deg``;
+        a population subject adds its draws (`Subject.to_dict`).
+        """
+        if self.subject is not None:
+            return self.subject.to_dict()
+        x, y = self.reference_size_mm
+        return {
+            "kind": "default",
+            "id": None,
+            "scale": self.scale,
+            "reference_size_x_mm": x,
+            "reference_size_y_mm": y,
+            "reference_slope_deg": 0.0,
+        }
+
+    def as_layout(self) -> Layout:
+        """This subject as a layout: the layout's markers at this face's neutral positions.
+
+        Names, sections, feature points and flags are the layout's; ``xyz_mm`` and ``normal``
+        this face's; ``reference_size_mm`` the mean side of its plate (``info()`` has both).
+        """
+        markers = tuple(
+            replace(
+                m,
+                xyz_mm=(float(p[0]), float(p[1]), float(p[2])),
+                normal=(float(n[0]), float(n[1]), float(n[2])),
+            )
+            for m, p, n in zip(self.layout.markers, self.neutral_mm, self.normals, strict=True)
+        )
+        info = self.info()
+        who = (
+            f"population subject {info['id']}"
+            if info["kind"] == "population"
+            else "the default synthetic subject"
+        )
+        return replace(
+            self.layout,
+            markers=markers,
+            reference_size_mm=float(np.mean(self.reference_size_mm)),
+            description=f"{self.layout.description} — {who}".lstrip(" —"),
+        )
 
     def positions(self, actions: Mapping[str, np.ndarray], count: int = 1) -> np.ndarray:
         """Marker positions for action weights.
@@ -193,7 +317,7 @@ class Face:
         p = self.neutral_mm[None] + np.einsum("ta,anc->tnc", w, self.basis)
         theta = np.radians(JAW_MAX_DEG) * w[:, list(ACTIONS).index("jaw")]
         c, s = np.cos(theta)[:, None], np.sin(theta)[:, None]
-        y0, z0 = JAW_PIVOT_YZ_MM
+        y0, z0 = self.anatomy.jaw_pivot_yz_mm
         y, z = p[..., 1] - y0, p[..., 2] - z0
         jw = self.jaw_weight[None]
         p[..., 1] += jw * (c * y - s * z - y)
