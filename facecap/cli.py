@@ -133,6 +133,13 @@ def _say(ctx: click.Context, text: str) -> None:
     default=None,
     help="Marker layout TOML to wear (default: the built-in 23-marker layout).",
 )
+@click.option(
+    "--subject",
+    default=None,
+    metavar="default|N",
+    help="Whose face: N = population subject N (the same face whatever --seed), default = the "
+    "face the processing was tuned on [default: the population subject drawn from --seed].",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -152,12 +159,14 @@ def synth(
     channels: int,
     motion_file: str | None,
     layout_path: str | None,
+    subject: str | None,
     overwrite: bool,
 ) -> None:
     """Write a synthetic take of SCENARIO and its ground truth.
 
     Scenarios: still, brow-left, lips, jaw, speech, turn15, turn30, turn45, nod, tilt, mixed.
-    Each starts with 1.5 s of a neutral, head-on face.
+    Each starts with 1.5 s of a neutral, head-on face. The face is a subject drawn from a
+    population (size, proportions, reference plate, placement) unless --subject default.
     """
     from dataclasses import replace
 
@@ -174,6 +183,13 @@ def synth(
         raise click.BadParameter(
             f"{size!r} is not WIDTHxHEIGHT, e.g. 640x480", param_hint="--size"
         ) from None
+    if subject is None:
+        subject = "seed"
+    elif not (subject in ("default", "seed") or (subject.isdigit() and subject.isascii())):
+        raise click.BadParameter(
+            f"{subject!r}; use default or a population subject number such as 17",
+            param_hint="--subject",
+        )
     params = SynthParams(
         seconds=seconds,
         seed=seed,
@@ -186,6 +202,7 @@ def synth(
         audio_channels=channels,
         optics=replace(Optics(), reflection=reflection, glints=glints),
         motion_file=motion_file,
+        subject=subject,
     )
     from facecap.layout import load_layout
 
