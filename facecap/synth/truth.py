@@ -21,10 +21,23 @@ layout order (pixel centres at integer coordinates; head coordinates mm, +x subj
 ``fap_numbers``     (K,) int        FAPs given in ``fap_values``, ascending
 ``fap_values``      (F, K) float    true FAP values (FAPU; AU for 48-50), not rounded
 ``meta_json``       str             JSON: format, scenario, seed, fps, width, height, frames,
-                                    marker_names, sections, rigid, fapu_mm, flash_frame,
-                                    flash_time_ns, click_time_ns, click_sample,
+                                    marker_names, sections, rigid, fapu_mm, subject,
+                                    flash_frame, flash_time_ns, click_time_ns, click_sample,
                                     audio_start_ns, audio_rate_hz, neutral_s, params
 ==================  ==============  =========================================================
+
+``subject`` (added within format 1; older files lack it) is who the face is, its true geometry
+beside ``neutral_mm``: ``kind`` ``"default"`` (the face the processing was tuned on) or
+``"population"`` (``facecap.synth.subject``), ``id`` (the population number, null for the
+default), ``scale`` (face size against the layout's average face), ``reference_size_x_mm`` and
+``reference_size_y_mm`` (the rigid plate's sides), ``reference_slope_deg`` (how far its plane
+slopes back). A population subject adds ``sections`` (per section its ``width``, ``height`` and
+``gap`` factors, on top of ``scale``; the plate's section only ``gap``), ``reference_shift_mm``
+([x, y] of the plate against its average place), ``asymmetry`` (``left``/``right``: ``width``
+factor and ``dy_mm``) and ``draws`` (draws until the layout's rule held). ``fapu_mm`` is that
+subject's: for a population subject MW0 is its lip-corner distance, MNS0 its nose tip's height
+over the mean of the mid-lip markers, ES0 and ENS0 the average face's times ``scale``. The
+subject as a layout file: ``SynthTake.subject_layout()`` and ``facecap.layout.layout_toml``.
 
 The truth of a take recorded from the synthetic camera (``facecap demo``) has the same arrays
 for the frames the session holds, matched by timestamp (row i is the session's frame i, its
