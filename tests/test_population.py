@@ -249,6 +249,11 @@ def test_subject_layout_is_the_true_geometry_and_round_trips():
     assert data["fapu_mm"]["mw0_mm"] == take.face.fapu.mw0_mm
 
 
+def test_population_ranges_are_checked_by_name():
+    with pytest.raises(ParameterError, match=r"population plate_aspect_max = 0\.5"):
+        replace(POPULATION, plate_aspect_max=0.5)
+
+
 @pytest.mark.parametrize("bad", ["abc", "-3", "1.5", "", " 7", "٣"])
 def test_bad_subject_is_refused_by_name(bad):
     with pytest.raises(ParameterError, match="synth option subject"):

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from facecap.errors import LayoutError, ParameterError
+from facecap.errors import LayoutError, ParameterError, check_fields
 from facecap.layout import Layout
 from facecap.synth.render import Camera
 
@@ -90,6 +90,30 @@ class Population:
     min_spacing_mm: float = 10.0  # 2.5 diameters of a 4 mm marker
     frame_margin_px: float = 8.0
     max_draws: int = 10_000
+
+    def __post_init__(self) -> None:
+        lo, hi = self.scale
+        side_lo, side_hi = self.plate_side_mm
+        slope_lo, slope_hi = self.plate_slope_deg
+        checks = [
+            ("scale", 0.0 < lo <= hi <= 3.0, "(low, high) with 0 < low ≤ high ≤ 3"),
+            ("proportion", 0.0 <= self.proportion < 1.0, "between 0 and 1 (0.2 is ±20 %)"),
+            ("gap", 0.0 <= self.gap < 1.0, "between 0 and 1 (0.2 is ±20 %)"),
+            ("plate_side_mm", 0.0 < side_lo <= side_hi, "(low, high) mm with 0 < low ≤ high"),
+            ("plate_aspect_max", self.plate_aspect_max >= 1.0, "≥ 1 (1 is a square)"),
+            ("plate_slope_deg", 0.0 <= slope_lo <= slope_hi < 90.0, "(low, high) in [0, 90)"),
+            ("plate_shift_mm", self.plate_shift_mm >= 0.0, "≥ 0"),
+            ("plate_x_mm", self.plate_x_mm >= 0.0, "≥ 0"),
+            ("placement_mm", self.placement_mm >= 0.0, "≥ 0"),
+            ("placement_z_mm", self.placement_z_mm >= 0.0, "≥ 0"),
+            ("asymmetry", 0.0 <= self.asymmetry < 1.0, "between 0 and 1 (0.03 is ±3 %)"),
+            ("asymmetry_mm", self.asymmetry_mm >= 0.0, "≥ 0"),
+            ("section_margin_mm", self.section_margin_mm >= 0.0, "≥ 0"),
+            ("min_spacing_mm", self.min_spacing_mm >= 0.0, "≥ 0"),
+            ("frame_margin_px", self.frame_margin_px >= 0.0, "≥ 0"),
+            ("max_draws", self.max_draws >= 1, "≥ 1"),
+        ]
+        check_fields(self, "population ", checks)
 
 
 POPULATION = Population()
@@ -223,6 +247,7 @@ def _draw_once(
     )
     p0 = x0[rigid]
     pc0 = p0.mean(axis=0)
+    # The layout's plate (its unit: reference_size_mm) stretched to w × h, its depth kept.
     d = (p0 - pc0) * np.array([w, h, layout.reference_size_mm]) / layout.reference_size_mm
     t = np.radians(slope)
     back = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(t), np.sin(t)], [0.0, -np.sin(t), np.cos(t)]])
