@@ -254,7 +254,7 @@ def test_population_ranges_are_checked_by_name():
         replace(POPULATION, plate_aspect_max=0.5)
 
 
-@pytest.mark.parametrize("bad", ["abc", "-3", "1.5", "", " 7", "٣"])
+@pytest.mark.parametrize("bad", ["abc", "-3", "1.5", "", " 7", "٣", 17])
 def test_bad_subject_is_refused_by_name(bad):
     with pytest.raises(ParameterError, match="synth option subject"):
         SynthParams(subject=bad)

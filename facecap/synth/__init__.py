@@ -98,8 +98,13 @@ class SynthParams:
             ),
             (
                 "subject",
-                self.subject in (SUBJECT_DEFAULT, SUBJECT_FROM_SEED)
-                or (self.subject.isdigit() and self.subject.isascii() and len(self.subject) < 19),
+                isinstance(self.subject, str)
+                and (
+                    self.subject in (SUBJECT_DEFAULT, SUBJECT_FROM_SEED)
+                    or (
+                        self.subject.isdigit() and self.subject.isascii() and len(self.subject) < 19
+                    )
+                ),
                 '"default" (the face the processing was tuned on), "seed" (the population '
                 'subject drawn from the seed) or a population subject number such as "17"',
             ),

@@ -119,9 +119,12 @@ class Population:
 POPULATION = Population()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Subject:
     """One drawn subject: its true neutral geometry and the draws that made it.
+
+    Compare subjects by their ``neutral_mm`` and `to_dict` (it holds arrays, so ``==`` is
+    identity).
 
     Attributes
     ----------
