@@ -210,6 +210,8 @@ def _template_match(
 
 #: Stray blobs (glints, lamps) beyond the layout's count that identification sees through.
 MAX_STRAYS = 3
+#: Choices of kept points sorted per vectorized call (bounds memory).
+SUBSETS_PER_CALL = 128
 #: Head roll searched at the neutral frame (degrees, ±) and the grid's step.
 ROLL_SEARCH_DEG = 30.0
 ROLL_STEP_DEG = 1.5
@@ -331,52 +333,66 @@ def _rule_assignments(
     return index, margin
 
 
-def _fit_rms(src: np.ndarray, dst: np.ndarray) -> float:
-    """RMS residual of the best affine (≥ 4 points) or similarity (2-3) map src → dst."""
-    if len(src) < 2:
-        return 0.0
-    a = _affine(src, dst) if len(src) >= 4 else _similarity(src, dst)
-    return float(np.sqrt(np.mean(np.sum((_apply(a, src) - dst) ** 2, axis=1))))
-
-
-def _prior_cost(points: np.ndarray, index: np.ndarray, layout: Layout, st: _Structure) -> float:
-    """How well an assignment fits the template, section by section; inf when it cannot be.
+def _prior_costs(
+    points: np.ndarray, index: np.ndarray, layout: Layout, st: _Structure
+) -> np.ndarray:
+    """How well assignments fit the template, section by section; inf where one cannot be.
 
     Each section is mapped onto its points by a similarity of its own (so proportions may
     differ); the sections must agree on the face's roll (within `SECTION_ROLL_DEG`) and scale
     (within `SECTION_SCALE`; the reference plate's size is free), and each must keep its shape:
-    the RMS residual of an affine fit, in units of its smallest template spacing at the face's
-    scale, at most `SECTION_FIT`. The cost is the sum of the squared misfits.
+    the RMS residual of an affine fit (a similarity for 3 markers), in units of its smallest
+    template spacing at the face's scale, at most `SECTION_FIT`. The cost is the sum of the
+    squared misfits.
+
+    Parameters
+    ----------
+    points : (k, 2) image points.
+    index : (b, n) int, assignments (each marker's point).
+
+    Returns
+    -------
+    (b,) float costs.
     """
     tmpl = template_xy(layout)
-    rolls, scales, fits = [], [], []
-    for sec in range(len(st.sizes)):
-        members = st.order[sec]
-        if len(members) < 2:
-            continue
-        src, dst = tmpl[members], points[index[members]]
-        own = _similarity(src, dst)
-        scales.append(float(np.sqrt(abs(np.linalg.det(own[:, :2])))))
-        rolls.append(float(np.arctan2(own[1, 0], own[0, 0])))
-        fits.append((sec, _fit_rms(src, dst) if len(members) >= 3 else 0.0))
+    z = points[:, 0] + 1j * points[:, 1]
     rigid_sections = {int(layout.section_index[i]) for i in np.flatnonzero(layout.rigid)}
-    soft = [k for k, (sec, _) in enumerate(fits) if sec not in rigid_sections] or list(
-        range(len(fits))
-    )
-    face_scale = float(np.median([scales[k] for k in soft]))
-    face_roll = float(np.angle(np.mean(np.exp(1j * np.array([rolls[k] for k in soft])))))
-    cost = 0.0
-    for k, (sec, rms) in enumerate(fits):
-        turn = abs(np.angle(np.exp(1j * (rolls[k] - face_roll))))
-        if np.degrees(turn) > SECTION_ROLL_DEG:
-            return np.inf
-        ratio = scales[k] / face_scale
-        if sec not in rigid_sections and not 1 / SECTION_SCALE <= ratio <= SECTION_SCALE:
-            return np.inf
-        misfit = rms / max(st.spacing_mm[sec] * face_scale, 1e-9)
-        if misfit > SECTION_FIT:
-            return np.inf
-        cost += misfit * misfit
+    secs = [s for s in range(len(st.sizes)) if st.sizes[s] >= 2]
+    gains, rms = [], []
+    for sec in secs:
+        members = st.order[sec]
+        src = tmpl[members, 0] + 1j * tmpl[members, 1]
+        src = src - src.mean()
+        dst = z[index[:, members]]
+        dst = dst - dst.mean(axis=1, keepdims=True)
+        # Least-squares similarity as one complex gain: dst ≈ g · src.
+        g = (dst @ np.conj(src)) / np.sum(np.abs(src) ** 2)
+        gains.append(g)
+        if len(members) >= 4:
+            a = np.column_stack([tmpl[members], np.ones(len(members))])
+            resid = np.eye(len(members)) - a @ np.linalg.pinv(a)  # affine residual maker
+            d = np.stack([dst.real, dst.imag], axis=2)
+            r = np.einsum("ij,bjc->bic", resid, d)
+            rms.append(np.sqrt(np.mean(np.sum(r * r, axis=2), axis=1)))
+        elif len(members) == 3:
+            r = dst - g[:, None] * src[None]
+            rms.append(np.sqrt(np.mean(np.abs(r) ** 2, axis=1)))
+        else:
+            rms.append(np.zeros(len(index)))
+    gain = np.stack(gains, axis=1)  # (b, sections)
+    soft = [k for k, sec in enumerate(secs) if sec not in rigid_sections] or list(range(len(secs)))
+    face_scale = np.median(np.abs(gain[:, soft]), axis=1)
+    face_roll = np.angle(np.sum(gain[:, soft] / np.abs(gain[:, soft]), axis=1))
+    cost = np.zeros(len(index))
+    for k, sec in enumerate(secs):
+        turn = np.abs(np.angle(gain[:, k] * np.exp(-1j * face_roll)))
+        bad = np.degrees(turn) > SECTION_ROLL_DEG
+        if sec not in rigid_sections:
+            ratio = np.abs(gain[:, k]) / face_scale
+            bad |= (ratio < 1 / SECTION_SCALE) | (ratio > SECTION_SCALE)
+        misfit = rms[k] / np.maximum(st.spacing_mm[sec] * face_scale, 1e-9)
+        bad |= misfit > SECTION_FIT
+        cost = np.where(bad, np.inf, cost + misfit * misfit)
     return cost
 
 
@@ -424,31 +440,40 @@ def _ranked(
     m = len(layout)
     if len(pts) < m:
         return []
-    sub = _trim_strays(pts, m)
+    # Far blobs are dropped only when there are too many to try every choice: a large
+    # reference plate's corners lie far from the rest of the face too.
+    sub = np.arange(len(pts)) if len(pts) - m <= MAX_STRAYS else _trim_strays(pts, m)
     if len(sub) - m > MAX_STRAYS:
         return []
     keep = sub[_candidates(len(sub), m)]
     step = np.radians(ROLL_STEP_DEG)
     angles = np.arange(-np.radians(roll_deg), np.radians(roll_deg) + step / 2, step)
-    index, margin = _rule_assignments(pts, keep, st, angles)
     unit = min(st.spacing_mm) * _face_px_per_mm(pts[sub], layout)
-    ok = margin > -RULE_SLACK * unit
-    if not ok.any():
+    found: dict[bytes, tuple[float, np.ndarray]] = {}
+    for c in range(0, len(keep), SUBSETS_PER_CALL):
+        index, margin = _rule_assignments(pts, keep[c : c + SUBSETS_PER_CALL], st, angles)
+        ok = margin > -RULE_SLACK * unit
+        if not ok.any():
+            continue
+        flat, gaps = index[ok], margin[ok]
+        uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
+        widest = np.full(len(uniq), -np.inf)
+        np.maximum.at(widest, inverse.ravel(), gaps)
+        for idx, gap in zip(uniq, widest.tolist(), strict=True):
+            key = idx.tobytes()
+            if key not in found or found[key][0] < gap:
+                found[key] = (gap, idx)
+    if not found:
         return []
-    flat, gaps = index[ok], margin[ok]
-    uniq, inverse = np.unique(flat, axis=0, return_inverse=True)
-    widest = np.full(len(uniq), -np.inf)
-    np.maximum.at(widest, inverse.ravel(), gaps)
-    out = []
+    gaps = np.array([g for g, _ in found.values()])
+    orders = np.stack([idx for _, idx in found.values()])
     odd = np.zeros(len(pts))
     if area is not None:
         a = np.maximum(np.asarray(area, dtype=np.float64), 1.0)
         odd = SIZE_WEIGHT * np.minimum(np.log(a / np.median(a)) ** 2, 9.0)
-    for idx, gap in zip(uniq, widest, strict=True):
-        cost = _prior_cost(pts, idx, layout, st) + (max(0.0, -gap) / unit) ** 2 / RULE_SLACK
-        cost += float(odd[idx].sum())
-        if np.isfinite(cost):
-            out.append((float(cost), idx))
+    cost = _prior_costs(pts, orders, layout, st)
+    cost += np.maximum(0.0, -gaps / unit) ** 2 / RULE_SLACK + odd[orders].sum(axis=1)
+    out = [(float(c), idx) for c, idx in zip(cost, orders, strict=True) if np.isfinite(c)]
     out.sort(key=lambda c: c[0])
     return out
 
@@ -489,13 +514,32 @@ def identify(
     if not ranked:
         found = _template_match(pts, layout)
         # The metric template only explains what was found; it never makes a frame complete.
-        return replace(found, rejected=why) if found.complete else found
+        return replace(found, rejected=why) if len(pts) >= len(layout) else found
     index = ranked[0][1]
     tmpl = template_xy(layout)
     a = _affine(tmpl, pts[index])
     res = np.hypot(*(_apply(a, tmpl) - pts[index]).T)
     scale = float(np.sqrt(abs(np.linalg.det(a[:, :2]))))
     return Identification(index, a, res, 0.35 * min(st.spacing_mm) * scale)
+
+
+def identify_by_sort(points: np.ndarray, layout: Layout) -> Identification:
+    """The original design's identification, exactly: sort by y into sections by count, each
+    section by x (`sort_guess`). It needs exactly the layout's count of points; with any other
+    count nothing is identified (the template match says what was found)."""
+    pts = np.asarray(points, dtype=np.float64)
+    index = sort_guess(pts, layout)
+    if index is None:
+        found = _template_match(pts, layout)
+        why = f"the original sort needs exactly {len(layout)} points, found {len(pts)}"
+        return replace(found, rejected=why)
+    tmpl = template_xy(layout)
+    a = _affine(tmpl, pts[index])
+    res = np.hypot(*(_apply(a, tmpl) - pts[index]).T)
+    spacing = min(_structure(layout).spacing_mm)
+    return Identification(
+        index, a, res, 0.35 * spacing * float(np.sqrt(abs(np.linalg.det(a[:, :2]))))
+    )
 
 
 def describe_mismatch(ident: Identification, layout: Layout, n_points: int) -> str:

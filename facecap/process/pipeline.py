@@ -35,7 +35,13 @@ from facecap.process.detect import (
     refine,
 )
 from facecap.process.export import write_head_pose, write_tracks
-from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
+from facecap.process.identify import (
+    IdentifyError,
+    describe_mismatch,
+    draw_found,
+    identify,
+    identify_by_sort,
+)
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
 from facecap.process.spotmodel import Reflection, bias_at, centre_bias
@@ -138,6 +144,8 @@ class _Neutral:
 
 def _identify_frame(frame: Frame, layout: Layout, p: ProcessParams) -> tuple[Detections, Any]:
     det = find_markers(frame.image, p.detect)
+    if p.detect.method is Method.SEED:
+        return det, identify_by_sort(det.xy, layout)
     return det, identify(det.xy, layout, area_px=det.area_px)
 
 
