@@ -45,24 +45,31 @@ from facecap.synth.evaluate import (
     score_faps,
     score_tracking,
 )
+from facecap.synth.mocap import animface_layout
 from facecap.synth.truth import GroundTruth
 
 SCENARIOS = ("still", "speech", "turn30")
+ANIMFACE = Path(__file__).resolve().parents[2] / "shared/data/animface/CheeksMoCap.npz"
 
 
-def one_take(job: tuple[int, str, float, str]) -> dict:
+def one_take(job: tuple[int | str, str, float, str]) -> dict:
+    """Synthesize, process and score one take; `subject` a population number or a path to an
+    AnimFace capture (the real performer's geometry, `facecap.synth.mocap.animface_layout`)."""
     subject, scenario, seconds, root = job
     layout = load_layout()
     soft = ~layout.rigid
     out: dict = {"subject": subject, "scenario": scenario}
     with tempfile.TemporaryDirectory(dir=root) as tmp:
         d = Path(tmp)
-        seed = 7919 * subject + SCENARIOS.index(scenario)
-        r = synthesize(
-            scenario,
-            d / "take.mcap",
-            SynthParams(seconds=seconds, seed=seed, subject=str(subject)),
-        )
+        if isinstance(subject, int):
+            seed = 7919 * subject + SCENARIOS.index(scenario)
+            params = SynthParams(seconds=seconds, seed=seed, subject=str(subject))
+            wears = None
+        else:
+            params = SynthParams(seconds=seconds, seed=11 + SCENARIOS.index(scenario))
+            wears = animface_layout(subject, layout)
+            out["subject"] = "animface"
+        r = synthesize(scenario, d / "take.mcap", params, layout=wears)
         g = GroundTruth.load(r.truth_path)
         try:
             res = process_session(r.session_path, d / "out", ProcessParams())
@@ -187,12 +194,17 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write every row here")
+    ap.add_argument(
+        "--animface",
+        type=Path,
+        default=ANIMFACE,
+        help="an AnimFace capture whose performer is one more subject (skipped if missing)",
+    )
     a = ap.parse_args()
-    jobs = [
-        (s, sc, a.seconds, tempfile.gettempdir())
-        for s in range(a.first, a.first + a.subjects)
-        for sc in SCENARIOS
-    ]
+    subjects: list[int | str] = list(range(a.first, a.first + a.subjects))
+    if a.animface.exists():
+        subjects.append(str(a.animface))
+    jobs = [(s, sc, a.seconds, tempfile.gettempdir()) for s in subjects for sc in SCENARIOS]
     with ProcessPoolExecutor(a.workers) as pool:
         rows = list(pool.map(one_take, jobs))
     for r in rows:
@@ -205,7 +217,13 @@ def main() -> None:
         f"{a.seconds:g} s each, default layout and parameters"
     )
     print()
-    summary(rows)
+    summary([r for r in rows if r["subject"] != "animface"])
+    real = [r for r in rows if r["subject"] == "animface"]
+    if real:
+        print()
+        print("AnimFace performer (a real person's marker geometry), default layout:")
+        print()
+        summary(real)
     if a.json:
         a.json.write_text(json.dumps(rows, indent=1, default=float))
 

@@ -199,3 +199,16 @@ def test_seed_method_is_the_original_sort_exactly():
     # With a point more than the layout has, the original sort identifies nothing.
     more = identify_by_sort(np.vstack([det.xy, [[5.0, 5.0]]]), LAYOUT)
     assert not more.complete
+
+
+ANIMFACE = Path(__file__).resolve().parents[2] / "shared" / "data" / "animface"
+
+
+@pytest.mark.skipif(not ANIMFACE.exists(), reason="../shared/data/animface not beside the repo")
+@pytest.mark.parametrize("seed", [1, 2])
+def test_a_real_persons_marker_geometry_is_identified(seed):
+    from facecap.synth.mocap import animface_layout
+
+    real = animface_layout(ANIMFACE / "CheeksMoCap.npz", LAYOUT)
+    det, truth = stranger(layout=real, n=seed)
+    assert_correct(identify(det.xy, LAYOUT, area_px=det.area_px), det.xy, truth)

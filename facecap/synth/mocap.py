@@ -105,3 +105,49 @@ class MocapMotion:
         k = np.minimum(np.floor(u).astype(np.int64), len(self.disp_mm) - 2)
         f = (u - k)[:, None, None]
         return self.disp_mm[k] * (1.0 - f) + self.disp_mm[k + 1] * f
+
+
+#: The AnimFace performer's markers that stand in for facecap's where a rule-keeping choice
+#: differs from the motion mapping: their upper cheek markers lie wholly above the lips (the
+#: lower ones, which follow the smile best, do not).
+ANIMFACE_GEOMETRY_NAMES = ANIMFACE_NAMES | {"cheek_l": "Lcheek_Up", "cheek_r": "Rcheek_up"}
+#: The reference plate put on the performer's forehead: side (mm) and slope back (degrees).
+ANIMFACE_PLATE_MM = 30.0
+ANIMFACE_PLATE_SLOPE_DEG = 12.0
+
+
+def animface_layout(path: str | Path, base: Layout) -> Layout:
+    """A real person's marker geometry as a layout: the AnimFace performer's first frame.
+
+    Each of `base`'s markers sits where its AnimFace counterpart was (`ANIMFACE_GEOMETRY_NAMES`);
+    the capture has no reference plate, so a flat 30 mm square is put on the forehead, centred
+    on ``ForeHead_M`` and sloping back like the forehead there. Nobody chose these proportions:
+    the brows lie 19 mm below the plate, the mouth is 74 mm wide, the face asymmetric.
+    Head axes as facecap's: the plate's centre at (0, 65, 0), like the default layout's.
+    """
+    from dataclasses import replace
+
+    with np.load(Path(path), allow_pickle=False) as z:
+        xyz = np.asarray(z["xyz_mm"][0], dtype=np.float64)
+        names = [str(n) for n in z["marker_names"]]
+    centre = xyz[names.index("ForeHead_M")]
+    slope = np.radians(ANIMFACE_PLATE_SLOPE_DEG)
+    plate_rows = base.xyz_mm[base.rigid]
+    plate_mid = plate_rows.mean(axis=0)
+    half = 0.5 * ANIMFACE_PLATE_MM
+    markers = []
+    for m, p in zip(base.markers, base.xyz_mm, strict=True):
+        if m.rigid:
+            u = np.sign(p[:2] - plate_mid[:2]) * half  # the corner's side, in the plate
+            corner = np.array([u[0], u[1] * np.cos(slope), -u[1] * np.sin(slope)])
+            normal = (0.0, float(np.sin(slope)), float(np.cos(slope)))
+            markers.append(replace(m, xyz_mm=_mm(corner), normal=normal))
+        else:
+            at = xyz[names.index(ANIMFACE_GEOMETRY_NAMES[m.name])]
+            markers.append(replace(m, xyz_mm=_mm(at - centre)))
+    return replace(base, name="animface-performer", markers=tuple(markers))
+
+
+def _mm(v: np.ndarray) -> tuple[float, float, float]:
+    """Relative to the plate's centre → head coordinates with the plate centre at (0, 65, 0)."""
+    return (float(v[0]), float(v[1]) + 65.0, float(v[2]))
