@@ -1,8 +1,8 @@
 """Every face, not only ours: random population subjects through `facecap process`.
 
 For each of N subjects (drawn by `facecap synth --subject K`, seeds not tuned on) and each of
-`still`, `speech` and `turn30` (10 s), a take is synthesized, processed with the default layout
-and parameters (nothing about the subject given), and scored against its ground truth:
+`still`, `speech`, `turn30` and `brow-left` (10 s), a take is synthesized, processed with the
+default layout and parameters (nothing about the subject given), and scored against its truth:
 
 - identification: the take processed, and every marker at the neutral frame within 1 px of its
   own truth (a marker assigned wrongly counts);
@@ -12,7 +12,9 @@ and parameters (nothing about the subject given), and scored against its ground 
 - head-motion removal: `still` RMS (mm) above the tracking noise (the centre error of the
   moving markers, in mm at their depth); `turn30` RMS by 10° bin of head angle against the
   one-camera limit (true pose and depths; target 1.25 × limit + 0.1 mm, ≤ 0.3 mm within 10°);
-- FAPs: median correlation of the moving FAPs (`speech`, `turn30`).
+- FAPs: median correlation of the moving FAPs (`speech`, `turn30`); on `brow-left` (only the
+  subject's left brow moves) the largest FAP that should be still, as a share of the smallest
+  moving FAP's range (≤ 10 %; the default face 4 %).
 
     python benchmarks/bench_subjects.py [--subjects 50] [--first 1000] [--workers 2]
 
@@ -48,7 +50,10 @@ from facecap.synth.evaluate import (
 from facecap.synth.mocap import animface_layout
 from facecap.synth.truth import GroundTruth
 
-SCENARIOS = ("still", "speech", "turn30")
+SCENARIOS = ("still", "speech", "turn30", "brow-left")
+#: brow-left: the largest FAP that should be still, as a share of the smallest moving FAP's
+#: range (the default face: 7 of 163 FAPU, 4 %).
+ISOLATION = 0.10
 ANIMFACE = Path(__file__).resolve().parents[2] / "shared/data/animface/CheeksMoCap.npz"
 
 
@@ -112,10 +117,17 @@ def one_take(job: tuple[int | str, str, float, str]) -> dict:
             out["limit"] = binned_rms(lim, angle)
         if scenario != "still" and res.fap_path is not None:
             report = json.loads(res.report_path.read_text())
-            corr = [
-                f.correlation for f in score_faps(fap_series(res.fap_path, report["fapu_mm"], g))
-            ]
-            out["fap_corr"] = float(np.nanmedian(corr)) if corr else float("nan")
+            series = fap_series(res.fap_path, report["fapu_mm"], g)
+            scores = score_faps(series)
+            if scenario == "brow-left":
+                # Only the left brow moves: our largest still FAP against the smallest range
+                # of a moving one (FAPU).
+                moving = {f.number for f in scores}
+                still = max(np.nanmax(np.abs(s[1])) for s in series if s[0] not in moving)
+                out["isolation"] = float(still / min(f.range_fapu for f in scores))
+            else:
+                corr = [f.correlation for f in scores]
+                out["fap_corr"] = float(np.nanmedian(corr)) if corr else float("nan")
     return out
 
 
@@ -142,6 +154,8 @@ def misses(row: dict) -> list[str]:
                 why.append(f"turn30 {lo:g}-{hi:g}° {v:.3f} mm > 1.25 × {lim:.3f} + 0.1")
         if not row["bins"][0] <= 0.3:
             why.append(f"turn30 0-10° {row['bins'][0]:.3f} mm > 0.3")
+    if "isolation" in row and not row["isolation"] <= ISOLATION:
+        why.append(f"brow-left: a still FAP reached {100 * row['isolation']:.1f} % of the moving")
     if "fap_corr" in row and not row["fap_corr"] >= 0.98:
         why.append(f"FAP median correlation {row['fap_corr']:.3f}")
     return why
@@ -161,7 +175,11 @@ def summary(rows: list[dict]) -> None:
             continue
         rms = np.array([r["rms_px"] for r in okr])
         lost = np.array([r["lost_pct"] for r in okr])
-        if sc == "still":
+        if sc == "brow-left":
+            iso = np.array([r["isolation"] for r in okr])
+            other = f"largest still FAP / smallest moving range {100 * np.median(iso):.1f} % "
+            other += f"({100 * iso.max():.1f} %)"
+        elif sc == "still":
             pd = max(r["pose_deg"] for r in okr)
             pm = max(r["pose_mm"] for r in okr)
             above = max(r["rect_mm"] - r["noise_mm"] for r in okr)
