@@ -8,6 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from facecap.cli import main
+from facecap.layout import load_layout
 from facecap.process.detect import DetectParams, Method
 from facecap.process.export import TRACKS_HEADER, read_tracks
 from facecap.process.identify import IdentifyError
@@ -215,11 +216,30 @@ def test_sixteen_bit_sessions_track_like_eight_bit(tmp_path):
     assert s["switches"] == 0 and s["lost"] == 0 and s["rms"] < 0.06
 
 
-def test_seed_method_tracks_a_still_face(takes, tmp_path):
+def test_seed_method_identifies_by_the_original_sort_and_tracks_a_still_face(takes, tmp_path):
     path, truth = takes["still"]
     p = ProcessParams(detect=DetectParams(method=Method.SEED, threshold=125.0))
-    s = score(process_session(path, tmp_path, p).tracks_path, truth)
-    assert s["switches"] == 0 and s["lost"] == 0 and s["rms"] < 0.5
+    t = read_tracks(process_session(path, tmp_path, p).tracks_path)
+    layout = load_layout()
+    m = len(layout)
+    xy = np.stack([t["x"], t["y"]], axis=1).reshape(-1, m, 2)
+    # Each track follows one marker's truth the whole take (binary centroids: tenths of a px) ...
+    d = np.hypot(*(xy[:, :, None] - truth.image_xy_px[:, None]).transpose(3, 0, 1, 2))
+    follows = np.argmin(d[0], axis=1)
+    err = np.take_along_axis(d, follows[None, :, None], axis=2)
+    assert np.sqrt(np.mean(err**2)) < 0.5 and err.max() < 2.0
+    # ... and it is the one the original sort names, as the seed describes it: sections by
+    # height (the first 4 points the reference, ...), each section left to right. Markers
+    # sharing a template x (the square's columns, the lip midpoints) it cannot tell apart.
+    sec = layout.section_index
+    assert np.array_equal(sec[follows], sec)
+    true0 = truth.image_xy_px[0]
+    for s_ in range(len(layout.sections)):
+        members = np.flatnonzero(sec == s_)
+        lx = layout.xyz_mm[members, 0]
+        ix = true0[follows[members], 0]
+        apart = np.abs(lx[:, None] - lx[None]) > 1.0
+        assert np.all((np.sign(lx[:, None] - lx[None]) == np.sign(ix[:, None] - ix[None]))[apart])
 
 
 def test_cli_process_prints_one_line_per_take(takes, tmp_path):
