@@ -33,6 +33,8 @@ import numpy as np
 
 from facecap.errors import ParameterError
 from facecap.layout import Layout
+from facecap.process.headpose import HeadPose, PoseSettings, solve_head_pose
+from facecap.process.subject import RigidFit, fit_rigid_model, subject_layout
 
 #: Head coordinates → camera axes (x stays, y and z flip).
 HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
@@ -72,6 +74,18 @@ class RectifyParams:
         Length (s) of the quadratic Savitzky-Golay window smoothing the head pose over time: a
         head is a heavy rigid body, while four markers 30 mm apart give a noisy pitch and yaw.
         0 turns it off.
+    fit_rigid_model : bool
+        Measure the rigid markers' 3-D model from the take (`facecap.process.subject`) and take
+        the head pose against it rather than the layout's (pose3d).
+    pose_accel_deg_s2 : float
+        Scale of the head's angular acceleration (deg/s²) in the choice between the two poses
+        a nearly flat plate fits (`facecap.process.headpose`).
+    pose_ambiguity_deg, pose_uncertain_deg, pose_uncertain_mm : float
+        A frame's pose is ``ambiguous`` when an about equally good explanation puts it more than
+        `pose_ambiguity_deg` elsewhere, ``uncertain`` when its standard error exceeds
+        `pose_uncertain_deg` or `pose_uncertain_mm`.
+    pose_noise_px : float or None
+        Tracking noise of the rigid markers (px); None measures it from the pose fits.
     """
 
     method: RectifyMethod = RectifyMethod.POSE3D
@@ -82,6 +96,12 @@ class RectifyParams:
     refine_depth: bool = True
     depth_search_mm: float = 15.0
     pose_smoothing_s: float = 0.5
+    fit_rigid_model: bool = True
+    pose_accel_deg_s2: float = 900.0
+    pose_ambiguity_deg: float = 1.0
+    pose_uncertain_deg: float = 0.5
+    pose_uncertain_mm: float = 2.0
+    pose_noise_px: float | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.method, RectifyMethod):
@@ -98,6 +118,28 @@ class RectifyParams:
             )
         if not 0 <= self.depth_search_mm <= 60:
             raise ParameterError(f"rectify.depth_search_mm = {self.depth_search_mm} must be 0-60")
+        if not 1 <= self.pose_accel_deg_s2 <= 1e6:
+            raise ParameterError(
+                f"rectify.pose_accel_deg_s2 = {self.pose_accel_deg_s2} must be 1-1000000"
+            )
+        for name in ("pose_ambiguity_deg", "pose_uncertain_deg", "pose_uncertain_mm"):
+            if not 0 < getattr(self, name) <= 90:
+                raise ParameterError(f"rectify.{name} = {getattr(self, name)} must be in (0, 90]")
+        if self.pose_noise_px is not None and not 0 < self.pose_noise_px <= 10:
+            raise ParameterError(
+                f"rectify.pose_noise_px = {self.pose_noise_px} must be in (0, 10] px, or none"
+            )
+
+    def pose_settings(self) -> PoseSettings:
+        """The head-pose stage's settings."""
+        return PoseSettings(
+            smoothing_s=self.pose_smoothing_s,
+            accel_deg_s2=self.pose_accel_deg_s2,
+            ambiguity_deg=self.pose_ambiguity_deg,
+            uncertain_deg=self.pose_uncertain_deg,
+            uncertain_mm=self.pose_uncertain_mm,
+            noise_px=self.pose_noise_px,
+        )
 
     def intrinsics(self, width: int, height: int) -> np.ndarray:
         """3×3 K for frames of `width` × `height` (pixel centres at integers)."""
@@ -121,6 +163,11 @@ class Rectified:
     px_per_mm : float, neutral-view scale at the reference markers.
     depth_mm : (n,) marker depths used (head z, mm; pose3d), NaN otherwise.
     neutral_mm : (n, 2) the markers' neutral positions in head axes (x left, y up), mm.
+    xyz_mm : (n, 3) the markers' neutral 3-D positions used (pose3d: the subject's measured
+        geometry), NaN otherwise.
+    pose : HeadPose or None, the head pose with its per-frame quality (pose3d).
+    rigid_fit : RigidFit or None, the rigid model measured from the take (pose3d with
+        `fit_rigid_model`).
     """
 
     rxy_px: np.ndarray
@@ -130,6 +177,9 @@ class Rectified:
     px_per_mm: float
     depth_mm: np.ndarray
     neutral_mm: np.ndarray
+    xyz_mm: np.ndarray | None = None
+    pose: HeadPose | None = None
+    rigid_fit: RigidFit | None = None
 
 
 def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> np.ndarray | None:
@@ -218,33 +268,16 @@ def rectify(
     disp[..., 1] *= -1.0  # image y down → head y up
     nan3 = np.full((f_n, 3), np.nan)
     neutral_mm = (neutral - neutral[rig].mean(axis=0)) / scale * np.array([1.0, -1.0])
-    return Rectified(rxy, disp, nan3, nan3.copy(), scale, np.full(len(layout), np.nan), neutral_mm)
-
-
-def _smooth_pose(rots: np.ndarray, trans: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
-    """Savitzky-Golay smoothing of rotation vectors and translations, run by run of valid poses."""
-    from scipy.signal import savgol_filter
-
-    w = window | 1  # odd
-    rv = np.full((len(rots), 3), np.nan)
-    ok = ~np.isnan(rots[:, 0, 0])
-    if not ok.any():
-        return rots, trans
-    # Smooth rotations relative to one pose: head rotations stay far from the 180° where
-    # rotation vectors jump (the camera's own frame is 180° from the head's).
-    ref = rots[np.flatnonzero(ok)[0]]
-    for k in np.flatnonzero(ok):
-        rv[k] = cv2.Rodrigues(rots[k] @ ref.T)[0].ravel()
-    out_r, out_t = rots.copy(), trans.copy()
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
-    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
-        if b - a < w:
-            continue
-        rv[a:b] = savgol_filter(rv[a:b], w, 2, axis=0)
-        out_t[a:b] = savgol_filter(trans[a:b], w, 2, axis=0)
-        for j in range(a, b):
-            out_r[j] = cv2.Rodrigues(rv[j])[0] @ ref
-    return out_r, out_t
+    return Rectified(
+        rxy,
+        disp,
+        nan3,
+        nan3.copy(),
+        scale,
+        np.full(len(layout), np.nan),
+        neutral_mm,
+        np.full((len(layout), 3), np.nan),
+    )
 
 
 def _lowpass(v: np.ndarray, frames: int) -> np.ndarray:
@@ -324,31 +357,30 @@ def _rectify_pose3d(
         raise ParameterError(
             f"pose3d needs ≥ 4 rigid markers; layout {layout.name!r} has {len(rig)}"
         )
-    model = layout.xyz_mm[rig]
-    planar = np.ptp(model[:, 2]) < 1e-6
+    settings = params.pose_settings()
+    try:
+        pose = solve_head_pose(layout.xyz_mm[rig], xy[:, rig], k_mat, neutral_index, fps, settings)
+        fit = None
+        if params.fit_rigid_model:
+            fit = fit_rigid_model(
+                xy[:, rig],
+                neutral_index,
+                k_mat,
+                pose.raw_rot,
+                pose.raw_trans_mm,
+                layout.xyz_mm[rig],
+                pose.noise_px,
+            )
+            xyz = layout.xyz_mm.copy()
+            xyz[rig] = fit.xyz_mm
+            layout = subject_layout(layout, xyz)
+            pose = solve_head_pose(fit.xyz_mm, xy[:, rig], k_mat, neutral_index, fps, settings)
+    except ValueError:
+        raise ParameterError(
+            "pose3d: the reference markers give no head pose in the neutral frame"
+        ) from None
     f_n, n = xy.shape[:2]
-    rots = np.full((f_n, 3, 3), np.nan)
-    trans = np.full((f_n, 3), np.nan)
-    prev: tuple[np.ndarray, np.ndarray] | None = None
-    for k in range(f_n):
-        ok = ~np.isnan(xy[k, rig, 0])
-        if ok.sum() < 4:
-            continue
-        obj, img = model[ok], xy[k, rig[ok]]
-        flags = cv2.SOLVEPNP_IPPE if planar else cv2.SOLVEPNP_SQPNP
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, img, k_mat, None, flags=flags)
-        if not rvecs:
-            continue
-        best = 0
-        if prev is not None and len(rvecs) > 1:
-            # Planar targets have two poses that fit: keep the one nearest the last frame's.
-            best = int(np.argmin([np.linalg.norm(cv2.Rodrigues(rv)[0] - prev[0]) for rv in rvecs]))
-        r, _ = cv2.Rodrigues(rvecs[best])
-        rots[k], trans[k] = r, tvecs[best].ravel()
-        prev = (r, trans[k])
-    window = int(round(params.pose_smoothing_s * fps))
-    if window > 2:
-        rots, trans = _smooth_pose(rots, trans, window)
+    rots, trans = pose.rot, pose.trans_mm
     r0, t0 = rots[neutral_index], trans[neutral_index]
     if np.isnan(r0).any():
         raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
@@ -394,4 +426,6 @@ def _rectify_pose3d(
     rel = np.einsum("fij,kj->fik", HEAD_TO_CAMERA @ rots, (HEAD_TO_CAMERA @ r0))
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
-    return Rectified(rxy, disp, ypr, shift, scale, depth, head0[:, :2])
+    xyz0 = np.concatenate([head0[:, :2], depth[:, None]], axis=1)
+    xyz0[layout.rigid] = layout.xyz_mm[layout.rigid]
+    return Rectified(rxy, disp, ypr, shift, scale, depth, head0[:, :2], xyz0, pose, fit)

@@ -1,0 +1,377 @@
+"""The rigid head pose of every frame of a take from its reference (rigid) markers.
+
+A few markers on a small, nearly flat forehead plate fit two poses about equally well (the planar
+ambiguity: two tilts mirrored about the line of sight, some degrees and millimetres apart), and
+tell pitch from distance poorly. Choosing per frame, or greedily from the last frame, lets noise
+flip the pose between the two for a run of frames. Here the choice is made over the whole take:
+
+1. per frame, the candidate poses: both planar (IPPE) solutions on the markers' best-fit plane,
+   each refined (Levenberg-Marquardt) on the full 3-D model, with their reprojection errors;
+2. a dynamic programme (Viterbi) over the candidates, cost = reprojection error in units of the
+   tracking noise + a continuity cost on the head's angular and linear acceleration (a head is a
+   heavy body: its velocity cannot jump between two frames, a flip to the other solution does),
+   with the neutral frame anchored on one candidate, the one nearer a head-on view when the take
+   itself cannot tell (both anchors are tried, the cheaper kept);
+3. Savitzky-Golay smoothing of the chosen poses;
+4. a quality word per frame: ``ok``; ``ambiguous`` — another choice that costs about as little
+   (within `AMBIGUOUS_CHI2`) puts this frame's pose more than ``ambiguity_deg`` elsewhere;
+   ``uncertain`` — the pose's standard error (from the fit's Jacobian and the tracking noise,
+   after smoothing) exceeds ``uncertain_deg`` or ``uncertain_mm``; ``none`` — fewer than 4 rigid
+   markers were seen, no pose (NaN).
+
+Poses are OpenCV's: X_cam = R · X_head + t (mm).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum
+
+import cv2
+import numpy as np
+from scipy.signal import savgol_coeffs, savgol_filter
+from scipy.spatial.transform import Rotation
+
+#: Head coordinates → camera axes (x stays, y and z flip): the pose of a head facing the camera.
+HEAD_ON = np.diag([1.0, -1.0, -1.0])
+#: An alternative whose whole-take cost is within this (χ², tracking-noise units) of the best is
+#: as good an explanation of the data.
+AMBIGUOUS_CHI2 = 4.0
+#: The neutral frame is meant to be head-on: a weak prior (degrees, 1σ) on its orientation.
+NEUTRAL_PRIOR_DEG = 15.0
+#: A model whose points lie within this of their best-fit plane (mm) is treated as planar.
+PLANAR_MM = 0.05
+#: The tracking noise estimate never goes below this (px): centres are not better than that.
+MIN_NOISE_PX = 0.005
+
+
+class PoseQuality(IntEnum):
+    """How far a frame's head pose can be trusted (the word in ``X.head.csv``)."""
+
+    OK = 0
+    AMBIGUOUS = 1
+    UNCERTAIN = 2
+    NONE = 3
+
+    @property
+    def word(self) -> str:
+        return self.name.lower()
+
+
+@dataclass(frozen=True)
+class PoseSettings:
+    """How poses are chosen and judged (from `RectifyParams`).
+
+    Attributes
+    ----------
+    smoothing_s : float
+        Savitzky-Golay window (s); 0: none.
+    accel_deg_s2 : float
+        Scale (1σ) of the head's angular acceleration between frames, deg/s².
+    accel_mm_s2 : float
+        Scale (1σ) of the head's linear acceleration, mm/s².
+    ambiguity_deg : float
+        Two explanations closer than this are not an ambiguity.
+    uncertain_deg, uncertain_mm : float
+        A pose whose standard error (after smoothing) exceeds either is ``uncertain``.
+    noise_px : float or None
+        Tracking noise (px, 1σ per coordinate); None estimates it from the fits' residuals.
+    """
+
+    smoothing_s: float = 0.5
+    accel_deg_s2: float = 900.0
+    accel_mm_s2: float = 2000.0
+    ambiguity_deg: float = 1.0
+    uncertain_deg: float = 0.5
+    uncertain_mm: float = 2.0
+    noise_px: float | None = None
+
+
+@dataclass(frozen=True)
+class HeadPose:
+    """The head pose of every frame.
+
+    Attributes
+    ----------
+    rot : (F, 3, 3) head → camera rotations (NaN where there is no pose).
+    trans_mm : (F, 3) head → camera translations, mm.
+    raw_rot, raw_trans_mm : the chosen per-frame poses before smoothing.
+    reproj_px : (F,) RMS reprojection error of the rigid markers at the chosen pose, px.
+    se_deg, se_mm : (F,) the pose's standard error (largest axis) after smoothing.
+    quality : (F,) int, `PoseQuality` codes.
+    noise_px : float, the tracking noise used.
+    anchor_margin : float, χ² by which the chosen neutral anchor beat the other (inf: one only).
+    """
+
+    rot: np.ndarray
+    trans_mm: np.ndarray
+    raw_rot: np.ndarray
+    raw_trans_mm: np.ndarray
+    reproj_px: np.ndarray
+    se_deg: np.ndarray
+    se_mm: np.ndarray
+    quality: np.ndarray
+    noise_px: float
+    anchor_margin: float
+
+    def counts(self) -> dict[str, int]:
+        """Frames of each quality word (``X.report.json``)."""
+        return {q.word: int(np.sum(self.quality == q)) for q in PoseQuality}
+
+
+def _plane_frame(model: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Centroid, rotation A (rows: in-plane axes, normal; det +1) and the largest distance of
+    the (m, 3) model's points from their best-fit plane."""
+    c = model.mean(axis=0)
+    _, _, vt = np.linalg.svd(model - c)
+    a = vt.copy()
+    if np.linalg.det(a) < 0:
+        a[2] *= -1.0
+    return c, a, float(np.max(np.abs((model - c) @ a[2])))
+
+
+def candidate_poses(
+    model: np.ndarray, xy: np.ndarray, k_mat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Both pose candidates of every frame.
+
+    Parameters
+    ----------
+    model : (m, 3) rigid markers in head coordinates, mm.
+    xy : (F, m, 2) their undistorted image positions, px (NaN where not seen).
+    k_mat : (3, 3) intrinsics.
+
+    Returns
+    -------
+    rot : (F, 2, 3, 3), trans : (F, 2, 3), sse : (F, 2) sum of squared reprojection errors, px²
+        (inf for a missing candidate: fewer than 4 markers seen, or both solutions the same).
+    """
+    f_n = len(xy)
+    rot = np.tile(np.eye(3), (f_n, 2, 1, 1))
+    trans = np.zeros((f_n, 2, 3))
+    sse = np.full((f_n, 2), np.inf)
+    c, a, flat = _plane_frame(model)
+    planar_model = (model - c) @ a.T
+    planar_model[:, 2] = 0.0
+    for k in range(f_n):
+        ok = ~np.isnan(xy[k, :, 0])
+        if ok.sum() < 4:
+            continue
+        img = np.ascontiguousarray(xy[k, ok])
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            planar_model[ok], img, k_mat, None, flags=cv2.SOLVEPNP_IPPE
+        )
+        for j, (rv, tv) in enumerate(zip(rvecs[:2], tvecs[:2], strict=True)):
+            rp, _ = cv2.Rodrigues(rv)
+            r = rp @ a
+            t = tv.ravel() - r @ c
+            if flat > PLANAR_MM:
+                rv2, tv2 = cv2.solvePnPRefineLM(
+                    model[ok], img, k_mat, None, cv2.Rodrigues(r)[0], t.reshape(3, 1).copy()
+                )
+                r, t = cv2.Rodrigues(rv2)[0], tv2.ravel()
+            if j == 1 and np.linalg.norm(r - rot[k, 0]) < 1e-6:
+                continue  # both converged to one pose
+            proj, _ = cv2.projectPoints(model[ok], cv2.Rodrigues(r)[0], t, k_mat, None)
+            rot[k, j], trans[k, j] = r, t
+            sse[k, j] = float(np.sum((proj.reshape(-1, 2) - img) ** 2))
+    return rot, trans, sse
+
+
+def _accel_costs(
+    rot: np.ndarray, trans: np.ndarray, gaps: np.ndarray, s_rad: float, s_mm: float
+) -> np.ndarray:
+    """(M, 2, 2, 2) cost of the candidate triple (a at j-2, b at j-1, c at j) for j ≥ 2: the
+    squared change of angular and linear velocity in units of the acceleration scales."""
+    m = len(rot)
+    # Velocities between consecutive posed frames, per candidate pair (a at j-1, b at j).
+    rel = np.einsum("jbik,jakl->jabil", rot[1:], np.swapaxes(rot[:-1], -1, -2))
+    omega = Rotation.from_matrix(rel.reshape(-1, 3, 3)).as_rotvec().reshape(m - 1, 2, 2, 3)
+    vel = trans[1:, None, :, :] - trans[:-1, :, None, :]  # (M-1, a, b, 3)
+    omega = omega / gaps[:, None, None, None]
+    vel = vel / gaps[:, None, None, None]
+    cost = np.zeros((m, 2, 2, 2))
+    if m > 2:
+        dw = omega[1:, None, :, :, :] - omega[:-1, :, :, None, :]  # (M-2, a, b, c, 3)
+        dv = vel[1:, None, :, :, :] - vel[:-1, :, :, None, :]
+        g = gaps[1:, None, None, None]
+        cost[2:] = np.sum(dw**2, -1) / (s_rad * g) ** 2 + np.sum(dv**2, -1) / (s_mm * g) ** 2
+    return cost
+
+
+def _viterbi(
+    chi2: np.ndarray, acc: np.ndarray, anchor: int, anchor_c: int
+) -> tuple[np.ndarray, float, np.ndarray]:
+    """Cheapest candidate path with frame `anchor` on candidate `anchor_c`.
+
+    Returns the path (M,), its cost and (M, 2) the cheapest cost of a path through each
+    candidate (forward + backward minima).
+    """
+    m = len(chi2)
+    node = chi2.copy()
+    node[anchor, 1 - anchor_c] = np.inf
+    if m == 1:
+        return np.array([anchor_c]), float(node[0, anchor_c]), node
+    # States: (candidate at j-1, candidate at j).
+    fwd = np.empty((m, 2, 2))
+    back = np.zeros((m, 2, 2), dtype=np.int8)
+    fwd[1] = node[0][:, None] + node[1][None, :]
+    for j in range(2, m):
+        tot = fwd[j - 1][:, :, None] + acc[j]  # (a, b, c)
+        back[j] = np.argmin(tot, axis=0)
+        fwd[j] = np.min(tot, axis=0) + node[j][None, :]
+    bwd = np.zeros((m, 2, 2))
+    for j in range(m - 2, 0, -1):
+        tot = acc[j + 1] + (node[j + 1][None, None, :] + bwd[j + 1][None, :, :])  # (b, c, d)
+        bwd[j] = np.min(tot, axis=2)
+    through = np.full((m, 2), np.inf)
+    both = fwd + bwd  # (M, a, b): the cheapest path through the pair at (j-1, j)
+    through[1:] = np.min(both[1:], axis=1)
+    through[0] = np.min(both[1], axis=1)
+    b, c = np.unravel_index(int(np.argmin(fwd[-1])), (2, 2))
+    path = np.empty(m, dtype=np.int64)
+    path[-1], path[-2] = c, b
+    for j in range(m - 1, 1, -1):
+        path[j - 2] = back[j][path[j - 1], path[j]]
+    return path, float(fwd[-1][b, c]), through
+
+
+def _angle_deg(r1: np.ndarray, r2: np.ndarray) -> np.ndarray:
+    """(…) angle (degrees) between rotations (…, 3, 3)."""
+    tr = np.einsum("...ij,...ij->...", r1, r2)
+    return np.degrees(np.arccos(np.clip((tr - 1.0) / 2.0, -1.0, 1.0)))
+
+
+def _smooth(rot: np.ndarray, trans: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
+    """Savitzky-Golay smoothing (quadratic) of rotation vectors and translations, run by run
+    of posed frames; rotations relative to one pose, so that vectors stay far from 180°."""
+    w = window | 1
+    out_r, out_t = rot.copy(), trans.copy()
+    ok = ~np.isnan(rot[:, 0, 0])
+    if not ok.any():
+        return out_r, out_t
+    ref = rot[np.flatnonzero(ok)[0]]
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ok.astype(np.int8), [0]])))
+    for a, b in zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True):
+        if b - a < w:
+            continue
+        rv = Rotation.from_matrix(rot[a:b] @ ref.T).as_rotvec()
+        rv = savgol_filter(rv, w, 2, axis=0)
+        out_r[a:b] = Rotation.from_rotvec(rv).as_matrix() @ ref
+        out_t[a:b] = savgol_filter(trans[a:b], w, 2, axis=0)
+    return out_r, out_t
+
+
+def _pose_se(
+    model: np.ndarray, xy: np.ndarray, rot: np.ndarray, trans: np.ndarray, k_mat: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(F,) per-frame standard error of the pose for unit tracking noise: the largest axis of
+    the rotation (degrees) and translation (mm) blocks of (JᵀJ)⁻¹."""
+    f_n = len(xy)
+    se_r, se_t = np.full(f_n, np.nan), np.full(f_n, np.nan)
+    for k in np.flatnonzero(~np.isnan(rot[:, 0, 0])):
+        ok = ~np.isnan(xy[k, :, 0])
+        _, jac = cv2.projectPoints(model[ok], cv2.Rodrigues(rot[k])[0], trans[k], k_mat, None)
+        j6 = jac[:, :6]
+        try:
+            cov = np.linalg.inv(j6.T @ j6)
+        except np.linalg.LinAlgError:
+            continue
+        se_r[k] = np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3])[-1]))
+        se_t[k] = np.sqrt(np.linalg.eigvalsh(cov[3:, 3:])[-1])
+    return se_r, se_t
+
+
+def solve_head_pose(
+    model: np.ndarray,
+    xy: np.ndarray,
+    k_mat: np.ndarray,
+    neutral_index: int,
+    fps: float,
+    settings: PoseSettings,
+) -> HeadPose:
+    """The head pose of every frame from the rigid markers (see the module notes).
+
+    Parameters
+    ----------
+    model : (m, 3) rigid markers in head coordinates, mm (m ≥ 4).
+    xy : (F, m, 2) their undistorted image positions, px, NaN where not seen.
+    k_mat : (3, 3) intrinsics.
+    neutral_index : the neutral frame (must have a pose).
+    fps : frame rate (the continuity and smoothing scales are in seconds).
+    settings : PoseSettings
+
+    Raises
+    ------
+    ValueError
+        The neutral frame has fewer than 4 rigid markers.
+    """
+    f_n = len(xy)
+    rot_c, trans_c, sse = candidate_poses(model, xy, k_mat)
+    posed = np.isfinite(sse[:, 0])
+    if not posed[neutral_index]:
+        raise ValueError("the neutral frame has fewer than 4 rigid markers")
+    idx = np.flatnonzero(posed)
+    seen = (~np.isnan(xy[idx, :, 0])).sum(axis=1)
+    dof = np.maximum(2 * seen - 6, 1)
+    best = np.min(sse[idx], axis=1)
+    if settings.noise_px is not None:
+        noise = settings.noise_px
+    else:
+        per = best / dof
+        keep = per <= 10.0 * np.median(per)  # a few frames of a bad marker must not set it
+        noise = float(np.sqrt(np.sum(best[keep]) / np.sum(dof[keep])))
+    noise = max(noise, MIN_NOISE_PX)
+    chi2 = sse[idx] / noise**2
+    gaps = np.maximum(np.diff(idx).astype(np.float64), 1.0)
+    acc = _accel_costs(
+        rot_c[idx],
+        trans_c[idx],
+        gaps,
+        np.radians(settings.accel_deg_s2) / fps**2,
+        settings.accel_mm_s2 / fps**2,
+    )
+    anchor = int(np.searchsorted(idx, neutral_index))
+    runs = []
+    for c in (0, 1):
+        if not np.isfinite(chi2[anchor, c]):
+            continue
+        path, cost, through = _viterbi(chi2, acc, anchor, c)
+        off = _angle_deg(rot_c[neutral_index, c], HEAD_ON) / NEUTRAL_PRIOR_DEG
+        runs.append((cost + float(off**2), path, through))
+    runs.sort(key=lambda r: r[0])
+    cost, path, through = runs[0]
+    margin = runs[1][0] - cost if len(runs) > 1 else float("inf")
+    raw_r = np.full((f_n, 3, 3), np.nan)
+    raw_t = np.full((f_n, 3), np.nan)
+    raw_r[idx] = rot_c[idx, path]
+    raw_t[idx] = trans_c[idx, path]
+    reproj = np.full(f_n, np.nan)
+    reproj[idx] = np.sqrt(sse[idx, path] / seen)
+    quality = np.full(f_n, int(PoseQuality.NONE), dtype=np.int64)
+    quality[idx] = int(PoseQuality.OK)
+    # Ambiguous: the other candidate of this frame, within reach of the best path's cost ...
+    other = 1 - path
+    excess = through[np.arange(len(idx)), other] - through[np.arange(len(idx)), path]
+    apart = _angle_deg(rot_c[idx, other], rot_c[idx, path])
+    amb = (excess < AMBIGUOUS_CHI2) & (apart > settings.ambiguity_deg)
+    # ... or the other neutral anchor's path, as cheap, with this frame's relative pose elsewhere.
+    if margin < AMBIGUOUS_CHI2:
+        alt = runs[1][1]
+        r0, a0 = rot_c[neutral_index, path[anchor]], rot_c[neutral_index, alt[anchor]]
+        rel = rot_c[idx, path] @ r0.T
+        rel_alt = rot_c[idx, alt] @ a0.T
+        amb |= _angle_deg(rel, rel_alt) > settings.ambiguity_deg
+    window = int(round(settings.smoothing_s * fps))
+    gain = 1.0
+    if window > 2:
+        rot, trans = _smooth(raw_r, raw_t, window)
+        gain = float(np.sqrt(np.sum(savgol_coeffs(window | 1, 2) ** 2)))
+    else:
+        rot, trans = raw_r.copy(), raw_t.copy()
+    se_r, se_t = _pose_se(model, xy, raw_r, raw_t, k_mat)
+    se_r, se_t = se_r * noise * gain, se_t * noise * gain
+    unc = (se_r[idx] > settings.uncertain_deg) | (se_t[idx] > settings.uncertain_mm)
+    quality[idx[unc]] = int(PoseQuality.UNCERTAIN)
+    quality[idx[amb]] = int(PoseQuality.AMBIGUOUS)
+    return HeadPose(rot, trans, raw_r, raw_t, reproj, se_r, se_t, quality, noise, margin)
