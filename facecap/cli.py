@@ -310,6 +310,14 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     help="Subject FAPU profile TOML in mm (es0_mm, ens0_mm, mns0_mm, irisd0_mm).",
 )
 @click.option(
+    "--subject",
+    "subject_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Subject file (X.subject.toml of an earlier take, or `facecap subject`): this "
+    "person's geometry for head pose and head-motion removal, and FAPU.",
+)
+@click.option(
     "--neutral-frame",
     type=int,
     default=None,
@@ -342,6 +350,7 @@ def process(
     focal_px: float | None,
     fap_fps: int | None,
     profile_path: str | None,
+    subject_path: str | None,
     neutral_frame: int | None,
     neutral_time: float | None,
     image_topic: str | None,
@@ -374,6 +383,7 @@ def process(
         "focal_px": "rectify.focal_px",
         "fap_fps": "fap.fps",
         "profile_path": "fap.profile_path",
+        "subject_path": "subject_path",
         "neutral_frame": "neutral.frame",
         "neutral_time": "neutral.time_s",
         "image_topic": "image_topic",
@@ -831,6 +841,70 @@ def calibrate(
     camera = calibrate_camera(source, board=board, square_mm=square_mm, max_frames=max_frames)
     camera.save(output)
     _say(ctx, f"{camera.summary()} → {output}")
+
+
+@main.command()
+@click.argument("take", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("-o", "--output", type=_OUTPUT, required=True, help="Subject file to write (TOML).")
+@click.option(
+    "--layout",
+    "layout_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Marker layout TOML the subject wears (default: the built-in 23-marker layout).",
+)
+@click.option(
+    "--camera",
+    "camera_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Camera intrinsics from `facecap calibrate` (default: 43.6° field of view).",
+)
+@click.option(
+    "--set",
+    "overrides",
+    multiple=True,
+    metavar="SECTION.KEY=VALUE",
+    help="Set one processing parameter (repeatable), as for `facecap process`.",
+)
+@click.pass_context
+@_friendly
+def subject(
+    ctx: click.Context,
+    take: Path,
+    output: Path,
+    layout_path: str | None,
+    camera_path: str | None,
+    overrides: tuple[str, ...],
+) -> None:
+    """Measure a subject from TAKE — best a calibration take: face neutral, the head turned
+    slowly 20-30° each way and nodded — and write OUTPUT (X.subject.toml): this person's
+    marker geometry and FAPU. `facecap process --subject OUTPUT` then uses them."""
+    from facecap.process.config import Setting, build_params, parse_set
+    from facecap.process.pipeline import calibrate_subject
+
+    settings = [] if layout_path is None else [Setting("layout_path", layout_path, "--layout")]
+    if camera_path is not None:
+        from dataclasses import fields
+
+        from facecap.process.calibrate import CameraModel
+        from facecap.process.rectify import RectifyParams
+
+        camera, default = CameraModel.load(camera_path).rectify_params(), RectifyParams()
+        settings += [
+            Setting(f"rectify.{f.name}", getattr(camera, f.name), f"--camera {camera_path}")
+            for f in fields(RectifyParams)
+            if f.name != "method" and getattr(camera, f.name) != getattr(default, f.name)
+        ]
+    params = build_params(settings + [parse_set(text) for text in overrides])
+    found = calibrate_subject(take, output, params)
+    moved = sum(w == "from head motion" for w in found.measured.get("rigid_depth", []))
+    rigid = len(found.measured.get("rigid_depth", []))
+    _say(
+        ctx,
+        f"{take.name}: {len(found.layout)} markers, MW0 {found.fapu.mw0_mm:.1f} mm, rigid "
+        f"depths from head motion {moved}/{rigid} → {output}",
+    )
 
 
 # --- looking at results: report, sweep --------------------------------------------------------

@@ -230,7 +230,9 @@ def test_cli_process_prints_one_line_per_take(takes, tmp_path):
     for ext in ("tracks.csv", "fap", "wav", "report.json", "head.csv"):
         assert (tmp_path / "out" / f"still.{ext}").exists(), ext
     head = (tmp_path / "out" / "still.head.csv").read_text().splitlines()
-    assert head[0] == "frame,time,yaw,pitch,roll,tx,ty,tz" and len(head) == 76
+    assert head[0].startswith("frame,time,yaw,pitch,roll,tx,ty,tz,") and len(head) == 76
+    assert head[0].endswith(",quality") and head[1].endswith(",ok")
+    assert (tmp_path / "out" / "still.subject.toml").exists()
 
 
 def test_cli_process_errors_are_one_line(tmp_path):

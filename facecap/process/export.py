@@ -25,9 +25,9 @@ def _num(v: float) -> str:
     return "" if v != v else f"{v:.3f}"
 
 
-def _fmt(v: np.ndarray) -> np.ndarray:
-    """Numbers with 3 decimals (1/1000 px), empty strings for NaN."""
-    out = np.char.mod("%.3f", np.nan_to_num(v))
+def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
+    """Numbers with 3 decimals (1/1000 px) or `digits`, empty strings for NaN."""
+    out = np.char.mod(f"%.{digits}f", np.nan_to_num(v))
     return np.where(np.isnan(v), "", out)
 
 
@@ -99,6 +99,8 @@ def write_tracks(
 
 
 HEAD_HEADER = "frame,time,yaw,pitch,roll,tx,ty,tz"
+#: Columns after `HEAD_HEADER` when the pose's quality is known.
+HEAD_QUALITY_COLUMNS = "reproj_px,pose_se_deg,pose_se_mm,quality"
 
 
 def write_head_pose(
@@ -107,6 +109,7 @@ def write_head_pose(
     time_s: np.ndarray,
     ypr_deg: np.ndarray,
     shift_mm: np.ndarray,
+    quality: tuple[np.ndarray, np.ndarray, np.ndarray, Sequence[str]] | None = None,
 ) -> None:
     """``X.head.csv``: the head pose per frame relative to the neutral frame.
 
@@ -114,15 +117,27 @@ def write_head_pose(
     subject's left, pitch + nodding down, roll + tilting toward the subject's right) and the
     translation in mm, camera axes (x right, y down, z away from the camera); empty where the
     reference markers gave no pose.
+
+    With `quality` — (F,) RMS reprojection error of the rigid markers (px), (F,) standard errors
+    of the rotation (degrees) and translation (mm), and (F,) words — the columns
+    ``reproj_px,pose_se_deg,pose_se_mm,quality`` follow: ``ok``, ``ambiguous`` (another,
+    about equally good explanation of the take puts the head elsewhere), ``uncertain`` (the
+    standard error is over the threshold) or ``none`` (no pose).
     """
     cols = [np.asarray(frame).astype(str), np.char.mod("%.6f", time_s)]
     cols += [_fmt(np.asarray(ypr_deg)[:, i]) for i in range(3)]
     cols += [_fmt(np.asarray(shift_mm)[:, i]) for i in range(3)]
+    header = HEAD_HEADER
+    if quality is not None:
+        reproj, se_deg, se_mm, words = quality
+        cols += [_fmt(np.asarray(v), 4) for v in (reproj, se_deg, se_mm)]
+        cols.append(np.asarray(words, dtype=str))
+        header += "," + HEAD_QUALITY_COLUMNS
     lines = cols[0]
     for c in cols[1:]:
         lines = np.char.add(np.char.add(lines, ","), c)
     with open(path, "w", newline="", encoding="utf-8") as fh:
-        fh.write(HEAD_HEADER + "\n" + "\n".join(lines.tolist()) + "\n")
+        fh.write(header + "\n" + "\n".join(lines.tolist()) + "\n")
 
 
 def read_tracks(path: str | Path) -> dict[str, np.ndarray]:

@@ -15,7 +15,7 @@ import json
 import time
 import tomllib
 from collections.abc import Callable, Iterator
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,10 +35,18 @@ from facecap.process.detect import (
     refine,
 )
 from facecap.process.export import write_head_pose, write_tracks
+from facecap.process.headpose import PoseQuality
 from facecap.process.identify import IdentifyError, describe_mismatch, draw_found, identify
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
 from facecap.process.spotmodel import Reflection, bias_at, centre_bias
+from facecap.process.subject import (
+    SUBJECT_SUFFIX,
+    Subject,
+    load_subject,
+    take_subject,
+    write_subject,
+)
 from facecap.process.track import SeedTracker, Tracker, TrackParams
 from facecap.session import IMAGE_TOPIC, Frame, open_session
 
@@ -103,7 +111,13 @@ class FapParams:
 
 @dataclass(frozen=True)
 class ProcessParams:
-    """Everything `process_session` can be told, one frozen dataclass per stage."""
+    """Everything `process_session` can be told, one frozen dataclass per stage.
+
+    `subject_path`: a subject file (``X.subject.toml`` of an earlier take of the same person, or
+    of `calibrate_subject`): its geometry is used for head pose and head-motion removal (the
+    rigid model is not measured again) and its FAPU for the FAPs; the markers are still
+    identified by the layout's sections.
+    """
 
     detect: DetectParams = field(default_factory=DetectParams)
     track: TrackParams = field(default_factory=TrackParams)
@@ -112,6 +126,7 @@ class ProcessParams:
     fap: FapParams = field(default_factory=FapParams)
     layout_path: str | None = None
     image_topic: str | None = None
+    subject_path: str | None = None
 
 
 @dataclass(frozen=True)
@@ -393,11 +408,20 @@ def write_take_results(
     )
 
 
-def fapu_profile(layout: Layout, neutral_mm: np.ndarray, path: str | None) -> FapuProfile:
-    """The subject's FAPU: MW0 from the neutral lip corners, the rest from `path` or defaults."""
+def fapu_profile(
+    layout: Layout,
+    neutral_mm: np.ndarray,
+    path: str | None,
+    *,
+    subject: FapuProfile | None = None,
+) -> FapuProfile:
+    """The subject's FAPU: MW0 from the neutral lip corners (or all from the `subject` file's
+    ``[fapu]``), then what `path` gives, else the defaults."""
     values: dict[str, float] = {}
     w3, w4 = layout.feature_point_weights("8.3"), layout.feature_point_weights("8.4")
-    if w3 is not None and w4 is not None:
+    if subject is not None:
+        values.update(subject.to_dict())
+    elif w3 is not None and w4 is not None:
         values["mw0_mm"] = float(abs((w3 - w4) @ neutral_mm[:, 0]))
     if path is not None:
         try:
@@ -452,11 +476,11 @@ def process_session(
         except OSError as e:
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
     layout = load_layout(p.layout_path)
+    known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     started = time.perf_counter()
     take = track_session(path, layout, p, out, progress)
     t1 = time.perf_counter()
-    rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps or 30.0)
-    profile = fapu_profile(layout, rect.neutral_mm, p.fap.profile_path)
+    rect, profile = rectify_take(take, layout, p, known)
     numbers, values = take_faps(layout, rect, profile, p.rectify.method)
     t2 = time.perf_counter()
     stem = path.stem
@@ -466,9 +490,18 @@ def process_session(
     with atomic_output(tracks) as tmp:
         write_tracks(tmp, layout.names, take.frame, take.time_s, take.xy, rect.rxy_px, take.found)
     head_path = out / f"{stem}.head.csv"
-    if p.rectify.method is RectifyMethod.POSE3D:
+    subject_path = out / f"{stem}{SUBJECT_SUFFIX}"
+    pose3d = p.rectify.method is RectifyMethod.POSE3D
+    if pose3d:
+        quality = None
+        if rect.pose is not None:
+            hp = rect.pose
+            words = [PoseQuality(q).word for q in hp.quality.tolist()]
+            quality = (hp.reproj_px, hp.se_deg, hp.se_mm, words)
         with atomic_output(head_path) as tmp:
-            write_head_pose(tmp, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm)
+            write_head_pose(tmp, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm, quality)
+        with atomic_output(subject_path) as tmp:
+            write_subject(tmp, take_subject(layout, rect, profile, path.name, known))
     results_path = out / f"{stem}.results.mcap"
     write_take_results(results_path, path, take, rect, layout, numbers, values, p.rectify.method)
     fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
@@ -514,6 +547,8 @@ def process_session(
                 for n, d in zip(layout.names, rect.depth_mm, strict=True)
             },
             "frames_without_pose": int(np.isnan(rect.rxy_px[:, rig][..., 0]).all(axis=1).sum()),
+            "pose": _pose_report(rect),
+            "subject_geometry": _geometry_report(layout, rect, p.subject_path),
             "head_yaw_pitch_roll_deg_range": (
                 [
                     [float(np.nanmin(rect.ypr_deg[:, i])), float(np.nanmax(rect.ypr_deg[:, i]))]
@@ -536,7 +571,7 @@ def process_session(
             "trimmed_samples": audio.trimmed_samples,
         },
         "outputs": [fap_path.name, tracks.name, results_path.name]
-        + ([head_path.name] if p.rectify.method is RectifyMethod.POSE3D else [])
+        + ([head_path.name, subject_path.name] if pose3d else [])
         + ([audio.path.name] if audio else []),
         "timings_s": {
             "track": t1 - started,
@@ -559,6 +594,98 @@ def process_session(
         fap_path,
         None if audio is None else audio.path,
     )
+
+
+def rectify_take(
+    take: TrackedTake, layout: Layout, p: ProcessParams, known: Subject | None = None
+) -> tuple[Rectified, FapuProfile]:
+    """Head motion removed from a tracked take, and the FAPU; with a `known` subject, its
+    geometry and FAPU are used (the rigid model is not measured again)."""
+    geometry, rp = layout, p.rectify
+    if known is not None:
+        geometry, rp = known.layout, replace(p.rectify, fit_rigid_model=False)
+    rect = rectify(take.xy, 0, geometry, rp, take.image_size, take.nominal_fps or 30.0)
+    profile = fapu_profile(
+        layout,
+        rect.neutral_mm,
+        p.fap.profile_path,
+        subject=None if known is None else known.fapu,
+    )
+    return rect, profile
+
+
+def calibrate_subject(
+    path: str | Path,
+    out_path: str | Path,
+    params: ProcessParams | None = None,
+    *,
+    progress: Progress | None = None,
+) -> Subject:
+    """Measure a subject from a take (best a calibration take with slow head turns of 20-30°
+    each way, face neutral) and write the subject file `out_path` (``X.subject.toml``).
+
+    Raises what `process_session` raises; ParameterError unless the method is pose3d.
+    """
+    from facecap.process.fapfile import atomic_output
+
+    p = params or ProcessParams()
+    if p.rectify.method is not RectifyMethod.POSE3D:
+        raise ParameterError("a subject is measured with rectify.method = pose3d")
+    path, out_path = Path(path), Path(out_path)
+    layout = load_layout(p.layout_path)
+    known = None if p.subject_path is None else load_subject(p.subject_path, layout)
+    take = track_session(path, layout, p, out_path.parent, progress)
+    rect, profile = rectify_take(take, layout, p, known)
+    subject = take_subject(layout, rect, profile, path.name, known)
+    with atomic_output(out_path) as tmp:
+        write_subject(tmp, subject)
+    return subject
+
+
+def _pose_report(rect: Rectified) -> dict[str, Any] | None:
+    """Frames of each pose quality and what decided them (report.json)."""
+    hp = rect.pose
+    if hp is None:
+        return None
+    return {
+        "frames": hp.counts(),
+        "tracking_noise_px": hp.noise_px,
+        "reproj_px_median": float(np.nanmedian(hp.reproj_px)),
+        "se_deg_median": float(np.nanmedian(hp.se_deg)),
+        "se_mm_median": float(np.nanmedian(hp.se_mm)),
+        "neutral_anchor_margin_chi2": (
+            None if not np.isfinite(hp.anchor_margin) else hp.anchor_margin
+        ),
+    }
+
+
+def _geometry_report(
+    layout: Layout, rect: Rectified, subject_path: str | None
+) -> dict[str, Any] | None:
+    """The subject geometry used (report.json): per marker xyz_mm, how the rigid model was
+    measured."""
+    if rect.xyz_mm is None or np.isnan(rect.xyz_mm).all():
+        return None
+    rig = np.flatnonzero(layout.rigid)
+    fit = rect.rigid_fit
+    out: dict[str, Any] = {
+        "source": "subject file" if subject_path else ("take" if fit else "layout"),
+        "subject_file": subject_path,
+        "xyz_mm": {
+            n: [round(float(v), 3) for v in x]
+            for n, x in zip(layout.names, rect.xyz_mm, strict=True)
+        },
+    }
+    if fit is not None:
+        out |= {
+            "rigid_rms_px": fit.rms_px,
+            "rigid_frames_adjusted": fit.frames,
+            "rigid_depth_se_mm": {
+                layout.names[i]: float(v) for i, v in zip(rig, fit.depth_se_mm, strict=True)
+            },
+            "rigid_depth": {layout.names[i]: w for i, w in zip(rig, fit.depth_source, strict=True)},
+        }
+    return out
 
 
 def _bias_report(take: TrackedTake) -> dict[str, Any] | None:
