@@ -77,7 +77,7 @@ SUMMARY_COLUMNS = (
 )
 
 #: What process_session may write for take X besides X.report.json (written last).
-OUTPUT_SUFFIXES = (".fap", ".tracks.csv", ".head.csv", ".wav", ".results.mcap")
+OUTPUT_SUFFIXES = (".fap", ".tracks.csv", ".head.csv", ".subject.toml", ".wav", ".results.mcap")
 
 #: How long to try to reach a Dask scheduler (s).
 DASK_CONNECT_TIMEOUT_S = 10.0

@@ -8,8 +8,11 @@ Three methods (``--rectify``):
   parallax error as large as the lip motion itself.
 - ``multi`` — a least-squares homography over all of a layout's reference markers (normalized
   DLT; a robust fit that survives one bad reference point). Same plane assumption.
-- ``pose3d`` (default) — the rigid head pose from the reference markers by PnP against their 3-D
-  model (the reference plate's known geometry); each moving marker's depth comes from the layout's
+- ``pose3d`` (default) — the rigid head pose from the reference markers against their 3-D model,
+  chosen over the whole take between the two poses a nearly flat plate fits and flagged where
+  uncertain (`facecap.process.headpose`); the model is the subject's, measured from the take's
+  head motion when it fits clearly better than the layout's (`facecap.process.subject`), or
+  given by a subject file; each moving marker's depth comes from the layout's
   face-depth template and is then refined from the take's own head motion (the depth at which the
   marker's rectified track moves least with the head: a triangulation across head poses); each
   point is taken back to head coordinates on its local face surface (a plane facing forward at
