@@ -34,7 +34,7 @@ def relative_error(pose):
 
 def test_a_still_sloped_plate_does_not_flip_between_its_two_poses():
     xy, r_true = still_plate(360, 0.05, 1234)
-    rot, _, sse = candidate_poses(PLATE, xy, CAMERA.matrix)
+    rot, _, sse, _ = candidate_poses(PLATE, xy, CAMERA.matrix)
     # The data is ambiguous: the better-fitting candidate of a frame is often the wrong one.
     greedy = rot[np.arange(len(xy)), np.argmin(sse, axis=1)]
     wrong = np.degrees(np.arccos(np.clip((np.einsum("fij,ij->f", greedy, r_true) - 1) / 2, -1, 1)))
@@ -99,3 +99,12 @@ def test_a_still_head_adds_nothing_beyond_tracking_noise(still_sloped):
     track = np.hypot(*(arrays["xy"] - truth.image_xy_px).transpose(2, 0, 1))[:, soft] * mm_per_px
     excess = np.sqrt(max(np.nanmean(rect**2) - np.nanmean(track**2), 0.0))
     assert excess < 0.05
+
+
+def test_a_model_that_is_not_the_subjects_is_not_taken_for_tracking_noise():
+    xy, _ = still_plate(120, 0.02, 8)
+    square = np.array([[-15, 80, 0], [15, 80, 0], [-15, 50, 0], [15, 50, 0]], dtype=float)
+    pose = solve_head_pose(square, xy, CAMERA.matrix, 0, 30.0, PoseSettings())
+    assert np.median(pose.reproj_px) > 10 * 0.02  # the misfit shows where it belongs ...
+    assert 0.7 * 0.02 < pose.noise_px < 1.3 * 0.02  # ... not in the noise
+    assert np.all(pose.quality == PoseQuality.OK)

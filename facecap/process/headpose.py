@@ -99,7 +99,8 @@ class HeadPose:
     reproj_px : (F,) RMS reprojection error of the rigid markers at the chosen pose, px.
     se_deg, se_mm : (F,) the pose's standard error (largest axis) after smoothing.
     quality : (F,) int, `PoseQuality` codes.
-    noise_px : float, the tracking noise used.
+    noise_px : float, the tracking noise: from the fits' changes between frames (a model that
+        is not the subject's shows in `reproj_px` instead), or the one given.
     anchor_margin : float, χ² by which the chosen neutral anchor beat the other (inf: one only).
     """
 
@@ -132,7 +133,7 @@ def _plane_frame(model: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
 
 def candidate_poses(
     model: np.ndarray, xy: np.ndarray, k_mat: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Both pose candidates of every frame.
 
     Parameters
@@ -144,12 +145,14 @@ def candidate_poses(
     Returns
     -------
     rot : (F, 2, 3, 3), trans : (F, 2, 3), sse : (F, 2) sum of squared reprojection errors, px²
-        (inf for a missing candidate: fewer than 4 markers seen, or both solutions the same).
+        (inf for a missing candidate: fewer than 4 markers seen, or both solutions the same),
+    residual : (F, 2, m, 2) reprojection minus image position, px (NaN where not seen).
     """
     f_n = len(xy)
     rot = np.tile(np.eye(3), (f_n, 2, 1, 1))
     trans = np.zeros((f_n, 2, 3))
     sse = np.full((f_n, 2), np.inf)
+    residual = np.full((f_n, 2, *xy.shape[1:]), np.nan)
     c, a, flat = _plane_frame(model)
     planar_model = (model - c) @ a.T
     planar_model[:, 2] = 0.0
@@ -174,8 +177,9 @@ def candidate_poses(
                 continue  # both converged to one pose
             proj, _ = cv2.projectPoints(model[ok], cv2.Rodrigues(r)[0], t, k_mat, None)
             rot[k, j], trans[k, j] = r, t
-            sse[k, j] = float(np.sum((proj.reshape(-1, 2) - img) ** 2))
-    return rot, trans, sse
+            residual[k, j, ok] = proj.reshape(-1, 2) - img
+            sse[k, j] = float(np.sum(residual[k, j, ok] ** 2))
+    return rot, trans, sse, residual
 
 
 def _accel_costs(
@@ -282,6 +286,22 @@ def _pose_se(
     return se_r, se_t
 
 
+def _noise_from_changes(residual: np.ndarray) -> float:
+    """Tracking noise (px) from how (M, m, 2) residuals of consecutive posed frames differ: a
+    model that is not the subject's leaves residuals of its own, but they change slowly with the
+    pose, while the tracking noise is new in every frame."""
+    d = residual[1:] - residual[:-1]
+    both = ~np.isnan(d[..., 0])
+    per = np.nansum(d**2, axis=(1, 2))
+    dof = 2.0 * np.maximum(2 * both.sum(axis=1) - 6, 1)  # twice: two frames' noise
+    use = both.sum(axis=1) >= 4
+    if not use.any():
+        return MIN_NOISE_PX
+    per, dof = per[use], dof[use]
+    keep = per / dof <= 10.0 * np.median(per / dof)  # a jump of a bad marker must not set it
+    return float(np.sqrt(np.sum(per[keep]) / np.sum(dof[keep])))
+
+
 def solve_head_pose(
     model: np.ndarray,
     xy: np.ndarray,
@@ -307,7 +327,7 @@ def solve_head_pose(
         The neutral frame has fewer than 4 rigid markers.
     """
     f_n = len(xy)
-    rot_c, trans_c, sse = candidate_poses(model, xy, k_mat)
+    rot_c, trans_c, sse, residual = candidate_poses(model, xy, k_mat)
     posed = np.isfinite(sse[:, 0])
     if not posed[neutral_index]:
         raise ValueError("the neutral frame has fewer than 4 rigid markers")
@@ -342,6 +362,8 @@ def solve_head_pose(
     runs.sort(key=lambda r: r[0])
     cost, path, through = runs[0]
     margin = runs[1][0] - cost if len(runs) > 1 else float("inf")
+    if settings.noise_px is None:
+        noise = max(_noise_from_changes(residual[idx, path]), MIN_NOISE_PX)
     raw_r = np.full((f_n, 3, 3), np.nan)
     raw_t = np.full((f_n, 3), np.nan)
     raw_r[idx] = rot_c[idx, path]
