@@ -59,6 +59,9 @@ def test_the_plates_slope_is_measured_from_head_motion(takes):
     # The pose against the measured model follows the true one.
     ypr_err = rect.ypr_deg - truth.head_ypr_deg[take.frame]
     assert np.sqrt(np.nanmean(ypr_err**2, axis=0)).max() < 0.3
+    # ... and turns about the same head origin: the plate's centre where the layout puts it.
+    true_shift = truth.head_t_mm[take.frame] - truth.head_t_mm[take.frame[0]]
+    assert np.linalg.norm(rect.shift_mm - true_shift, axis=1).max() < 1.0
 
 
 def test_a_still_head_leaves_the_rigid_model_to_the_prior():

@@ -238,6 +238,10 @@ def fit_rigid_model(
         FROM_MOTION if v < FROM_MOTION_SHARE * prior_sigma_mm else FROM_PRIOR for v in se
     )
     xyz = x[: 3 * m].reshape(m, 3).copy()
+    # The head frame's origin: the plate's centre where the layout has it (the adjustment
+    # slides the model along the lines of sight; a rigid move of the model is only a choice of
+    # head frame, but the translations reported are of this origin).
+    xyz += prior_mm.mean(axis=0) - xyz.mean(axis=0)
     if gain < accept:
         xyz = np.array(prior_mm, dtype=np.float64)
         source = tuple(FROM_LAYOUT if w == FROM_MOTION else w for w in source)
@@ -329,7 +333,7 @@ def _toml_value(v: Any) -> str:
     if isinstance(v, bool):
         return "true" if v else "false"
     if isinstance(v, (int, float)):
-        return repr(round(float(v), 4)) if isinstance(v, float) else str(v)
+        return repr(float(v)) if isinstance(v, float) else str(v)  # repr: reads back equal
     if isinstance(v, str):
         return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
     if isinstance(v, (list, tuple)):
