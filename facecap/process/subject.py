@@ -41,7 +41,7 @@ if TYPE_CHECKING:
 #: The layout's depth of a rigid marker as a prior, 1σ (mm).
 RIGID_PRIOR_MM = 3.0
 #: Frames used by the adjustment: this many spread over the take, as many again most turned ...
-ADJUST_FRAMES = 100
+ADJUST_FRAMES = 60
 #: ... among those where the head turned at least this far from the neutral pose (degrees): in
 #: the others the depths show only through noise, and the tracker's few-hundredths-of-a-pixel
 #: biases would bend them.
@@ -173,21 +173,22 @@ def fit_rigid_model(
     rv0 = Rotation.from_matrix(r0).as_rotvec()
     # Jacobian structure: a reprojection depends on its frame's pose and its marker's position.
     n_obs = (n_f + 1) * m * 2
+    # (Through the scale, every residual depends on the whole model.)
     sp = lil_matrix((n_obs + 2 * m + 1, 3 * m + 6 * n_f), dtype=np.int8)
-    rows = np.arange(n_obs).reshape(n_f + 1, m, 2)
-    for f in range(n_f + 1):
-        for i in range(m):
-            sp[rows[f, i, 0] : rows[f, i, 1] + 1, 3 * i : 3 * i + 3] = 1
-            if f > 0:
-                sp[rows[f, i, 0] : rows[f, i, 1] + 1, 3 * m + 6 * (f - 1) : 3 * m + 6 * f] = 1
-    for i in range(m):
-        sp[n_obs + 2 * i : n_obs + 2 * i + 2, 3 * i : 3 * i + 3] = 1
-    sp[n_obs + 2 * m, : 3 * m] = 1
+    sp[:, : 3 * m] = 1
+    for f in range(1, n_f + 1):
+        sp[f * 2 * m : (f + 1) * 2 * m, 3 * m + 6 * (f - 1) : 3 * m + 6 * f] = 1
     # Lateral positions are what the images tell best; a weak prior only keeps them bounded.
     lateral_sigma_mm = 20.0
 
-    def residuals(x: np.ndarray, noise: float) -> np.ndarray:
+    def scaled(x: np.ndarray) -> np.ndarray:
+        """The model of parameters `x`, scaled about the neutral camera to the layout's spread
+        (a scale the images cannot tell; held exactly, not by a stiff residual)."""
         pts = x[: 3 * m].reshape(m, 3)
+        return c0 + (pts - c0) * (target / _spread(pts))
+
+    def residuals(x: np.ndarray, noise: float) -> np.ndarray:
+        pts = scaled(x)
         pose = np.concatenate([np.r_[rv0, t0][None], x[3 * m :].reshape(n_f, 6)])
         r = Rotation.from_rotvec(pose[:, :3]).as_matrix()
         cam = np.einsum("fij,mj->fmi", r, pts) + pose[:, None, 3:]
@@ -198,9 +199,8 @@ def fit_rigid_model(
         along = np.sum(off * d, axis=1)
         across = np.linalg.norm(off - along[:, None] * d, axis=1)
         prior = np.stack([along / prior_sigma_mm, across / lateral_sigma_mm], axis=1)
-        return np.concatenate(
-            [res.ravel(), prior.ravel(), [(_spread(pts) - target) / 0.001]]  # scale held
-        )
+        raw = _spread(x[: 3 * m].reshape(m, 3)) - target  # pins what `scaled` ignores
+        return np.concatenate([res.ravel(), prior.ravel(), [raw / 0.01]])
 
     noise = noise_px
     x = x0
@@ -208,7 +208,14 @@ def fit_rigid_model(
         # Again while the noise estimate moves: the first pass's residuals measure the tracking
         # noise without the layout's model error, which the starting estimate still contained.
         sol = least_squares(
-            residuals, x, jac_sparsity=sp.tocsr(), method="trf", x_scale="jac", args=(noise,)
+            residuals,
+            x,
+            jac_sparsity=sp.tocsr(),
+            method="trf",
+            x_scale="jac",
+            ftol=1e-5,
+            xtol=1e-6,
+            args=(noise,),
         )
         x = sol.x
         res = sol.fun[:n_obs].reshape(n_f + 1, m, 2)[seen] * noise
@@ -217,8 +224,14 @@ def fit_rigid_model(
         if abs(new - noise) < 0.1 * noise or attempt == 2:
             break
         noise = new
-    jac = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-    cov = np.linalg.pinv(jac.T @ jac)[: 3 * m, : 3 * m]
+    cov_x = _model_covariance(sol.jac, 3 * m, n_f)
+    # Through `scaled` (numerically): the scale direction the parameters leave free drops out.
+    js = np.empty((3 * m, 3 * m))
+    for c in range(3 * m):
+        step = np.zeros_like(x)
+        step[c] = 1e-4
+        js[:, c] = (scaled(x + step) - scaled(x - step)).ravel() / 2e-4
+    cov = js @ cov_x @ js.T
     # Each depth's standard error: the position's covariance along its line of sight.
     se = np.sqrt(
         np.maximum([d[i] @ cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] @ d[i] for i in range(m)], 0)
@@ -237,7 +250,7 @@ def fit_rigid_model(
     source = tuple(
         FROM_MOTION if v < FROM_MOTION_SHARE * prior_sigma_mm else FROM_PRIOR for v in se
     )
-    xyz = x[: 3 * m].reshape(m, 3).copy()
+    xyz = scaled(x)
     # The head frame's origin: the plate's centre where the layout has it (the adjustment
     # slides the model along the lines of sight; a rigid move of the model is only a choice of
     # head frame, but the translations reported are of this origin).
@@ -255,6 +268,24 @@ def fit_rigid_model(
         noise_px=noise,
         frames=n_f,
     )
+
+
+def _model_covariance(jac: Any, k: int, n_f: int) -> np.ndarray:
+    """(k, k) covariance of the first `k` parameters, the per-frame poses (6 each, after them)
+    marginalized: the Schur complement of the block-diagonal pose part of JᵀJ."""
+    j = jac.tocsc() if hasattr(jac, "tocsc") else jac
+    jm = np.asarray(j[:, :k].todense() if hasattr(j, "todense") else j[:, :k])
+    h = jm.T @ jm
+    for f in range(n_f):
+        cols = slice(k + 6 * f, k + 6 * f + 6)
+        jf = j[:, cols]
+        rows = np.unique(jf.nonzero()[0]) if hasattr(jf, "nonzero") else slice(None)
+        a = np.asarray(jf[rows].todense() if hasattr(jf, "todense") else jf[rows])
+        b = jm[rows]
+        hff = a.T @ a
+        hfm = a.T @ b
+        h -= hfm.T @ np.linalg.pinv(hff) @ hfm
+    return np.linalg.pinv(h)
 
 
 def _layout_chi2(
