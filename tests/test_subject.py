@@ -20,6 +20,7 @@ from facecap.process.subject import (
     Subject,
     fit_rigid_model,
     load_subject,
+    subject_layout,
     write_subject,
 )
 from facecap.synth import GroundTruth, SynthParams, synthesize
@@ -150,3 +151,23 @@ def test_cli_subject_writes_a_file_process_accepts(takes, tmp_path):
         ],
     )
     assert r.exit_code == 0, r.output
+
+
+def test_the_default_layout_on_another_plate_measures_it(tmp_path):
+    # A 34 × 31 mm plate sloping 5°: the default layout's 30 × 30 flat square is wrong for it.
+    face = sloped_face(34.0, 31.0, 5.0)
+    face = subject_layout(
+        face, np.where(FACE.section_index[:, None] == 1, load_layout().xyz_mm, face.xyz_mm)
+    )
+    r = synthesize("turn30", tmp_path / "mild.mcap", SynthParams(seconds=10.0, seed=5), layout=face)
+    truth = GroundTruth.load(r.truth_path)
+    res = process_session(r.session_path, tmp_path / "out", ProcessParams())  # default layout
+    pose, rect, still = errors(res, truth)
+    assert pose < 0.3  # the layout's own square gave 6-7° RMS here
+    assert still < 0.35 and rect < 1.2
+    geometry = json.loads(res.report_path.read_text())["rectify"]["subject_geometry"]
+    assert set(geometry["rigid_depth"].values()) == {FROM_MOTION}
+    # Relative depths of the plate: its 5° slope (±1.35 mm, ×30/32.5 in the layout's scale).
+    z = np.array([geometry["xyz_mm"][n][2] for n in load_layout().names[:4]])
+    true = face.xyz_mm[:4, 2] * 30.0 / 32.5
+    np.testing.assert_allclose(z - z.mean(), true - true.mean(), atol=0.3)
