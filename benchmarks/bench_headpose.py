@@ -13,7 +13,7 @@ the frame's head angle (mm); on still takes, what head-motion removal adds to th
   and with a flat-plate layout (right size, slope not measured);
 - ``mild``: a 34 × 31 mm plate sloping 5° — with the default layout (30 × 30, flat);
 - ``sloped --subject``: a second take (seed + 1) of the sloped face, flat layout, processed with
-  the subject file of the first (where the code has ``--subject``).
+  the subject file of the first (where the code has ``--subject``), after the same take without.
 
 The layouts are written here with a small writer of this script's own, so the script measures
 older code the same way.
@@ -157,12 +157,14 @@ def main() -> None:
             if data is not None:
                 paths[key] = root / f"{key}.toml"
                 paths[key].write_text(toml_text(data))
-        for name, face, lay, scen in runs + (
-            [("sloped, flat, --subject", "sloped", "sloped-flat", "turn30+")] if has_subject else []
-        ):
+        runs.append(("sloped, flat layout", "sloped", "sloped-flat", "turn30^"))
+        if has_subject:
+            runs.append(("sloped, flat, --subject", "sloped", "sloped-flat", "turn30+"))
+        for name, face, lay, scen in runs:
+            # ^: the next seed; +: the next seed with the first take's subject file.
             second = scen.endswith("+")
-            scen = scen.rstrip("+")
-            seed = args.seed + (1 if second else 0)
+            seed = args.seed + (1 if scen[-1] in "+^" else 0)
+            scen = scen.rstrip("+^")
             layout = load_layout(paths.get(face))
             seconds = 12.0 if scen == "still" else args.seconds
             tag = f"{face}-{scen}-{seed}"
