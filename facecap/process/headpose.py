@@ -188,6 +188,8 @@ def _accel_costs(
     """(M, 2, 2, 2) cost of the candidate triple (a at j-2, b at j-1, c at j) for j ≥ 2: the
     squared change of angular and linear velocity in units of the acceleration scales."""
     m = len(rot)
+    if m < 2:
+        return np.zeros((m, 2, 2, 2))
     # Velocities between consecutive posed frames, per candidate pair (a at j-1, b at j).
     rel = np.einsum("jbik,jakl->jabil", rot[1:], np.swapaxes(rot[:-1], -1, -2))
     omega = Rotation.from_matrix(rel.reshape(-1, 3, 3)).as_rotvec().reshape(m - 1, 2, 2, 3)
