@@ -12,8 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from facecap.layout import Layout, load_layout
-from facecap.process.subject import layout_toml, subject_layout
+from facecap.layout import Layout, layout_toml, load_layout
+from facecap.process.subject import subject_layout
 
 
 def sloped_face(

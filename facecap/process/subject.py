@@ -32,7 +32,7 @@ from scipy.spatial.transform import Rotation
 
 from facecap.errors import LayoutError
 from facecap.fap import FapuProfile
-from facecap.layout import Layout, parse_layout
+from facecap.layout import Layout, layout_toml, parse_layout
 from facecap.process.headpose import HEAD_ON, MIN_NOISE_PX
 
 if TYPE_CHECKING:
@@ -358,57 +358,6 @@ def subject_layout(layout: Layout, xyz_mm: np.ndarray, normals: np.ndarray | Non
         for i, (mk, p) in enumerate(zip(layout.markers, np.asarray(xyz_mm), strict=True))
     )
     return replace(layout, markers=markers)
-
-
-def _toml_value(v: Any) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(float(v)) if isinstance(v, float) else str(v)  # repr: reads back equal
-    if isinstance(v, str):
-        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise TypeError(f"cannot write {v!r} as TOML")
-
-
-def layout_toml(layout: Layout, extra: Mapping[str, Mapping[str, Any]] | None = None) -> str:
-    """`layout` as a layout file (`facecap.layout.load_layout` reads it back equal), with
-    `extra` tables (name → flat mapping of TOML values) appended.
-
-    A stand-in for ``facecap.layout.layout_toml`` being written elsewhere: same signature.
-    """
-    lines = [
-        f"name = {_toml_value(layout.name)}",
-        f"description = {_toml_value(layout.description)}",
-        f"reference_size_mm = {_toml_value(float(layout.reference_size_mm))}",
-        f"sections = {_toml_value(list(layout.sections))}",
-        "",
-    ]
-    for mk in layout.markers:
-        lines += [
-            "[[markers]]",
-            f"name = {_toml_value(mk.name)}",
-            f"section = {_toml_value(mk.section)}",
-            f"fp = {_toml_value(mk.fp)}",
-            f"rigid = {_toml_value(mk.rigid)}",
-            f"jaw = {_toml_value(mk.jaw)}",
-            f"follows_jaw = {_toml_value(mk.follows_jaw)}",
-            f"xyz_mm = {_toml_value([float(v) for v in mk.xyz_mm])}",
-            f"normal = {_toml_value([float(v) for v in mk.normal])}",
-            "",
-        ]
-    if layout.derived_points:
-        lines.append("[derived_points]")
-        lines += [
-            f"{_toml_value(k)} = {_toml_value(list(v))}" for k, v in layout.derived_points.items()
-        ]
-        lines.append("")
-    for table, values in (extra or {}).items():
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {_toml_value(v)}" for k, v in values.items()]
-        lines.append("")
-    return "\n".join(lines)
 
 
 def subject_toml(subject: Subject) -> str:
