@@ -71,9 +71,19 @@ def test_a_still_head_leaves_the_rigid_model_to_the_prior():
     xy = cam.project(FACE.xyz_mm[:4] @ r.T + t)
     xy = xy[None] + np.random.default_rng(7).normal(0, 0.02, (120, 4, 2))
     rot, trans = np.repeat(r[None], 120, axis=0), np.repeat(t[None], 120, axis=0)
-    fit = fit_rigid_model(xy, 0, cam.matrix, rot, trans, FLAT.xyz_mm[:4], 0.02)
+    # The prior a lab wrote is a 30 mm square: the wrong shape for this 44 × 34 mm plate.
+    square = load_layout().xyz_mm[:4]
+    fit = fit_rigid_model(xy, 0, cam.matrix, rot, trans, square, 0.02)
     assert fit.depth_source == (FROM_PRIOR,) * 4 and fit.frames == 0
-    np.testing.assert_array_equal(fit.xyz_mm, FLAT.xyz_mm[:4])
+    # Nothing tells the depths: the prior's (a flat plate) ...
+    np.testing.assert_allclose(np.ptp(fit.xyz_mm[:, 2]), 0.0, atol=1e-9)
+    # ... but the plate's shape is the neutral frame's, not the prior's square: its sides in
+    # the ratio the image shows (all four at one depth), about 44 : 34 cos 10°.
+    w = np.hypot(*(fit.xyz_mm[1, :2] - fit.xyz_mm[0, :2]))
+    h = np.hypot(*(fit.xyz_mm[2, :2] - fit.xyz_mm[0, :2]))
+    seen = np.mean(xy, axis=0)
+    ratio = np.hypot(*(seen[1] - seen[0])) / np.hypot(*(seen[2] - seen[0]))
+    assert w / h == pytest.approx(ratio, rel=0.005) and ratio > 1.25
 
 
 def test_subject_file_round_trip(tmp_path):

@@ -43,6 +43,11 @@ from facecap.process.subject import RigidFit, fit_rigid_model, subject_layout
 HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
 #: pose3d refines marker depths from this much of the take's start (s) ...
 REFINE_SECONDS = 300.0
+#: pose3d's moving-marker depths: the layout's depth is a prior of this standard deviation (mm;
+#: faces differ by about this much from the average) ...
+DEPTH_PRIOR_MM = 10.0
+#: ... and the measurement repeats from the new depth this many times at most.
+DEPTH_STEPS = 6
 #: ... and maps frames back onto the face in blocks of this many (bounded memory).
 BLOCK_FRAMES = 4096
 
@@ -97,7 +102,7 @@ class RectifyParams:
     camera_matrix: tuple[float, ...] | None = None
     dist_coeffs: tuple[float, ...] | None = None
     refine_depth: bool = True
-    depth_search_mm: float = 15.0
+    depth_search_mm: float = 40.0
     pose_smoothing_s: float = 0.5
     fit_rigid_model: bool = True
     pose_accel_deg_s2: float = 900.0
@@ -164,8 +169,9 @@ class Rectified:
     ypr_deg : (F, 3) head yaw, pitch, roll relative to the neutral frame (NaN where unknown).
     shift_mm : (F, 3) head translation relative to the neutral frame, camera axes (pose3d).
     px_per_mm : float, neutral-view scale at the reference markers.
-    depth_mm : (n,) marker depths used (head z, mm; pose3d), NaN otherwise.
-    neutral_mm : (n, 2) the markers' neutral positions in head axes (x left, y up), mm.
+    depth_mm : (n,) marker depths used (z in the face's axes, head-on in the neutral frame, mm;
+        pose3d), NaN otherwise.
+    neutral_mm : (n, 2) the markers' neutral positions in the face's axes (x left, y up), mm.
     xyz_mm : (n, 3) the markers' neutral 3-D positions used (pose3d: the subject's measured
         geometry), NaN otherwise.
     pose : HeadPose or None, the head pose with its per-frame quality (pose3d).
@@ -302,39 +308,54 @@ def _refine_depths(
     soft: np.ndarray,
     to_plane: Callable[[np.ndarray], np.ndarray],
     project0: Callable[[np.ndarray], np.ndarray],
-    rel_rots: np.ndarray,
     params: RectifyParams,
     fps: float,
-) -> np.ndarray:
-    """Each moving marker's depth from the take's head motion (a triangulation across poses).
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each moving marker's depth from the take's head motion (a triangulation across poses),
+    the layout's depth its prior.
 
     A depth error dz shifts the rectified point by about dz · a_k, where a_k (the parallax per
     mm of depth) follows the head pose. Speech moves the lips at 3-6 Hz, heads turn at well
     under 1 Hz: after a 0.5 s moving average, what of the rectified track still follows a_k is
-    the depth error, and a least-squares fit of the one on the other measures it.
+    the depth error, and a least-squares fit of the one on the other measures it, with a
+    variance from what is left. The measurement and the prior (the layout's depth, ±
+    `DEPTH_PRIOR_MM`) are weighed by their variances, so a head that hardly moves leaves the
+    layout's depth, and a turning one the subject's own. Steps repeat from the new depth (a
+    face far from the layout's is beyond one linear step) within ±`depth_search_mm`.
+
+    Returns the depths (n,) and each one's standard error (mm; NaN for markers not refined).
     """
-    angles = np.abs(ypr_from_rotation(rel_rots))
-    turned = np.any(np.nan_to_num(angles) > 8.0, axis=1)  # frames without a pose do not count
-    if turned.mean() < 0.1:
-        # The head hardly turned: the parallax is too small to tell depth from the lips' own
-        # motion, and the template depth is the better guess.
-        return depth
     frames = int(round(0.5 * fps))
-    out = depth.copy()
+    out, se = depth.copy(), np.full(len(depth), np.nan)
     for i in soft:
-        zz = depth.copy()
-        r0 = project0(to_plane(zz)[:, i])
-        zz[i] += 1.0
-        a = project0(to_plane(zz)[:, i]) - r0  # parallax per mm of depth
-        lr, la = _lowpass(r0, frames), _lowpass(a, frames)
-        lr -= np.nanmean(lr, axis=0)
-        la -= np.nanmean(la, axis=0)
-        den = np.nansum(la * la)
-        if den <= 0:
-            continue
-        dz = -np.nansum(lr * la) / den
-        out[i] = depth[i] + float(np.clip(dz, -params.depth_search_mm, params.depth_search_mm))
-    return out
+        z = depth.copy()
+        for _ in range(DEPTH_STEPS):
+            r0 = project0(to_plane(z)[:, i])
+            zz = z.copy()
+            zz[i] += 1.0
+            a = project0(to_plane(zz)[:, i]) - r0  # parallax per mm of depth
+            lr, la = _lowpass(r0, frames), _lowpass(a, frames)
+            lr -= np.nanmean(lr, axis=0)
+            la -= np.nanmean(la, axis=0)
+            den = float(np.nansum(la * la))
+            if not den > 0:
+                break
+            step = -float(np.nansum(lr * la)) / den
+            res = lr + step * la
+            n_eff = max(np.isfinite(res[:, 0]).sum() / max(frames, 1), 1.0)
+            var = float(np.nansum(res * res)) / den / n_eff
+            measured = z[i] + step
+            w = DEPTH_PRIOR_MM**2 / (DEPTH_PRIOR_MM**2 + var)
+            new = depth[i] + np.clip(
+                w * (measured - depth[i]), -params.depth_search_mm, params.depth_search_mm
+            )
+            done = abs(new - z[i]) < 0.05
+            z[i] = new
+            se[i] = float(np.sqrt(1.0 / (1.0 / DEPTH_PRIOR_MM**2 + 1.0 / max(var, 1e-12))))
+            if done:
+                break
+        out[i] = z[i]
+    return out, se
 
 
 def _rectify_pose3d(
@@ -388,13 +409,19 @@ def _rectify_pose3d(
     if np.isnan(r0).any():
         raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
     c_head = -np.einsum("fji,fj->fi", rots, trans)  # camera centre, head coordinates
+    # The face's own axes: head-on in the neutral frame (X_cam = HEAD_TO_CAMERA · X_face + t0),
+    # whatever the plate's slope makes of the head axes; moving markers' depths and
+    # displacements are taken in these. face_axes maps face coordinates to head coordinates.
+    face_axes = r0.T @ HEAD_TO_CAMERA
+    face_z = face_axes[:, 2]
 
     def to_plane(z: np.ndarray, frames: slice = slice(None)) -> np.ndarray:
-        """(f, n, 3) where each frame's ray to each marker meets the plane z_head = z."""
+        """(f, n, 3) head coordinates where each frame's ray to each marker meets the face
+        plane at depth z (face axes)."""
         f_xy, f_r, f_c = xy[frames], rots[frames], c_head[frames]
         d_cam = np.concatenate([f_xy, np.ones((*f_xy.shape[:2], 1))], axis=2) @ k_inv.T
         d_head = np.einsum("fji,fnj->fni", f_r, d_cam)  # Rᵀ·d
-        s = (z[None, :] - f_c[:, None, 2]) / d_head[..., 2]
+        s = (z[None, :] - (f_c @ face_z)[:, None]) / (d_head @ face_z)
         return f_c[:, None, :] + s[..., None] * d_head
 
     def project0(x_head: np.ndarray) -> np.ndarray:
@@ -402,6 +429,8 @@ def _rectify_pose3d(
         p = cam @ k_mat.T
         return p[..., :2] / p[..., 2:3]
 
+    # The layout describes a face head-on: its depths are the face's, whatever the plate's
+    # slope on this subject.
     depth = layout.xyz_mm[:, 2].copy()
     soft = np.flatnonzero(~layout.rigid)
     if params.refine_depth and params.depth_search_mm > 0:
@@ -411,8 +440,7 @@ def _rectify_pose3d(
         def plane_span(z: np.ndarray) -> np.ndarray:
             return to_plane(z, span)
 
-        rel_span = rots[span] @ r0.T
-        depth = _refine_depths(depth, soft, plane_span, project0, rel_span, params, fps)
+        depth, _se = _refine_depths(depth, soft, plane_span, project0, params, fps)
     # Back onto the face and into the neutral view, a block of frames at a time.
     rxy = np.full((f_n, n, 2), np.nan)
     disp = np.full((f_n, n, 2), np.nan)
@@ -425,10 +453,9 @@ def _rectify_pose3d(
             np.isnan(xy[block, layout.rigid, :1]), np.nan, layout.xyz_mm[None, layout.rigid]
         )
         rxy[block] = project0(head)
-        disp[block] = head[..., :2] - head0[:, :2]
+        disp[block] = ((head - head0) @ face_axes)[..., :2]
     rel = np.einsum("fij,kj->fik", HEAD_TO_CAMERA @ rots, (HEAD_TO_CAMERA @ r0))
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
-    xyz0 = np.concatenate([head0[:, :2], depth[:, None]], axis=1)
-    xyz0[layout.rigid] = layout.xyz_mm[layout.rigid]
-    return Rectified(rxy, disp, ypr, shift, scale, depth, head0[:, :2], xyz0, pose, fit)
+    xyz0 = head0 @ face_axes
+    return Rectified(rxy, disp, ypr, shift, scale, depth, xyz0[:, :2], xyz0, pose, fit)

@@ -44,8 +44,8 @@ RIGID_PRIOR_MM = 3.0
 ADJUST_FRAMES = 60
 #: ... among those where the head turned at least this far from the neutral pose (degrees): in
 #: the others the depths show only through noise, and the tracker's few-hundredths-of-a-pixel
-#: biases would bend them.
-MIN_TURN_DEG = 3.0
+#: biases would bend them. A speaker's sway of a few degrees already tells a plate's slope.
+MIN_TURN_DEG = 1.0
 #: A depth whose standard error is under this share of the prior's was measured from motion.
 FROM_MOTION_SHARE = 0.5
 FROM_MOTION = "from head motion"
@@ -154,9 +154,11 @@ def fit_rigid_model(
     frames = _pick_frames(rot, neutral_index)
     n_f = len(frames)
     if n_f == 0:
-        # Nothing tells the depths: the layout's model as it is (its own neutral pose).
-        prior = np.array(prior_mm, dtype=np.float64)
-        return RigidFit(prior, np.full(m, prior_sigma_mm), (FROM_PRIOR,) * m, 0.0, noise_px, 0)
+        # Nothing tells the depths: the plate as the neutral frame shows it (its shape, which
+        # the layout's need not be), at the layout's depths.
+        xyz = c0 + (start - c0) * (target / _spread(start))
+        xyz += prior_mm.mean(axis=0) - xyz.mean(axis=0)
+        return RigidFit(xyz, np.full(m, prior_sigma_mm), (FROM_PRIOR,) * m, 0.0, noise_px, 0)
     # The neutral frame is one observation among the others (its pose is the gauge): its
     # positions come from the detector, not the tracker, and may sit a few hundredths of a
     # pixel off the rest — rays fixed through them would bend the model to match.
