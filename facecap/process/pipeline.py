@@ -554,6 +554,15 @@ def process_session(
                 n: (None if np.isnan(d) else float(d))
                 for n, d in zip(layout.names, rect.depth_mm, strict=True)
             },
+            "depth_se_mm": (
+                None
+                if rect.depth_se_mm is None
+                else {
+                    n: (None if np.isnan(d) else round(float(d), 3))
+                    for n, d in zip(layout.names, rect.depth_se_mm, strict=True)
+                    if not layout.rigid[layout.index(n)]
+                }
+            ),
             "frames_without_pose": int(np.isnan(rect.rxy_px[:, rig][..., 0]).all(axis=1).sum()),
             "pose": _pose_report(rect),
             "subject_geometry": _geometry_report(layout, rect, p.subject_path),

@@ -177,6 +177,8 @@ class Rectified:
     pose : HeadPose or None, the head pose with its per-frame quality (pose3d).
     rigid_fit : RigidFit or None, the rigid model measured from the take (pose3d with
         `fit_rigid_model`).
+    depth_se_mm : (n,) or None, each moving marker's depth standard error, mm (pose3d; NaN
+        for markers not refined: the layout's depth, ±`DEPTH_PRIOR_MM`, stands).
     """
 
     rxy_px: np.ndarray
@@ -189,6 +191,7 @@ class Rectified:
     xyz_mm: np.ndarray | None = None
     pose: HeadPose | None = None
     rigid_fit: RigidFit | None = None
+    depth_se_mm: np.ndarray | None = None
 
 
 def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> np.ndarray | None:
@@ -440,7 +443,9 @@ def _rectify_pose3d(
         def plane_span(z: np.ndarray) -> np.ndarray:
             return to_plane(z, span)
 
-        depth, _se = _refine_depths(depth, soft, plane_span, project0, params, fps)
+        depth, depth_se = _refine_depths(depth, soft, plane_span, project0, params, fps)
+    else:
+        depth_se = np.full(len(depth), np.nan)
     # Back onto the face and into the neutral view, a block of frames at a time.
     rxy = np.full((f_n, n, 2), np.nan)
     disp = np.full((f_n, n, 2), np.nan)
@@ -458,4 +463,4 @@ def _rectify_pose3d(
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
     xyz0 = head0 @ face_axes
-    return Rectified(rxy, disp, ypr, shift, scale, depth, xyz0[:, :2], xyz0, pose, fit)
+    return Rectified(rxy, disp, ypr, shift, scale, depth, xyz0[:, :2], xyz0, pose, fit, depth_se)
