@@ -223,7 +223,8 @@ def test_truth_carries_the_subjects_geometry_and_fapu():
     assert s["reference_slope_deg"] == pytest.approx(np.degrees(np.arctan2(-up[2], up[1])))
     fapu = g.meta["fapu_mm"]
     mouth_mid_y = (p["lip_upper_mid"][1] + p["lip_lower_mid"][1]) / 2
-    assert fapu["mns0_mm"] == pytest.approx(p["nose_tip"][1] - mouth_mid_y)
+    # MNS0 from the nose's bottom, 10.5 mm (times the scale) below the tip on the average face.
+    assert fapu["mns0_mm"] == pytest.approx(p["nose_tip"][1] - mouth_mid_y - 10.5 * s["scale"])
     assert fapu["mw0_mm"] == pytest.approx(p["lip_corner_l"][0] - p["lip_corner_r"][0])
     assert fapu["es0_mm"] == pytest.approx(64.0 * s["scale"])
     assert fapu["ens0_mm"] == pytest.approx(45.0 * s["scale"])

@@ -144,14 +144,21 @@ def _mouth_width_mm(layout: Layout, neutral_mm: np.ndarray) -> float | None:
     return float(np.abs((w3 - w4) @ neutral_mm[:, 0]))
 
 
-def _nose_to_mouth_mm(layout: Layout, neutral_mm: np.ndarray) -> float | None:
-    """MNS0 as the markers give it: the nose tip (9.3) over the mouth's middle, the mean of the
-    mid lips (8.1, 8.2), in y; None without them."""
+#: MPEG-4's MNS0 runs from the nose's bottom (9.15), which no marker carries: on the average
+#: face it lies this far (mm, times the face's scale) below the nose tip (9.3) over the mouth's
+#: middle — so the average face's MNS0 is the standard default, 17 mm.
+NOSE_TIP_OVER_BOTTOM_MM = 10.5
+
+
+def _nose_to_mouth_mm(layout: Layout, neutral_mm: np.ndarray, scale: float) -> float | None:
+    """MNS0 as the markers give it: the nose tip (9.3) over the mouth's middle (the mean of the
+    mid lips 8.1, 8.2) in y, less `NOSE_TIP_OVER_BOTTOM_MM` × `scale`; None without them."""
     tip = layout.feature_point_weights("9.3")
     upper, lower = layout.feature_point_weights("8.1"), layout.feature_point_weights("8.2")
     if tip is None or upper is None or lower is None:
         return None
-    return float((tip - 0.5 * (upper + lower)) @ neutral_mm[:, 1])
+    height = float((tip - 0.5 * (upper + lower)) @ neutral_mm[:, 1])
+    return height - NOSE_TIP_OVER_BOTTOM_MM * scale
 
 
 @dataclass(frozen=True)
@@ -219,12 +226,13 @@ class Face:
         """The face of population `subject` (`facecap.synth.subject.draw_subject`).
 
         Its expressions move as far as the average face's times its scale; its FAPU are its own:
-        MW0 the lip corners' distance, MNS0 the nose tip's height over the mouth's middle (the
-        mean of the mid-lip markers), ES0 and ENS0 the average face's times its scale.
+        MW0 the lip corners' distance, MNS0 the nose's bottom over the mouth's middle (from the
+        nose tip, `NOSE_TIP_OVER_BOTTOM_MM` higher), ES0 and ENS0 the average face's times its
+        scale.
         """
         s = subject.scale
         mw0 = _mouth_width_mm(layout, subject.neutral_mm)
-        mns0 = _nose_to_mouth_mm(layout, subject.neutral_mm)
+        mns0 = _nose_to_mouth_mm(layout, subject.neutral_mm, s)
         fapu = FapuProfile(
             es0_mm=64.0 * s,
             ens0_mm=45.0 * s,
