@@ -63,6 +63,25 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     ctx.obj = {"quiet": quiet}
 
 
+def _camera_settings(camera_path: str | None) -> list[Any]:
+    """The rectify settings a ``--camera camera.json`` gives (those that differ from the
+    defaults), as `build_params` takes them."""
+    if camera_path is None:
+        return []
+    from dataclasses import fields
+
+    from facecap.process.calibrate import CameraModel
+    from facecap.process.config import Setting
+    from facecap.process.rectify import RectifyParams
+
+    camera, default = CameraModel.load(camera_path).rectify_params(), RectifyParams()
+    return [
+        Setting(f"rectify.{f.name}", getattr(camera, f.name), f"--camera {camera_path}")
+        for f in fields(RectifyParams)
+        if f.name != "method" and getattr(camera, f.name) != getattr(default, f.name)
+    ]
+
+
 def _say(ctx: click.Context, text: str) -> None:
     if not ctx.obj.get("quiet"):
         click.echo(text)
@@ -411,18 +430,7 @@ def process(
         ):
             value = ctx.params[option.name]
             settings.append(Setting(keys[option.name], value, f"{option.opts[-1]} {value}"))
-    if camera_path is not None:
-        from dataclasses import fields
-
-        from facecap.process.calibrate import CameraModel
-        from facecap.process.rectify import RectifyParams
-
-        camera, default = CameraModel.load(camera_path).rectify_params(), RectifyParams()
-        settings += [
-            Setting(f"rectify.{f.name}", getattr(camera, f.name), f"--camera {camera_path}")
-            for f in fields(RectifyParams)
-            if f.name != "method" and getattr(camera, f.name) != getattr(default, f.name)
-        ]
+    settings += _camera_settings(camera_path)
     settings += [parse_set(text) for text in overrides]
     params = build_params(settings)
     display = BatchDisplay(out_dir, quiet=ctx.obj.get("quiet", False), as_json=as_json)
@@ -901,18 +909,7 @@ def subject(
     from facecap.process.pipeline import calibrate_subject
 
     settings = [] if layout_path is None else [Setting("layout_path", layout_path, "--layout")]
-    if camera_path is not None:
-        from dataclasses import fields
-
-        from facecap.process.calibrate import CameraModel
-        from facecap.process.rectify import RectifyParams
-
-        camera, default = CameraModel.load(camera_path).rectify_params(), RectifyParams()
-        settings += [
-            Setting(f"rectify.{f.name}", getattr(camera, f.name), f"--camera {camera_path}")
-            for f in fields(RectifyParams)
-            if f.name != "method" and getattr(camera, f.name) != getattr(default, f.name)
-        ]
+    settings += _camera_settings(camera_path)
     params = build_params(settings + [parse_set(text) for text in overrides])
     found = calibrate_subject(take, output, params)
     moved = sum(w == "from head motion" for w in found.measured.get("rigid_depth", []))

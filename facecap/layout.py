@@ -314,10 +314,15 @@ def load_layout(path: str | Path | None = None) -> Layout:
         text = resources.files("facecap.layouts").joinpath("default.toml").read_text("utf-8")
         return parse_layout(tomllib.loads(text), "default layout")
     p = Path(path)
+    return parse_layout(read_layout_toml(p, "layout file", "--layout"), str(p))
+
+
+def read_layout_toml(path: Path, what: str, option: str) -> dict[str, Any]:
+    """The TOML of a layout-schema file (a layout, a subject file); LayoutError naming `what`
+    and the `option` to check when it is missing or not TOML."""
     try:
-        data = tomllib.loads(p.read_text("utf-8"))
+        return tomllib.loads(path.read_text("utf-8"))
     except FileNotFoundError:
-        raise LayoutError(f"layout file {p} not found; check the --layout path") from None
+        raise LayoutError(f"{what} {path} not found; check the {option} path") from None
     except tomllib.TOMLDecodeError as e:
-        raise LayoutError(f"layout file {p} is not valid TOML: {e}") from None
-    return parse_layout(data, str(p))
+        raise LayoutError(f"{what} {path} is not valid TOML: {e}") from None

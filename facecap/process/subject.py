@@ -18,7 +18,6 @@ head-motion removal and FAPU in later takes of the same person.
 
 from __future__ import annotations
 
-import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, fields, replace
 from pathlib import Path
@@ -32,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from facecap.errors import LayoutError
 from facecap.fap import FapuProfile
-from facecap.layout import Layout, layout_toml, parse_layout
+from facecap.layout import Layout, layout_toml, parse_layout, read_layout_toml
 from facecap.process.headpose import HEAD_ON, MIN_NOISE_PX
 
 if TYPE_CHECKING:
@@ -383,12 +382,7 @@ def load_subject(path: str | Path, layout: Layout | None = None) -> Subject:
         Missing, not TOML, not a layout, a bad ``[fapu]`` key, or other markers than `layout`'s.
     """
     p = Path(path)
-    try:
-        data = tomllib.loads(p.read_text("utf-8"))
-    except FileNotFoundError:
-        raise LayoutError(f"subject file {p} not found; check the --subject path") from None
-    except tomllib.TOMLDecodeError as e:
-        raise LayoutError(f"subject file {p} is not valid TOML: {e}") from None
+    data = read_layout_toml(p, "subject file", "--subject")
     sub = parse_layout(data, str(p))
     fapu = data.get("fapu", {})
     known = {f.name for f in fields(FapuProfile)}
