@@ -12,11 +12,12 @@ Three methods (``--rectify``):
   chosen over the whole take between the two poses a nearly flat plate fits and flagged where
   uncertain (`facecap.process.headpose`); the model is the subject's, measured from the take's
   head motion when it fits clearly better than the layout's (`facecap.process.subject`), or
-  given by a subject file; each moving marker's depth comes from the layout's
-  face-depth template and is then refined from the take's own head motion (the depth at which the
-  marker's rectified track moves least with the head: a triangulation across head poses); each
-  point is taken back to head coordinates on its local face surface (a plane facing forward at
-  that depth) and re-projected into the neutral view. One camera cannot see motion toward it
+  given by a subject file; each moving marker's depth is measured from the take's own head
+  motion (the depth at which the marker's rectified track moves least with the head: a
+  triangulation across head poses), the layout's face-depth template its prior, weighed by how
+  well the motion tells it; each point is taken back onto its local face surface (a plane facing
+  the camera in the neutral frame at that depth: the face's own head-on axes, whatever the
+  plate's slope) and re-projected into the neutral view. One camera cannot see motion toward it
   (lips rounding forward, the chin swinging back): that is the method's limit.
 
 Camera intrinsics come from ``facecap calibrate`` or a focal length from a field of view
