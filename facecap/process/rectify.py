@@ -44,9 +44,10 @@ from facecap.process.subject import RigidFit, fit_rigid_model, subject_layout
 HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
 #: pose3d refines marker depths from this much of the take's start (s) ...
 REFINE_SECONDS = 300.0
-#: pose3d's moving-marker depths: the layout's depth is a prior of this standard deviation (mm;
-#: faces differ by about this much from the average) ...
-DEPTH_PRIOR_MM = 10.0
+#: pose3d's moving-marker depths: the layout's depth is a prior of this standard deviation (mm:
+#: a face ±15 % in size moves a 20 mm depth by 3 mm; one further off, the AnimFace performer's
+#: lips 15-25 mm, is measured where the head turns) ...
+DEPTH_PRIOR_MM = 3.0
 #: ... and the measurement repeats from the new depth this many times at most.
 DEPTH_STEPS = 6
 #: ... and maps frames back onto the face in blocks of this many (bounded memory).
