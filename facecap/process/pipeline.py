@@ -325,7 +325,14 @@ def track_session(
         )
         shape = neutral.frame.image.shape
         index, times = [neutral.frame.index], [neutral.frame.time_ns]
-        xys = [(neutral.xy - bias_at(bias, neutral.xy)).astype(np.float32)]
+        first = neutral.xy - bias_at(bias, neutral.xy)
+        if p.detect.method is not Method.SEED:
+            # The neutral frame measured as every other frame is (the spot model fitted, not
+            # the detector's centroid less its bias): head poses are taken relative to it, and
+            # a few hundredths of a pixel there would tilt every one of them alike.
+            fitted, ok = tracker.step(neutral.frame.image, 1)
+            first = np.where(ok[:, None], fitted, first)
+        xys = [first.astype(np.float32)]
         founds = [np.ones(len(layout), dtype=bool)]
         skipped: list[str] = []
 
