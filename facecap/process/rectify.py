@@ -38,7 +38,7 @@ import numpy as np
 from facecap.errors import ParameterError
 from facecap.layout import Layout
 from facecap.process.headpose import HeadPose, PoseSettings, solve_head_pose
-from facecap.process.subject import RigidFit, fit_rigid_model, subject_layout
+from facecap.process.subject import RigidFit, fit_rigid_model, neutral_plate, subject_layout
 
 #: Head coordinates → camera axes (x stays, y and z flip).
 HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
@@ -391,13 +391,22 @@ def _rectify_pose3d(
         pose = solve_head_pose(layout.xyz_mm[rig], xy[:, rig], k_mat, neutral_index, fps, settings)
         fit = None
         if params.fit_rigid_model:
+            # Poses to adjust from: the plate as the neutral frame shows it, not the layout's
+            # (a plate of another shape makes the layout's poses wrong by tens of degrees).
+            plate = neutral_plate(
+                xy[neutral_index, rig],
+                k_mat,
+                layout.xyz_mm[rig],
+                float(pose.trans_mm[neutral_index, 2]),
+            )
+            pose = solve_head_pose(plate, xy[:, rig], k_mat, neutral_index, fps, settings)
             fit = fit_rigid_model(
                 xy[:, rig],
                 neutral_index,
                 k_mat,
                 pose.raw_rot,
                 pose.raw_trans_mm,
-                layout.xyz_mm[rig],
+                plate,
                 pose.noise_px,
             )
             xyz = layout.xyz_mm.copy()

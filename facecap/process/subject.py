@@ -49,7 +49,7 @@ MIN_TURN_DEG = 1.0
 FROM_MOTION_SHARE = 0.5
 FROM_MOTION = "from head motion"
 FROM_PRIOR = "prior (head hardly moved)"
-FROM_LAYOUT = "layout (the take fits it within noise)"
+FROM_LAYOUT = "the neutral frame's plate at the layout's depths (the take fits it within noise)"
 SUBJECT_SUFFIX = ".subject.toml"
 
 
@@ -99,6 +99,39 @@ def _pick_frames(rot: np.ndarray, neutral_index: int) -> np.ndarray:
     return np.union1d(spread, turned)
 
 
+def _neutral_gauge(
+    xy0: np.ndarray, k_mat: np.ndarray, prior_mm: np.ndarray, dist_mm: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """The rigid markers as the neutral frame shows them: on their lines of sight, at the
+    prior's depths, as far away as gives the prior's spread, the head facing the camera.
+
+    Returns their head coordinates (m, 3) and the neutral head → camera translation (3,).
+    The layout's own pose of the neutral frame is not used: with another face's model it can
+    be tilted tens of degrees.
+    """
+    m = len(xy0)
+    target = _spread(prior_mm)
+    rays = np.concatenate([xy0, np.ones((m, 1))], axis=1) @ np.linalg.inv(k_mat).T
+    rel_z = -(prior_mm[:, 2] - prior_mm[:, 2].mean())  # camera depth offsets, mm
+    dist = dist_mm if np.isfinite(dist_mm) and dist_mm > 0 else 500.0
+    for _ in range(20):
+        cam0 = (dist + rel_z)[:, None] * rays
+        dist *= target / max(_spread(cam0), 1e-9)
+    cam0 = (dist + rel_z)[:, None] * rays
+    t0 = cam0.mean(axis=0) - HEAD_ON @ prior_mm.mean(axis=0)
+    return (cam0 - t0) @ HEAD_ON, t0  # Rᵀ(P − t), head coordinates
+
+
+def neutral_plate(
+    xy0: np.ndarray, k_mat: np.ndarray, prior_mm: np.ndarray, dist_mm: float = 500.0
+) -> np.ndarray:
+    """(m, 3) the rigid markers' model as the neutral frame shows it (`_neutral_gauge`), centred
+    where the prior's is: the plate's own shape, which a layout's need not be, at the layout's
+    depths. Head poses of other frames start from it."""
+    pts, _ = _neutral_gauge(xy0, k_mat, prior_mm, dist_mm)
+    return pts + prior_mm.mean(axis=0) - pts.mean(axis=0)
+
+
 def fit_rigid_model(
     xy: np.ndarray,
     neutral_index: int,
@@ -129,20 +162,10 @@ def fit_rigid_model(
     """
     m = xy.shape[1]
     target = _spread(prior_mm)
-    # Gauge: the neutral head faces the camera (the neutral frame is meant head-on), its
-    # rigid markers on their lines of sight at the layout's depths, as far away as gives the
-    # layout's spread, their centroid at the layout's. The layout's own pose of the neutral
-    # frame is not used: with another face's model it can be tilted tens of degrees.
-    rays = np.concatenate([xy[neutral_index], np.ones((m, 1))], axis=1) @ np.linalg.inv(k_mat).T
-    rel_z = -(prior_mm[:, 2] - prior_mm[:, 2].mean())  # camera depth offsets, mm
-    dist = float(np.mean(trans_mm[neutral_index, 2]))
-    for _ in range(20):
-        cam0 = (dist + rel_z)[:, None] * rays
-        dist *= target / max(_spread(cam0), 1e-9)
-    cam0 = (dist + rel_z)[:, None] * rays
+    start, t0 = _neutral_gauge(
+        xy[neutral_index], k_mat, prior_mm, float(trans_mm[neutral_index, 2])
+    )
     r0 = HEAD_ON
-    t0 = cam0.mean(axis=0) - r0 @ prior_mm.mean(axis=0)
-    start = (cam0 - t0) @ r0  # Rᵀ(P − t), head coordinates
     c0 = -r0.T @ t0  # the neutral camera centre, head coordinates
     d = start - c0  # the neutral lines of sight
     d /= np.linalg.norm(d, axis=1, keepdims=True)
@@ -155,8 +178,7 @@ def fit_rigid_model(
     if n_f == 0:
         # Nothing tells the depths: the plate as the neutral frame shows it (its shape, which
         # the layout's need not be), at the layout's depths.
-        xyz = c0 + (start - c0) * (target / _spread(start))
-        xyz += prior_mm.mean(axis=0) - xyz.mean(axis=0)
+        xyz = neutral_plate(xy[neutral_index], k_mat, prior_mm, float(trans_mm[neutral_index, 2]))
         return RigidFit(xyz, np.full(m, prior_sigma_mm), (FROM_PRIOR,) * m, 0.0, noise_px, 0)
     # The neutral frame is one observation among the others (its pose is the gauge): its
     # positions come from the detector, not the tracker, and may sit a few hundredths of a
