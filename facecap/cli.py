@@ -63,6 +63,16 @@ def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
     ctx.obj = {"quiet": quiet}
 
 
+#: ``--camera camera.json``, as `process` and `subject` take it (`_camera_settings`).
+_CAMERA_OPTION = click.option(
+    "--camera",
+    "camera_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Camera intrinsics from `facecap calibrate` (default: 43.6° field of view).",
+)
+
+
 def _camera_settings(camera_path: str | None) -> list[Any]:
     """The rectify settings a ``--camera camera.json`` gives (those that differ from the
     defaults), as `build_params` takes them."""
@@ -324,13 +334,7 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     show_default=True,
     help="Head-motion removal: 3-D head pose, least-squares or 4-point homography.",
 )
-@click.option(
-    "--camera",
-    "camera_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    help="Camera intrinsics from `facecap calibrate` (default: 43.6° field of view).",
-)
+@_CAMERA_OPTION
 @click.option("--focal-px", type=float, default=None, help="Focal length in px, if known.")
 @click.option(
     "--fap-fps",
@@ -878,13 +882,7 @@ def calibrate(
     default=None,
     help="Marker layout TOML the subject wears (default: the built-in 23-marker layout).",
 )
-@click.option(
-    "--camera",
-    "camera_path",
-    type=click.Path(dir_okay=False),
-    default=None,
-    help="Camera intrinsics from `facecap calibrate` (default: 43.6° field of view).",
-)
+@_CAMERA_OPTION
 @click.option(
     "--set",
     "overrides",
