@@ -37,21 +37,19 @@ import numpy as np
 
 from facecap.errors import ParameterError
 from facecap.layout import Layout
-from facecap.process.headpose import HeadPose, PoseSettings, solve_head_pose
+from facecap.process.headpose import HEAD_ON, HeadPose, PoseSettings, solve_head_pose
 from facecap.process.subject import RigidFit, fit_rigid_model, neutral_plate, subject_layout
 
-#: Head coordinates → camera axes (x stays, y and z flip).
-HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
 #: pose3d refines marker depths from this much of the take's start (s) ...
 REFINE_SECONDS = 300.0
+#: ... and maps frames back onto the face in blocks of this many (bounded memory).
+BLOCK_FRAMES = 4096
 #: pose3d's moving-marker depths: the layout's depth is a prior of this standard deviation (mm:
 #: a face ±15 % in size moves a 20 mm depth by 3 mm; one further off, the AnimFace performer's
 #: lips 15-25 mm, is measured where the head turns) ...
 DEPTH_PRIOR_MM = 3.0
 #: ... and the measurement repeats from the new depth this many times at most.
 DEPTH_STEPS = 6
-#: ... and maps frames back onto the face in blocks of this many (bounded memory).
-BLOCK_FRAMES = 4096
 
 
 class RectifyMethod(Enum):
@@ -388,17 +386,11 @@ def _rectify_pose3d(
         )
     settings = params.pose_settings()
     try:
-        pose = solve_head_pose(layout.xyz_mm[rig], xy[:, rig], k_mat, neutral_index, fps, settings)
         fit = None
         if params.fit_rigid_model:
             # Poses to adjust from: the plate as the neutral frame shows it, not the layout's
             # (a plate of another shape makes the layout's poses wrong by tens of degrees).
-            plate = neutral_plate(
-                xy[neutral_index, rig],
-                k_mat,
-                layout.xyz_mm[rig],
-                float(pose.trans_mm[neutral_index, 2]),
-            )
+            plate = neutral_plate(xy[neutral_index, rig], k_mat, layout.xyz_mm[rig])
             pose = solve_head_pose(plate, xy[:, rig], k_mat, neutral_index, fps, settings)
             fit = fit_rigid_model(
                 xy[:, rig],
@@ -413,6 +405,10 @@ def _rectify_pose3d(
             xyz[rig] = fit.xyz_mm
             layout = subject_layout(layout, xyz)
             pose = solve_head_pose(fit.xyz_mm, xy[:, rig], k_mat, neutral_index, fps, settings)
+        else:
+            pose = solve_head_pose(
+                layout.xyz_mm[rig], xy[:, rig], k_mat, neutral_index, fps, settings
+            )
     except ValueError:
         raise ParameterError(
             "pose3d: the reference markers give no head pose in the neutral frame"
@@ -423,10 +419,10 @@ def _rectify_pose3d(
     if np.isnan(r0).any():
         raise ParameterError("pose3d: the reference markers give no head pose in the neutral frame")
     c_head = -np.einsum("fji,fj->fi", rots, trans)  # camera centre, head coordinates
-    # The face's own axes: head-on in the neutral frame (X_cam = HEAD_TO_CAMERA · X_face + t0),
+    # The face's own axes: head-on in the neutral frame (X_cam = HEAD_ON · X_face + t0),
     # whatever the plate's slope makes of the head axes; moving markers' depths and
     # displacements are taken in these. face_axes maps face coordinates to head coordinates.
-    face_axes = r0.T @ HEAD_TO_CAMERA
+    face_axes = r0.T @ HEAD_ON
     face_z = face_axes[:, 2]
 
     def to_plane(z: np.ndarray, frames: slice = slice(None)) -> np.ndarray:
@@ -470,7 +466,7 @@ def _rectify_pose3d(
         )
         rxy[block] = project0(head)
         disp[block] = ((head - head0) @ face_axes)[..., :2]
-    rel = np.einsum("fij,kj->fik", HEAD_TO_CAMERA @ rots, (HEAD_TO_CAMERA @ r0))
+    rel = np.einsum("fij,kj->fik", HEAD_ON @ rots, (HEAD_ON @ r0))
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
     xyz0 = head0 @ face_axes
