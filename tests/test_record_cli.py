@@ -91,11 +91,15 @@ def _stop_with(tmp_path, recorder, *signals: signal.Signals) -> tuple[subprocess
     out = tmp_path / "take.mcap"
     proc = recorder(out, "--size", "320x240")
     time.sleep(1.0)
-    for sig in signals:
+    assert proc.stderr is not None
+    proc.send_signal(signals[0])
+    # Wait until the first signal is handled: two of one kind pending at once are one to Python.
+    acknowledged = proc.stderr.readline()
+    assert "stopping, finishing the file" in acknowledged, acknowledged
+    for sig in signals[1:]:
         proc.send_signal(sig)
-        time.sleep(0.005)
     _, stderr = proc.communicate(timeout=20)
-    return proc, stderr, out
+    return proc, acknowledged + stderr, out
 
 
 def test_ctrl_c_finishes_the_file(tmp_path, recorder):

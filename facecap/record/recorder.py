@@ -690,6 +690,7 @@ class _Recording:
                     self._stop(StopReason.INTERRUPTED, "Ctrl-C")
                 else:
                     self._stop(StopReason.TERMINATED, "SIGTERM")
+                self.on_event(f"{self.detail}: stopping, finishing the file")
             else:
                 self.on_event("already stopping: the file is being finished and will be complete")
 
