@@ -43,6 +43,11 @@ NEUTRAL_PRIOR_DEG = 15.0
 PLANAR_MM = 0.05
 #: The tracking noise estimate never goes below this (px): centres are not better than that.
 MIN_NOISE_PX = 0.005
+#: Frames around the neutral one whose rigid markers all stay within this many tracking-noise
+#: units of where they were in it are one still pose, averaged over at most this long (s) on
+#: either side.
+STILL_NOISE = 4.0
+STILL_SPAN_S = 2.0
 
 
 class PoseQuality(IntEnum):
@@ -262,10 +267,24 @@ def _smooth(rot: np.ndarray, trans: np.ndarray, window: int) -> tuple[np.ndarray
         if b - a < w:
             continue
         rv = Rotation.from_matrix(rot[a:b] @ ref.T).as_rotvec()
-        rv = savgol_filter(rv, w, 2, axis=0)
-        out_r[a:b] = Rotation.from_rotvec(rv).as_matrix() @ ref
+        out_r[a:b] = Rotation.from_rotvec(savgol_filter(rv, w, 2, axis=0)).as_matrix() @ ref
         out_t[a:b] = savgol_filter(trans[a:b], w, 2, axis=0)
     return out_r, out_t
+
+
+def _still_stretch(xy: np.ndarray, neutral_index: int, noise: float, reach: int) -> np.ndarray:
+    """Frames (indices) around the neutral one, contiguous and within `reach` of it, whose
+    rigid markers (F, m, 2) are all seen within ``STILL_NOISE`` × `noise` of the neutral
+    frame's positions."""
+    seen0 = ~np.isnan(xy[neutral_index, :, 0])
+    lo, hi = max(neutral_index - reach, 0), min(neutral_index + reach + 1, len(xy))
+    near = xy[lo:hi, seen0] - xy[neutral_index, seen0]
+    with np.errstate(invalid="ignore"):
+        still = np.all(np.hypot(near[..., 0], near[..., 1]) <= STILL_NOISE * noise, axis=1)
+    k = neutral_index - lo
+    a = k - int(np.argmin(np.concatenate([still[k::-1], [False]])))
+    b = k + int(np.argmin(np.concatenate([still[k:], [False]])))
+    return np.arange(lo + a + 1, lo + b)
 
 
 def _pose_se(
@@ -393,6 +412,14 @@ def solve_head_pose(
         gain = float(np.sqrt(np.sum(savgol_coeffs(window | 1, 2) ** 2)))
     else:
         rot, trans = raw_r.copy(), raw_t.copy()
+    # Every relative pose is taken against the neutral frame's. The frames around it that the
+    # markers say are still are one pose, their mean: not one frame's (at a take's start, the
+    # smoother's noisy edge).
+    stretch = _still_stretch(xy, neutral_index, noise, int(round(STILL_SPAN_S * fps)))
+    stretch = stretch[~np.isnan(raw_r[stretch, 0, 0])]
+    if len(stretch) > 1:
+        rot[stretch] = Rotation.from_matrix(raw_r[stretch]).mean().as_matrix()
+        trans[stretch] = raw_t[stretch].mean(axis=0)
     se_r, se_t = _pose_se(model, xy, raw_r, raw_t, k_mat)
     se_r, se_t = se_r * noise * gain, se_t * noise * gain
     unc = (se_r[idx] > settings.uncertain_deg) | (se_t[idx] > settings.uncertain_mm)
