@@ -169,6 +169,15 @@ def _say(ctx: click.Context, text: str) -> None:
     help="Whose face: N = population subject N (the same face whatever --seed), default = the "
     "face the processing was tuned on [default: the population subject drawn from --seed].",
 )
+@click.option(
+    "--drop",
+    type=click.FloatRange(0.0, 0.6),
+    default=0.0,
+    show_default=True,
+    metavar="SHARE",
+    help="Share of the frames after the neutral start that the camera drops, in bursts of 1-5 "
+    "(a busy machine, a USB webcam); the truth holds the frames written.",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -189,6 +198,7 @@ def synth(
     motion_file: str | None,
     layout_path: str | None,
     subject: str | None,
+    drop: float,
     overwrite: bool,
 ) -> None:
     """Write a synthetic take of SCENARIO and its ground truth.
@@ -232,6 +242,7 @@ def synth(
         optics=replace(Optics(), reflection=reflection, glints=glints),
         motion_file=motion_file,
         subject=subject,
+        drop=drop,
     )
     from facecap.layout import load_layout
 

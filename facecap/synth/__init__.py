@@ -65,6 +65,9 @@ class SynthParams:
     # "default": the face the processing was tuned on; "seed": the population subject drawn from
     # `seed`; "17": population subject 17 whatever the seed.
     subject: str = SUBJECT_DEFAULT
+    # Share of the frames after the neutral start that the camera drops (not written), in
+    # bursts of 1-5 frames, as a busy machine or a USB webcam does.
+    drop: float = 0.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -96,6 +99,7 @@ class SynthParams:
                 0.0 <= self.flash_s < min(self.seconds, NEUTRAL_S),
                 "inside the neutral start",
             ),
+            ("drop", 0.0 <= self.drop <= 0.6, "between 0 and 0.6 (a share of the frames)"),
             (
                 "subject",
                 isinstance(self.subject, str)
@@ -182,6 +186,31 @@ class SynthTake:
             seed=p.seed,
         )
         self._glint_head_mm = np.array(self.face.anatomy.eyes_mm)
+
+    def kept_frames(self) -> np.ndarray:
+        """(F,) bool: the frames the camera delivers. With ``drop``, bursts of 1-5 frames
+        after the neutral start are missing, `drop` of those frames in all (to within a
+        burst), placed at random."""
+        p = self.params
+        keep = np.ones(p.n_frames, dtype=bool)
+        first = int(np.ceil(NEUTRAL_S * p.fps))
+        n = p.n_frames - first
+        if p.drop <= 0 or n <= 0:
+            return keep
+        rng = np.random.default_rng([p.seed, 5])
+        want = int(round(p.drop * n))
+        # Bursts and the kept runs between them: as many runs as bursts, their lengths drawn so
+        # the kept share comes out at 1 - drop.
+        bursts: list[int] = []
+        while sum(bursts) < want:
+            bursts.append(int(min(rng.integers(1, 6), want - sum(bursts))))
+        kept = rng.dirichlet(np.ones(len(bursts) + 1)) * (n - want)
+        runs = np.maximum(np.diff(np.round(np.concatenate([[0], np.cumsum(kept)]))), 0)
+        at = first + int(runs[0])
+        for burst, run in zip(bursts, runs[1:], strict=True):
+            keep[at : at + burst] = False
+            at += burst + max(int(run), 1)
+        return keep
 
     def _frame_times(self) -> np.ndarray:
         p = self.params
@@ -438,6 +467,7 @@ def synthesize(
     rate = p.audio_rate_hz
     end_sample = round((p.seconds - take.audio.start_s) * rate) if p.audio_channels else 0
     next_sample = 0
+    keep = take.kept_frames()
     with SessionWriter(out, meta, overwrite=overwrite) as writer:
         next_stats = int(times_ns[0]) + 1_000_000_000
         for k, t in enumerate(take.frame_times_s):
@@ -447,16 +477,24 @@ def synthesize(
                 block = take.audio.samples(next_sample, n)[:, : p.audio_channels]
                 writer.write_audio(block, audio_t0 + next_sample * 1_000_000_000 // rate)
                 next_sample += n
-            writer.write_frame(take.render(float(t), k), tk, k)
+            if keep[k]:
+                writer.write_frame(take.render(float(t), k), tk, k)
             if tk >= next_stats:
-                writer.write_stats(tk, {"frames": k + 1, "dropped": 0, "source": "synth"})
+                dropped = int(np.sum(~keep[: k + 1]))
+                writer.write_stats(
+                    tk, {"frames": k + 1 - dropped, "dropped": dropped, "source": "synth"}
+                )
                 next_stats += 1_000_000_000
         while next_sample < end_sample:
             n = min(AUDIO_BLOCK, end_sample - next_sample)
             block = take.audio.samples(next_sample, n)[:, : p.audio_channels]
             writer.write_audio(block, audio_t0 + next_sample * 1_000_000_000 // rate)
             next_sample += n
-    take.truth().save(tpath)
+    truth = take.truth()
+    if not keep.all():
+        rows = np.flatnonzero(keep)
+        truth = truth.at_frames(rows, truth.time_ns[rows], dropped_frames=int(np.sum(~keep)))
+    truth.save(tpath)
     return SynthResult(
         out, tpath, p.n_frames, next_sample, time.perf_counter() - t_start, out.stat().st_size
     )
