@@ -8,6 +8,7 @@ import pytest
 from click.testing import CliRunner
 
 from facecap.cli import main
+from facecap.errors import FacecapWarning
 from facecap.layout import load_layout
 from facecap.process.detect import DetectParams, Method
 from facecap.process.export import TRACKS_HEADER, read_tracks
@@ -130,7 +131,9 @@ def test_dropped_frames_are_bridged_by_the_motion_model(takes, tmp_path):
     # The thinned session's frame k is the original frame kept[k].
     kept = np.array([i for i in range(len(truth.time_ns)) if i not in dropped])
     seen = replace(truth, image_xy_px=truth.image_xy_px[kept], visible=truth.visible[kept])
-    s = score(process_session(thinned, tmp_path / "out").tracks_path, seen)
+    with pytest.warns(FacecapWarning, match=f"{len(dropped)} frames .* missing"):
+        res = process_session(thinned, tmp_path / "out")
+    s = score(res.tracks_path, seen)
     assert len(s["frames"]) == len(kept)
     assert s["switches"] == 0
     assert s["lost"] <= 0.0004  # 0.0008 when the tracker takes every gap for one period

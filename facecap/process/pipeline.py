@@ -14,6 +14,7 @@ import hashlib
 import json
 import time
 import tomllib
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
@@ -22,7 +23,7 @@ from typing import Any
 import numpy as np
 
 from facecap import __version__
-from facecap.errors import FacecapError, ParameterError
+from facecap.errors import FacecapError, FacecapWarning, ParameterError
 from facecap.fap import FAP_NAMES, FapuProfile, faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.process.detect import (
@@ -274,6 +275,17 @@ class TrackedTake:
     image_topic: str = IMAGE_TOPIC
     centre_bias: np.ndarray | None = None  # (n, 2, k, k, 2) px off every centre (`bias_at`)
     reflection_model: Reflection | None = None
+    identity_corrections: int = 0  # frames where the tracker's identities were put right
+
+    @property
+    def dropped(self) -> tuple[int, int]:
+        """(frames missing between the tracked ones, gaps they fall in): the camera's or the
+        recorder's dropped frames, from the timestamps and the nominal rate."""
+        if len(self.time_s) < 2 or not self.nominal_fps:
+            return 0, 0
+        steps = np.round(np.diff(self.time_s) * self.nominal_fps).astype(np.int64)
+        missing = np.maximum(steps - 1, 0)
+        return int(missing.sum()), int(np.count_nonzero(missing))
 
 
 #: Called as ``progress(frames_read, frames_total)``; the total is None when the file has no index.
@@ -372,6 +384,7 @@ def track_session(
         image_topic=session.image_topic,
         centre_bias=bias,
         reflection_model=refl_model,
+        identity_corrections=getattr(tracker, "swaps_undone", 0),
     )
 
 
@@ -455,6 +468,23 @@ def fapu_profile(
     return FapuProfile(**values)
 
 
+def _warn_dropped(take: TrackedTake) -> None:
+    """Say plainly that a take lost frames, and what the tracker made of it."""
+    missing, gaps = take.dropped
+    if not missing:
+        return
+    share = missing / (missing + len(take.frame))
+    lost = float((~take.found).mean())
+    warnings.warn(
+        f"{missing} frames ({share:.0%}) missing after the neutral frame, in "
+        f"{gaps} gaps (dropped by the camera or recorder); nothing is reported for them, the "
+        f"FAP file interpolates across them. Identities were checked every frame "
+        f"({take.identity_corrections} frames put right); {lost:.1%} of marker·frames lost",
+        FacecapWarning,
+        stacklevel=3,
+    )
+
+
 def process_session(
     path: str | Path,
     out_dir: str | Path,
@@ -494,6 +524,7 @@ def process_session(
     known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     started = time.perf_counter()
     take = track_session(path, layout, p, out, progress)
+    _warn_dropped(take)
     t1 = time.perf_counter()
     rect, profile = rectify_take(take, layout, p, known)
     numbers, values = take_faps(layout, rect, profile, p.rectify.method)
@@ -554,6 +585,9 @@ def process_session(
         "tracked_share_all": float(share.mean()),
         "lost_frames": int((~take.found).any(axis=1).sum()),
         "rescans": take.rescans,
+        "dropped_frames": take.dropped[0],
+        "dropped_gaps": take.dropped[1],
+        "identity_corrections": take.identity_corrections,
         "rectify": {
             "method": p.rectify.method.value,
             "px_per_mm": rect.px_per_mm,

@@ -36,6 +36,7 @@ from scipy.optimize import linear_sum_assignment
 from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, frame_pixels, refine
+from facecap.process.identify import identify
 from facecap.process.kernels import (
     affine_fit,
     carry,
@@ -54,6 +55,15 @@ CENTROID, ISOLATED_CENTROID, FITTED, FIT_FAILED = 0, 1, 2, 3
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
 OVERLAPPED_FIT_STEPS = 2
+#: Over a gap of dropped frames, a moving marker's own last step is carried at most this many
+#: times (the head's motion carries it the rest of the way).
+SOFT_STEPS_MAX = 1
+#: Identities are exchanged back only where that leaves the points' squared distances to where
+#: their markers were last seen (neutral view) at most this share of what they are as tracked.
+SWAP_SHARE = 0.5
+#: ... and each point within this share of its new marker's nearest-neighbour spacing of where
+#: that marker was last seen.
+SWAP_REACH = 0.4
 
 
 class Status(Enum):
@@ -218,6 +228,17 @@ class Tracker:
         self.disp_neutral = np.zeros_like(self.xy)  # lost markers' last offset, neutral view
         self.disp_camera = np.full_like(self.xy, np.nan)  # ... from the affine camera's view
         self.rescans = 0
+        # Where each marker was last seen on the face (`_face_offsets`), which its identity is
+        # checked against every frame; the neutral frame's first.
+        gap = np.linalg.norm(layout.xyz_mm[:, None, :2] - layout.xyz_mm[None, :, :2], axis=-1)
+        np.fill_diagonal(gap, np.inf)
+        self.spacing_mm = gap.min(axis=1)
+        self.face_disp = np.zeros_like(self.xy)
+        cam = self._face_camera(self.xy, self.found)
+        if cam is not None:
+            each = np.arange(len(self.xy))
+            self.face_disp = self._face_offsets(cam, self.xy)[each, each]
+        self.swaps_undone = 0
         # What the second reflection pulls each measured centre by (`spotmodel.centre_bias`):
         # taken off what is reported, not off the tracker's own state.
         bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
@@ -253,7 +274,10 @@ class Tracker:
         are off the forehead's plane — or, with too few found markers, where the head pose (a
         homography of the reference markers) carries its last offset from the neutral position.
         """
-        pred = self.xy + self.params.velocity_gain * frames * self.step_xy
+        # The skull keeps its course over a gap; the jaw and lips turn back within a syllable,
+        # so their own steps are carried one frame period at most.
+        steps = np.where(self.rigid, frames, min(frames, SOFT_STEPS_MAX))
+        pred = self.xy + self.params.velocity_gain * steps[:, None] * self.step_xy
         if not self.found.all():
             self.head = self._head_pose()
             lost = ~self.found
@@ -289,7 +313,7 @@ class Tracker:
         """
         p, dp = self.params, self.detect
         frames = max(int(frames), 1)
-        gain = p.velocity_gain * frames
+        gain = p.velocity_gain * min(frames, SOFT_STEPS_MAX)
         pred = self.predict(frames)
         # The reference markers (well apart, on the skull) and the chin are found first: the
         # head motion they show in this frame carries the others, plus a share of their own
@@ -332,6 +356,7 @@ class Tracker:
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
+        xy, found, how, hint = self._check_identities(image, xy, found, how, frames)
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -354,7 +379,15 @@ class Tracker:
             if cam is not None:
                 self.disp_camera[newly_lost] = self.xy[newly_lost] - self._image(cam, newly_lost)
         self.xy = np.where(found[:, None], xy, pred)
+        # Markers the whole frame identified where the tracker had none or another: looked
+        # for there next frame.
+        known = ~found & ~np.isnan(hint[:, 0])
+        self.xy[known] = hint[known]
         self.found = found
+        cam = self._face_camera(xy, found)
+        if cam is not None:
+            off = self._face_offsets(cam, xy[found])
+            self.face_disp[found] = off[np.arange(len(off)), np.flatnonzero(found)]
         # A fitted centre has no bias; a centroid has its peak fraction's.
         bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
         bias[how == FITTED] = 0.0
@@ -363,6 +396,96 @@ class Tracker:
         # off), and dropping it from the tracker's state would send it looking elsewhere.
         reported = found & (how != FIT_FAILED)
         return np.where(reported[:, None], xy - bias, np.nan), reported
+
+    def _face_camera(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray | None:
+        """(4, 2) affine camera (`_camera`) of the face above the mouth — reference, brows,
+        cheeks and nose, which neither the jaw nor the lips move — refitted once without its
+        worst marker if that one is off by more than a pixel; None with fewer than 6."""
+        upper = found & ~self.jaw & ~self.follows_jaw
+        cam = self._camera(xy, upper)
+        if cam is None:
+            return None
+        res = np.where(upper, np.hypot(*(self._image(cam, np.ones(len(xy), bool)) - xy).T), 0.0)
+        worst = int(np.argmax(res))
+        if res[worst] > 1.0:
+            upper[worst] = False
+            cam = self._camera(xy, upper) if upper.sum() >= 6 else cam
+        return cam
+
+    def _face_offsets(self, cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """(k, n, 2) each of the points `xy` (k, 2) as an offset (mm, in the face's plane)
+        from where the affine camera images each marker's layout position."""
+        at = self.layout.xyz_mm @ cam[:3] + cam[3]  # (n, 2)
+        return np.asarray((xy[:, None, :] - at[None]) @ np.linalg.inv(cam[:2]))
+
+    def _check_identities(
+        self, image: np.ndarray, xy: np.ndarray, found: np.ndarray, how: np.ndarray, frames: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Every frame, not only carried: identities checked against the layout and the face.
+
+        With every marker found, their points are identified by the layout's rule
+        (`identify`); with some missing (after a dropped frame, say), the whole frame's spots are,
+        if they are the layout's count. Where that rule's identification (complete and
+        unambiguous) disagrees with the tracker's, the markers concerned are lost this frame,
+        and one whose spot another holds is looked for there next frame (`hint`, NaN
+        elsewhere). Otherwise
+        each moving marker's point is compared with where each marker was last seen on the
+        face (its offset from the layout's position as an affine camera of the upper face
+        images it, mm): where the points are much better explained with identities
+        exchanged — a marker that took its neighbour's spot — they are exchanged back. Either
+        way (`swaps_undone`), a marker left without its point is lost this frame, never
+        reported as another.
+        """
+        hint = np.full_like(xy, np.nan)
+        n = len(xy)
+        points = xy if found.all() else None
+        if points is None:
+            det = find_markers(image, self.detect)
+            points = det.xy if len(det) == n else None
+        if points is not None:
+            ident = identify(points, self.layout)
+            if ident.complete:
+                at = points[ident.index]
+                wrong = found & ~(np.hypot(*(at - xy).T) < 1.0)
+                if wrong.any():
+                    self.swaps_undone += 1
+                # A marker whose spot the rule finds under another's point looks for it there;
+                # a spot no tracked marker holds may be a stray, and is no guide.
+                d = np.hypot(*(at[:, None] - xy[None]).transpose(2, 0, 1))
+                d[:, ~found] = np.inf
+                np.fill_diagonal(d, np.inf)
+                taken = d.min(axis=1) < 1.0
+                hint[taken] = at[taken]
+                return xy, found & ~wrong, how, hint
+        cam = self._face_camera(xy, found)
+        soft = ~self.rigid
+        pts = np.flatnonzero(found & soft)
+        if cam is None or len(pts) < 2:
+            return xy, found, how, hint
+        # A marker lost before this frame (hidden, say) has no recent place to claim a point by.
+        owners = np.flatnonzero(soft & (found | self.found))
+        off = self._face_offsets(cam, xy[pts])[:, owners]  # (k, m, 2)
+        cost = ((off - self.face_disp[owners][None]) ** 2).sum(axis=-1)
+        rows, cols = linear_sum_assignment(cost)
+        new, old = owners[cols], pts[rows]
+        moved = new != old
+        if not moved.any():
+            return xy, found, how, hint
+        own = cost[rows, np.searchsorted(owners, old)]
+        # Only a clear case: the exchanged identities must explain those points far better,
+        # and each well: near where its new marker was, against its neighbours' spacing.
+        fit = cost[rows[moved], cols[moved]]
+        if fit.sum() > SWAP_SHARE * own[moved].sum() or np.any(
+            fit > (SWAP_REACH * self.spacing_mm[new[moved]]) ** 2
+        ):
+            return xy, found, how, hint
+        self.swaps_undone += 1
+        out_xy, out_found, out_how = xy.copy(), found.copy(), how.copy()
+        out_found[old[moved]] = False
+        out_xy[new[moved]] = xy[old[moved]]
+        out_how[new[moved]] = how[old[moved]]
+        out_found[new[moved]] = True
+        return out_xy, out_found, out_how, hint
 
     def _carried(
         self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
