@@ -233,6 +233,7 @@ class Tracker:
         gap = np.linalg.norm(layout.xyz_mm[:, None, :2] - layout.xyz_mm[None, :, :2], axis=-1)
         np.fill_diagonal(gap, np.inf)
         self.spacing_mm = gap.min(axis=1)
+        self.cam: np.ndarray | None = None  # this frame's upper-face camera, once fitted
         self.face_disp = np.zeros_like(self.xy)
         cam = self._face_camera(self.xy, self.found)
         if cam is not None:
@@ -384,7 +385,9 @@ class Tracker:
         known = ~found & ~np.isnan(hint[:, 0])
         self.xy[known] = hint[known]
         self.found = found
-        cam = self._face_camera(xy, found)
+        # The upper face's camera, as the check fitted it (the check moves no upper marker).
+        cam = self.cam if self.cam is not None else self._face_camera(xy, found)
+        self.cam = None
         if cam is not None:
             off = self._face_offsets(cam, xy[found])
             self.face_disp[found] = off[np.arange(len(off)), np.flatnonzero(found)]
@@ -423,25 +426,28 @@ class Tracker:
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Every frame, not only carried: identities checked against the layout and the face.
 
-        With every marker found, their points are identified by the layout's rule
-        (`identify`); with some missing (after a dropped frame, say), the whole frame's spots are,
-        if they are the layout's count. Where that rule's identification (complete and
-        unambiguous) disagrees with the tracker's, the markers concerned are lost this frame,
-        and one whose spot another holds is looked for there next frame (`hint`, NaN
-        elsewhere). Otherwise
-        each moving marker's point is compared with where each marker was last seen on the
-        face (its offset from the layout's position as an affine camera of the upper face
-        images it, mm): where the points are much better explained with identities
-        exchanged — a marker that took its neighbour's spot — they are exchanged back. Either
-        way (`swaps_undone`), a marker left without its point is lost this frame, never
-        reported as another.
+        Where identities are at risk — after a gap of dropped frames, and while any marker is
+        or just was lost — the points are identified afresh by the layout's rule (`identify`):
+        the tracker's, with every marker found, or else the whole frame's spots, if they are the
+        layout's count. Where that identification (complete and unambiguous) disagrees with the
+        tracker's, the markers concerned are lost this frame, and one whose spot another holds
+        is looked for there next frame (`hint`, NaN elsewhere). Otherwise each moving marker's
+        point is compared with where each marker was last seen on the face (its offset from
+        the layout's position as an affine camera of the upper face images it, mm): where the
+        points are much better explained with identities exchanged — a marker that took its
+        neighbour's spot — they are exchanged back. Either way (`swaps_undone`), a marker left
+        without its point is lost this frame, never reported as another.
         """
         hint = np.full_like(xy, np.nan)
         n = len(xy)
-        points = xy if found.all() else None
-        if points is None:
-            det = find_markers(image, self.detect)
-            points = det.xy if len(det) == n else None
+        points = None
+        # The rule's check costs several times a frame's tracking: it is made where identities
+        # are at risk — after a gap, and while any marker is or just was lost.
+        if frames > 1 or not self.found.all() or not found.all():
+            points = xy
+            if not found.all():
+                det = find_markers(image, self.detect)
+                points = det.xy if len(det) == n else None
         if points is not None:
             ident = identify(points, self.layout)
             if ident.complete:
@@ -458,6 +464,7 @@ class Tracker:
                 hint[taken] = at[taken]
                 return xy, found & ~wrong, how, hint
         cam = self._face_camera(xy, found)
+        self.cam = cam
         soft = ~self.rigid
         pts = np.flatnonzero(found & soft)
         if cam is None or len(pts) < 2:
