@@ -77,15 +77,11 @@ class Bumps:
             return np.zeros_like(t)
         flat = t.reshape(-1)
         # Bumps are sorted and short: each t sees only the few that started just before it.
-        last = np.searchsorted(self.starts_s, flat, side="right") - 1
-        v = np.zeros_like(flat)
-        for back in range(4):
-            k = last - back
-            ok = k >= 0
-            kk = np.where(ok, k, 0)
-            u = (flat - self.starts_s[kk]) / self.durs_s[kk]
-            inside = ok & (u >= 0) & (u <= 1)
-            v += np.where(inside, self.amps[kk] * np.sin(np.pi * u) ** 2, 0.0)
+        k = np.searchsorted(self.starts_s, flat, side="right")[:, None] - np.arange(1, 5)
+        kk = np.maximum(k, 0)
+        u = (flat[:, None] - self.starts_s[kk]) / self.durs_s[kk]
+        inside = (k >= 0) & (u >= 0) & (u <= 1)
+        v = np.where(inside, self.amps[kk] * np.sin(np.pi * u) ** 2, 0.0).sum(axis=1)
         return v.reshape(t.shape)
 
 
