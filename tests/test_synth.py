@@ -263,3 +263,90 @@ def test_real_mocap_drives_the_face_after_the_neutral_start():
 def test_a_missing_motion_file_is_named():
     with pytest.raises(ParameterError, match=r"nowhere\.npz"):
         SynthTake("still", replace(SHORT, motion_file="nowhere.npz"))
+
+
+def _erfc_discs(shape, centres, radius, sigma, peak):
+    """Light of blurred discs on every pixel of a frame, by the formula itself (SciPy's erfc)."""
+    from scipy.special import erfc
+
+    yy, xx = np.mgrid[0 : shape[0], 0 : shape[1]].astype(float)
+    light = np.zeros(shape)
+    for c, rad, sig, pk in zip(centres, radius, sigma, peak, strict=True):
+        r = np.hypot(xx[None] - c[:, 0, None, None], yy[None] - c[:, 1, None, None])
+        light += 0.5 * pk * erfc((r - rad) / (np.sqrt(2.0) * sig)).mean(axis=0)
+    return light
+
+
+def test_rendered_discs_are_the_erfc_profile_averaged_over_the_exposure():
+    from facecap.synth.render import Spots, add_spots
+
+    rng = np.random.default_rng(1234)
+    n, s, shape = 12, 5, (90, 120)
+    start = rng.uniform([-2.0, -2.0], [shape[1] + 1.0, shape[0] + 1.0], (n, 2))  # some cut off
+    path = np.linspace(0.0, 1.0, s)[None, :, None] * rng.normal(0.0, 2.0, (n, 1, 2))
+    spots = Spots(
+        start[:, None] + path,
+        rng.uniform(0.7, 5.0, n),
+        rng.uniform(0.5, 2.2, n),
+        rng.uniform(40.0, 255.0, n),
+    )
+    image = np.zeros(shape, np.float32)
+    add_spots(image, spots)
+    expected = _erfc_discs(shape, spots.centres_px, spots.radius_px, spots.sigma_px, spots.peak)
+    assert expected.max() > 200
+    assert_allclose(image, expected, atol=1e-3)
+
+
+def test_sensor_noise_has_the_model_variance_everywhere_and_is_new_each_frame():
+    from facecap.synth.render import NoiseBank, Spots, expose
+
+    o, shape, frames, glow = Optics(), (64, 80), 400, 18.0
+    disc = Spots(np.array([[[40.3, 30.6]]]), np.array([6.0]), np.array([0.5]), np.array([150.0]))
+    bank = NoiseBank.draw(np.random.default_rng(99))
+    stack = (
+        np.stack(
+            [
+                expose(
+                    disc,
+                    np.full((8, 10), glow, np.float32),
+                    optics=o,
+                    shape=shape,
+                    bits=16,
+                    pixel_floor=0,
+                    lift=0.0,
+                    rng=np.random.default_rng([7, k]),
+                    bank=bank,
+                )
+                for k in range(frames)
+            ]
+        )
+        / 257.0
+    )
+    signal = glow + _erfc_discs(shape, disc.centres_px, disc.radius_px, disc.sigma_px, disc.peak)
+    variance = o.read_noise**2 + o.shot_noise_gain * signal
+    inner = signal > glow + 149.0  # the disc's flat top (pixels the discs light)
+    outer = signal < glow + 1e-6  # the background (noise from the bank)
+    assert inner.sum() >= 50 and outer.sum() >= 3000
+    for where in (inner, outer):
+        z = (stack[:, where] - signal[where]) / np.sqrt(variance[where])
+        assert abs(z.mean()) < 0.03
+        assert z.var() == pytest.approx(1.0, abs=0.04)
+    z = (stack - signal) / np.sqrt(variance)
+    # No correlation between a frame and the next, nor between neighbouring pixels.
+    assert abs(np.mean(z[1:] * z[:-1])) < 0.01
+    assert abs(np.mean(z[:, :, 1:] * z[:, :, :-1])) < 0.01
+    assert abs(np.mean(z[:, 1:] * z[:, :-1])) < 0.01
+
+
+def test_the_pixel_floor_cuts_the_same_frame_the_full_one_is():
+    # With the default floor the background is not formed at all; that must be what cutting
+    # the frame formed in full (floor 0) at the floor gives, flash frame included.
+    glinting = replace(Optics(), glints=True)
+    cut = SynthTake("speech", replace(SHORT, optics=glinting))
+    full = SynthTake("speech", replace(SHORT, optics=glinting, pixel_floor=0))
+    for k in (3, cut.flash_frame, 70, 110):
+        t = float(cut.frame_times_s[k])
+        a, b = cut.render(t, k), full.render(t, k)
+        assert np.count_nonzero(a) > 1000 and np.count_nonzero(b) > 150_000
+        b[b < SHORT.pixel_floor] = 0
+        assert np.array_equal(a, b), k

@@ -19,7 +19,7 @@ from facecap.layout import Layout, load_layout
 from facecap.synth.audio import AudioTrack
 from facecap.synth.face import Face
 from facecap.synth.mocap import MocapMotion
-from facecap.synth.render import Camera, Optics, Spots, add_spots, finish, skin_image
+from facecap.synth.render import Camera, NoiseBank, Optics, Spots, expose, skin_grid
 from facecap.synth.scenarios import NEUTRAL_S, RAMP_S, SCENARIOS, motion_for
 from facecap.synth.subject import Anatomy, draw_subject
 from facecap.synth.truefaps import true_faps
@@ -139,6 +139,22 @@ class FrameState:
     t_cam_mm: np.ndarray
 
 
+@dataclass(frozen=True)
+class Scene:
+    """What one frame sees: its discs, the skin glow's ellipse, the flash, its noise generator.
+
+    spots : every disc (markers, their reflections, glints) at each exposure instant;
+    skin : the glow's centre (2,) and axes (2,) in px and its roll in degrees; lift : the
+    flash's added signal (0 but on the flash frame); rng : the frame's generator, after the
+    glints' draws, for the sensor noise.
+    """
+
+    spots: Spots
+    skin: tuple[np.ndarray, np.ndarray, float]
+    lift: float
+    rng: np.random.Generator
+
+
 class SynthTake:
     """A synthetic take: render any instant, list its frame times, produce its ground truth.
 
@@ -182,6 +198,7 @@ class SynthTake:
             seed=p.seed,
         )
         self._glint_head_mm = np.array(self.face.anatomy.eyes_mm)
+        self._bank: NoiseBank | None = None  # drawn on the first render
 
     def _frame_times(self) -> np.ndarray:
         p = self.params
@@ -244,7 +261,28 @@ class SynthTake:
         """The camera frame (h, w) uint8 (or uint16) exposed around take time `t_s` (s).
 
         `index` is the frame counter: it seeds the sensor noise and picks the sync-flash frame.
+        The first call also compiles (or loads) the renderer's kernels and draws the take's
+        noise bank, so a real-time caller renders one frame before its clock starts.
         """
+        p, o = self.params, self.params.optics
+        scene = self.scene(t_s, index)
+        if self._bank is None:
+            self._bank = NoiseBank.draw(np.random.default_rng([p.seed, 5]))
+            self._warm_up()
+        return expose(
+            scene.spots,
+            skin_grid(self.camera, *scene.skin, level=o.skin_level),
+            optics=o,
+            shape=(p.height, p.width),
+            bits=p.bits,
+            pixel_floor=p.pixel_floor,
+            lift=scene.lift,
+            rng=scene.rng,
+            bank=self._bank,
+        )
+
+    def scene(self, t_s: float, index: int) -> Scene:
+        """What frame `index`, exposed around take time `t_s` (s), sees (see `Scene`)."""
         p, o, cam = self.params, self.params.optics, self.camera
         ns = p.motion_samples
         sub = t_s + (np.linspace(-0.5, 0.5, ns) if ns > 1 else np.zeros(1)) * p.exposure_ms / 1000.0
@@ -273,15 +311,26 @@ class SynthTake:
         rng = np.random.default_rng([p.seed, index, 2])
         if o.glints:
             parts.append(self._glints(mid, rng))
-        signal = skin_image(cam, *self._skin_ellipse(mid), level=o.skin_level)
-        add_spots(signal, Spots.concat(parts))
-        if index == self.flash_frame:
-            signal += o.flash_level
-        image = finish(signal, o, rng, p.bits)
-        if p.pixel_floor:
-            floor = p.pixel_floor if p.bits == 8 else p.pixel_floor * 257
-            image[image < floor] = 0
-        return image
+        lift = o.flash_level if index == self.flash_frame else 0.0
+        return Scene(Spots.concat(parts), self._skin_ellipse(mid), lift, rng)
+
+    def _warm_up(self) -> None:
+        """Run every kernel once on a tiny frame of this take's type (compiles or loads them)."""
+        p, o = self.params, self.params.optics
+        dot = Spots(np.full((1, 1, 2), 4.0), np.ones(1), np.ones(1), np.full(1, 100.0))
+        bank = NoiseBank(np.zeros(4, np.float32), np.zeros(3, np.float32))
+        for floor in (0, p.pixel_floor):
+            expose(
+                dot,
+                np.zeros((2, 2), np.float32),
+                optics=o,
+                shape=(9, 9),
+                bits=p.bits,
+                pixel_floor=floor,
+                lift=0.0,
+                rng=np.random.default_rng(0),
+                bank=bank,
+            )
 
     def _skin_ellipse(self, s: FrameState) -> tuple[np.ndarray, np.ndarray, float]:
         anatomy = self.face.anatomy

@@ -10,16 +10,21 @@ depth, with edge blur that grows as the head comes closer than the focus distanc
 falls with distance and with the angle it faces away, and motion blur over the exposure. Optional
 artefacts seen on the real rig: a dim second reflection just below every marker (a bent filter),
 and small bright glints (eyes, skin). Faint skin, read and shot noise and 8-bit quantization finish
-the frame.
+the frame (`expose`).
+
+Only what the markers light is formed pixel by pixel with fresh noise (compiled kernels,
+`facecap.synth.kernels`); the rest of the frame, skin glow and flash alone, is either all below
+the pixel floor by many noise sigmas (then stored as 0 without forming it) or formed in one
+compiled pass with noise read from a per-take bank at random starts (`NoiseBank`).
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
-from scipy.special import erfc
+
+from facecap.synth import kernels
 
 #: Head coordinates → camera axes (x stays, y and z flip): a proper rotation.
 HEAD_TO_CAMERA = np.diag([1.0, -1.0, -1.0])
@@ -137,61 +142,113 @@ class Spots:
         )
 
 
+#: The skin glow is computed on a grid this many times coarser and upsampled bilinearly.
+SKIN_STEP = 8
+#: A frame's background (skin and flash alone) is skipped, stored as 0, when the pixel floor
+#: lies more than this many noise sigmas above its brightest pixel: a chance of 1e-15 a pixel
+#: that the full frame would have kept one (at the defaults the floor is 9.2 sigmas up).
+DARK_SIGMAS = 8.0
+#: Lengths of the two noise banks (unequal, coprime, so their pair repeats only after 2^40).
+BANK_LENGTHS = (1 << 20, (1 << 20) - 1)
+
+
 def add_spots(image: np.ndarray, spots: Spots) -> None:
     """Add blurred discs into float32 `image` (h, w) in place, averaged over the exposure instants.
 
     Each disc's profile is peak · ½ erfc((r - R) / (√2 σ)): a uniform disc of radius R with a
-    Gaussian edge; its intensity centroid is the disc's centre.
+    Gaussian edge; its intensity centroid is the disc's centre. It is evaluated out to where it
+    is below 1e-10 of the peak (`kernels.EDGE_CUT`).
     """
-    n = len(spots.radius_px)
-    if n == 0:
+    if len(spots.radius_px) == 0:
         return
-    h, w = image.shape
-    c = spots.centres_px
-    lo = c.min(axis=1)
-    hi = c.max(axis=1)
-    reach = spots.radius_px + 4.0 * spots.sigma_px + 1.0
-    half = int(np.ceil(np.max((hi - lo).max(axis=1) / 2 + reach)))
-    mid = np.rint((lo + hi) / 2).astype(np.int64)  # (n, 2) patch centres
-    off = np.arange(-half, half + 1, dtype=np.float64)
-    # (n, s, p) distances along x and y from each instant's centre to the patch pixels
-    dx = mid[:, None, 0, None] + off[None, None, :] - c[:, :, 0, None]
-    dy = mid[:, None, 1, None] + off[None, None, :] - c[:, :, 1, None]
-    r = np.sqrt(dx[:, :, None, :] ** 2 + dy[:, :, :, None] ** 2)  # (n, s, py, px)
-    arg = (r - spots.radius_px[:, None, None, None]) / (
-        np.sqrt(2.0) * spots.sigma_px[:, None, None, None]
-    )
-    patch = (0.5 * spots.peak)[:, None, None] * erfc(arg).mean(axis=1)
-    for i in range(n):
-        x0, y0 = mid[i] - half
-        xa, ya = max(x0, 0), max(y0, 0)
-        xb, yb = min(x0 + 2 * half + 1, w), min(y0 + 2 * half + 1, h)
-        if xa < xb and ya < yb:
-            image[ya:yb, xa:xb] += patch[i, ya - y0 : yb - y0, xa - x0 : xb - x0]
+    pixels, light = _spot_light(spots, image.shape)
+    image.reshape(-1)[pixels] += light.astype(np.float32)
 
 
-def skin_image(
+def _spot_light(spots: Spots, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
+    discs = np.column_stack([spots.radius_px, spots.sigma_px, spots.peak]).astype(np.float64)
+    centres = np.ascontiguousarray(spots.centres_px, dtype=np.float64).reshape(len(discs), -1, 2)
+    return kernels.spot_light(centres, discs, int(shape[0]), int(shape[1]))
+
+
+def skin_grid(
     camera: Camera, centre_px: np.ndarray, axes_px: np.ndarray, roll_deg: float, level: float
 ) -> np.ndarray:
-    """Faint, soft-edged elliptical face glow (h, w) float32, rendered at 1/8 size and scaled up."""
-    s = 8
-    hs, ws = (camera.height + s - 1) // s, (camera.width + s - 1) // s
-    yy, xx = np.mgrid[0:hs, 0:ws].astype(np.float32)
-    xx = (xx + 0.5) * s - 0.5 - float(centre_px[0])
-    yy = (yy + 0.5) * s - 0.5 - float(centre_px[1])
-    a = np.radians(roll_deg)
-    u = (np.cos(a) * xx - np.sin(a) * yy) / max(float(axes_px[0]), 1.0)
-    v = (np.sin(a) * xx + np.cos(a) * yy) / max(float(axes_px[1]), 1.0)
-    small = (level * np.exp(-((u * u + v * v) ** 2))).astype(np.float32)
-    return cv2.resize(small, (ws * s, hs * s), interpolation=cv2.INTER_LINEAR)[
-        : camera.height, : camera.width
-    ]
+    """Faint, soft-edged elliptical face glow on a grid `SKIN_STEP` times coarser (hs, ws) float32.
+
+    Grid cell (i, j) covers full-size pixels j · SKIN_STEP … (j + 1) · SKIN_STEP - 1 (and so for
+    rows); its value is the glow at the cell's centre. The frame's glow is its bilinear
+    upsampling (OpenCV's INTER_LINEAR, cropped to the frame).
+    """
+    s = SKIN_STEP
+    shape = ((camera.height + s - 1) // s, (camera.width + s - 1) // s)
+    return kernels.skin_glow(
+        float(centre_px[0]),
+        float(centre_px[1]),
+        max(float(axes_px[0]), 1.0),
+        max(float(axes_px[1]), 1.0),
+        float(np.radians(roll_deg)),
+        float(level),
+        shape,
+        s,
+    )
 
 
-def finish(signal: np.ndarray, optics: Optics, rng: np.random.Generator, bits: int) -> np.ndarray:
-    """Sensor noise and quantization: float signal (h, w) in 8-bit units → uint8 or uint16."""
-    sigma = np.sqrt(optics.read_noise**2 + optics.shot_noise_gain * signal)
-    noisy = signal + rng.standard_normal(signal.shape, dtype=np.float32) * sigma
-    if bits == 8:
-        return np.clip(noisy + 0.5, 0, 255).astype(np.uint8)
-    return np.clip(noisy * 257.0 + 0.5, 0, 65535).astype(np.uint16)
+@dataclass(frozen=True)
+class NoiseBank:
+    """Two banks of standard normals (float32) that a frame's background noise is read from.
+
+    A frame reads each bank from its own random start on, wrapping around, and takes
+    (a + b) / √2 per pixel: standard normal, independent between the pixels of a frame up to
+    `BANK_LENGTHS[1]` pixels (a 1280×720 frame is 0.9 M), and between frames unless both starts
+    differ by the same amount (a chance of 1e-6 for a pair of frames; even then only the
+    background of those two frames is a shifted copy).
+    """
+
+    a: np.ndarray
+    b: np.ndarray
+
+    @classmethod
+    def draw(cls, rng: np.random.Generator) -> NoiseBank:
+        return cls(*(rng.standard_normal(n, dtype=np.float32) for n in BANK_LENGTHS))
+
+
+def expose(
+    spots: Spots,
+    skin: np.ndarray,
+    *,
+    optics: Optics,
+    shape: tuple[int, int],
+    bits: int,
+    pixel_floor: int,
+    lift: float,
+    rng: np.random.Generator,
+    bank: NoiseBank,
+) -> np.ndarray:
+    """The sensor's frame (h, w) uint8 or uint16 of discs over the skin glow `skin_grid`.
+
+    The signal (8-bit units) is the discs' light + the glow + `lift` (the flash); each pixel gets
+    read and shot noise, standard deviation √(read_noise² + shot_noise_gain · signal), is
+    quantized (×257 for 16 bits) and stored as 0 below `pixel_floor` (8-bit units).
+
+    Only the pixels the discs light are computed in full, with fresh normals from `rng` (the
+    same ones whatever the background). The background of skin and lift alone is computed for
+    every pixel, its noise read from `bank`, unless the pixel floor is so far above it that no
+    pixel of it could be kept (`DARK_SIGMAS`): then it is all 0, as the full frame would be.
+    """
+    scale, top = (1.0, 255.0) if bits == 8 else (257.0, 65535.0)
+    floor = float(pixel_floor) * scale
+    sensor = np.array(
+        [(optics.read_noise**2, optics.shot_noise_gain, lift, scale, top, floor)],
+        dtype=kernels.SENSOR,
+    )[0]
+    out = np.zeros(shape, dtype=np.uint8 if bits == 8 else np.uint16)
+    pixels, light = _spot_light(spots, shape)
+    noise = rng.standard_normal(len(pixels), dtype=np.float32)
+    brightest = float(skin.max(initial=0.0)) + lift
+    spread = np.sqrt(optics.read_noise**2 + optics.shot_noise_gain * brightest)
+    if pixel_floor == 0 or (floor - 0.5) / scale - brightest <= DARK_SIGMAS * spread:
+        start_a, start_b = (int(rng.integers(len(x))) for x in (bank.a, bank.b))
+        kernels.background(skin, SKIN_STEP, sensor, bank.a, start_a, bank.b, start_b, out)
+    kernels.sense(pixels, light, skin, SKIN_STEP, sensor, noise, out)
+    return out
