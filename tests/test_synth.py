@@ -338,6 +338,27 @@ def test_sensor_noise_has_the_model_variance_everywhere_and_is_new_each_frame():
     assert abs(np.mean(z[:, 1:] * z[:, :-1])) < 0.01
 
 
+def test_a_frame_without_markers_is_empty_above_the_floor_and_noise_below_it():
+    from facecap.synth.render import NoiseBank, Spots, expose
+
+    none = Spots(np.empty((0, 5, 2)), np.empty(0), np.empty(0), np.empty(0))
+    bank = NoiseBank.draw(np.random.default_rng(99))
+    for floor in (40, 0):
+        image = expose(
+            none,
+            np.full((9, 12), 18.0, np.float32),
+            optics=Optics(),
+            shape=(72, 96),
+            bits=8,
+            pixel_floor=floor,
+            lift=0.0,
+            rng=np.random.default_rng(5),
+            bank=bank,
+        )
+        kept = np.count_nonzero(image)
+        assert kept == 0 if floor else kept > 0.9 * image.size
+
+
 def test_the_pixel_floor_cuts_the_same_frame_the_full_one_is():
     # With the default floor the background is not formed at all; that must be what cutting
     # the frame formed in full (floor 0) at the floor gives, flash frame included.

@@ -167,7 +167,7 @@ def add_spots(image: np.ndarray, spots: Spots) -> None:
 
 def _spot_light(spots: Spots, shape: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     discs = np.column_stack([spots.radius_px, spots.sigma_px, spots.peak]).astype(np.float64)
-    centres = np.ascontiguousarray(spots.centres_px, dtype=np.float64).reshape(len(discs), -1, 2)
+    centres = np.ascontiguousarray(spots.centres_px, dtype=np.float64)  # (n, s, 2)
     return kernels.spot_light(centres, discs, int(shape[0]), int(shape[1]))
 
 
