@@ -66,8 +66,9 @@ def render_table(seconds: float, repeat: int) -> None:
             frames = [(float(times[k]), k)] * len(times)
         else:
             frames = [(float(t), k) for k, t in enumerate(times)]
-        take.render(*frames[0])  # kernels loaded, noise bank drawn, caches warm
-        reference_render(take, *frames[0])
+        for t, k in frames[:30]:  # kernels loaded, noise bank drawn, allocator and caches warm
+            take.render(t, k)
+            reference_render(take, t, k)
         before = partial(reference_render, take)
         new, old = [], []
         for _ in range(repeat):
