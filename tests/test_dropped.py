@@ -80,6 +80,11 @@ def _tracker() -> tuple[Tracker, np.ndarray]:
     return tracker, xy
 
 
+def _check(tracker: Tracker, xy: np.ndarray, found: np.ndarray, how: np.ndarray, frames=1):
+    c = tracker.identity.check(IMAGE, xy, found, how, tracker.found, frames)
+    return c.xy, c.found, c.how, c.hint
+
+
 def test_a_swap_is_caught_by_the_layouts_rule_and_a_marker_on_anothers_spot_is_lost():
     tracker, xy = _tracker()
     names = list(LAYOUT.names)
@@ -91,23 +96,35 @@ def test_a_swap_is_caught_by_the_layouts_rule_and_a_marker_on_anothers_spot_is_l
     turned = xy @ np.array([[0.95, 0.05], [-0.04, 1.02]]) + np.array([6.0, -3.0])
     swapped = turned.copy()
     swapped[[a, b]] = turned[[b, a]]
-    _, ok, _, hint = tracker._check_identities(IMAGE, swapped, found, how, 1)
-    # Every marker found: the layout's rule says which is which. Neither of the two is
+    _, ok, _, hint = _check(tracker, swapped, found, how, frames=3)
+    # After a gap, every marker found: the layout's rule says which is which. Neither of the two is
     # reported this frame; each is looked for next frame on the spot the other held.
     assert not ok[a] and not ok[b] and ok[np.r_[:a, b + 1 : len(xy)]].all()
     assert np.allclose(hint[[a, b]], turned[[a, b]])
     assert np.isnan(hint[np.r_[:a, b + 1 : len(xy)]]).all()
-    assert tracker.swaps_undone == 1
+    assert tracker.identity.corrections == 1
     # One marker on another's spot, that one missing (no whole frame to identify here): it
     # is that one, by where each was last seen on the face; the first is lost.
     onto = turned.copy()
     onto[c] = turned[mid]
     missing = found.copy()
     missing[mid] = False
-    out, ok, out_how, _ = tracker._check_identities(IMAGE, onto, missing, how, 1)
+    out, ok, out_how, _ = _check(tracker, onto, missing, how)
     assert not ok[c] and ok[mid] and np.allclose(out[mid], turned[mid])
     assert out_how[mid] == c  # the centre's measurement goes with it
-    assert tracker.swaps_undone == 2
+    assert tracker.identity.corrections == 2
+
+
+def test_without_a_gap_a_swap_is_exchanged_back_by_where_each_was_on_the_face():
+    tracker, xy = _tracker()
+    names = list(LAYOUT.names)
+    a, b = names.index("lip_upper_r"), names.index("lip_upper_mid")
+    found = np.ones(len(xy), dtype=bool)
+    swapped = xy.copy()
+    swapped[[a, b]] = xy[[b, a]]
+    out, ok, out_how, _ = _check(tracker, swapped, found, np.arange(len(xy)))
+    assert ok.all() and np.allclose(out, xy) and out_how[a] == b
+    assert tracker.identity.corrections == 1
 
 
 def test_identities_as_tracked_are_kept_when_they_fit():
@@ -115,6 +132,6 @@ def test_identities_as_tracked_are_kept_when_they_fit():
     found = np.ones(len(xy), dtype=bool)
     moved = xy + np.random.default_rng(0).normal(0, 0.5, xy.shape)  # small motion, no swap
     how = np.zeros(len(xy), int)
-    out, ok, _, hint = tracker._check_identities(IMAGE, moved, found, how, 1)
+    out, ok, _, hint = _check(tracker, moved, found, how)
     assert ok.all() and np.array_equal(out, moved) and np.isnan(hint).all()
-    assert tracker.swaps_undone == 0
+    assert tracker.identity.corrections == 0

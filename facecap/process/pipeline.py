@@ -384,7 +384,7 @@ def track_session(
         image_topic=session.image_topic,
         centre_bias=bias,
         reflection_model=refl_model,
-        identity_corrections=getattr(tracker, "swaps_undone", 0),
+        identity_corrections=tracker.identity.corrections if isinstance(tracker, Tracker) else 0,
     )
 
 

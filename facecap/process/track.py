@@ -21,7 +21,8 @@ model's bias at its sub-pixel phase, measured on the neutral frame, is reported;
 others is followed on its centroid but not reported that frame. A marker with too few pixels, too
 dim, on top of another marker, or where another marker's second reflection falls, is reported
 lost for that frame and looked for again in the next. When more than half are lost, the whole
-frame is scanned and matched to the predictions. The per-frame loops are compiled (`kernels`).
+frame is scanned and matched to the predictions. Every frame the identities are checked
+against the layout and the face (`identity`). The per-frame loops are compiled (`kernels`).
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from scipy.optimize import linear_sum_assignment
 from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, frame_pixels, refine
-from facecap.process.identify import identify
+from facecap.process.identity import IdentityCheck
 from facecap.process.kernels import (
     affine_fit,
     carry,
@@ -58,12 +59,6 @@ OVERLAPPED_FIT_STEPS = 2
 #: Over a gap of dropped frames, a moving marker's own last step is carried at most this many
 #: times (the head's motion carries it the rest of the way).
 SOFT_STEPS_MAX = 1
-#: Identities are exchanged back only where that leaves the points' squared distances to where
-#: their markers were last seen (neutral view) at most this share of what they are as tracked.
-SWAP_SHARE = 0.5
-#: ... and each point within this share of its new marker's nearest-neighbour spacing of where
-#: that marker was last seen.
-SWAP_REACH = 0.4
 
 
 class Status(Enum):
@@ -228,18 +223,7 @@ class Tracker:
         self.disp_neutral = np.zeros_like(self.xy)  # lost markers' last offset, neutral view
         self.disp_camera = np.full_like(self.xy, np.nan)  # ... from the affine camera's view
         self.rescans = 0
-        # Where each marker was last seen on the face (`_face_offsets`), which its identity is
-        # checked against every frame; the neutral frame's first.
-        gap = np.linalg.norm(layout.xyz_mm[:, None, :2] - layout.xyz_mm[None, :, :2], axis=-1)
-        np.fill_diagonal(gap, np.inf)
-        self.spacing_mm = gap.min(axis=1)
-        self.cam: np.ndarray | None = None  # this frame's upper-face camera, once fitted
-        self.face_disp = np.zeros_like(self.xy)
-        cam = self._face_camera(self.xy, self.found)
-        if cam is not None:
-            each = np.arange(len(self.xy))
-            self.face_disp = self._face_offsets(cam, self.xy)[each, each]
-        self.swaps_undone = 0
+        self.identity = IdentityCheck(layout, self.neutral_xy, detect)
         # What the second reflection pulls each measured centre by (`spotmodel.centre_bias`):
         # taken off what is reported, not off the tracker's own state.
         bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
@@ -357,7 +341,10 @@ class Tracker:
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
-        xy, found, how, hint = self._check_identities(image, xy, found, how, frames)
+        checked = self.identity.check(image, xy, found, how, self.found, frames)
+        xy, found, how, hint = checked.xy, checked.found, checked.how, checked.hint
+        if frames > 1 and not found.all():
+            xy, found, how = self._look_again(image, pred, xy, found, how, frames)
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -385,12 +372,7 @@ class Tracker:
         known = ~found & ~np.isnan(hint[:, 0])
         self.xy[known] = hint[known]
         self.found = found
-        # The upper face's camera, as the check fitted it (the check moves no upper marker).
-        cam = self.cam if self.cam is not None else self._face_camera(xy, found)
-        self.cam = None
-        if cam is not None:
-            off = self._face_offsets(cam, xy[found])
-            self.face_disp[found] = off[np.arange(len(off)), np.flatnonzero(found)]
+        self.identity.update(xy, found)
         # A fitted centre has no bias; a centroid has its peak fraction's.
         bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
         bias[how == FITTED] = 0.0
@@ -400,99 +382,45 @@ class Tracker:
         reported = found & (how != FIT_FAILED)
         return np.where(reported[:, None], xy - bias, np.nan), reported
 
-    def _face_camera(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray | None:
-        """(4, 2) affine camera (`_camera`) of the face above the mouth — reference, brows,
-        cheeks and nose, which neither the jaw nor the lips move — refitted once without its
-        worst marker if that one is off by more than a pixel; None with fewer than 6."""
-        upper = found & ~self.jaw & ~self.follows_jaw
-        cam = self._camera(xy, upper)
-        if cam is None:
-            return None
-        res = np.where(upper, np.hypot(*(self._image(cam, np.ones(len(xy), bool)) - xy).T), 0.0)
-        worst = int(np.argmax(res))
-        if res[worst] > 1.0:
-            upper[worst] = False
-            cam = self._camera(xy, upper) if upper.sum() >= 6 else cam
-        return cam
-
-    def _face_offsets(self, cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
-        """(k, n, 2) each of the points `xy` (k, 2) as an offset (mm, in the face's plane)
-        from where the affine camera images each marker's layout position."""
-        at = self.layout.xyz_mm @ cam[:3] + cam[3]  # (n, 2)
-        return np.asarray((xy[:, None, :] - at[None]) @ np.linalg.inv(cam[:2]))
-
-    def _check_identities(
-        self, image: np.ndarray, xy: np.ndarray, found: np.ndarray, how: np.ndarray, frames: int
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Every frame, not only carried: identities checked against the layout and the face.
-
-        Where identities are at risk — after a gap of dropped frames, and while any marker is
-        or just was lost — the points are identified afresh by the layout's rule (`identify`):
-        the tracker's, with every marker found, or else the whole frame's spots, if they are the
-        layout's count. Where that identification (complete and unambiguous) disagrees with the
-        tracker's, the markers concerned are lost this frame, and one whose spot another holds
-        is looked for there next frame (`hint`, NaN elsewhere). Otherwise each moving marker's
-        point is compared with where each marker was last seen on the face (its offset from
-        the layout's position as an affine camera of the upper face images it, mm): where the
-        points are much better explained with identities exchanged — a marker that took its
-        neighbour's spot — they are exchanged back. Either way (`swaps_undone`), a marker left
-        without its point is lost this frame, never reported as another.
-        """
-        hint = np.full_like(xy, np.nan)
-        n = len(xy)
-        points = None
-        # The rule's check costs several times a frame's tracking: it is made where identities
-        # are at risk — after a gap, and while any marker is or just was lost.
-        if frames > 1 or not self.found.all() or not found.all():
-            points = xy
-            if not found.all():
-                det = find_markers(image, self.detect)
-                points = det.xy if len(det) == n else None
-        if points is not None:
-            ident = identify(points, self.layout)
-            if ident.complete:
-                at = points[ident.index]
-                wrong = found & ~(np.hypot(*(at - xy).T) < 1.0)
-                if wrong.any():
-                    self.swaps_undone += 1
-                # A marker whose spot the rule finds under another's point looks for it there;
-                # a spot no tracked marker holds may be a stray, and is no guide.
-                d = np.hypot(*(at[:, None] - xy[None]).transpose(2, 0, 1))
-                d[:, ~found] = np.inf
-                np.fill_diagonal(d, np.inf)
-                taken = d.min(axis=1) < 1.0
-                hint[taken] = at[taken]
-                return xy, found & ~wrong, how, hint
-        cam = self._face_camera(xy, found)
-        self.cam = cam
-        soft = ~self.rigid
-        pts = np.flatnonzero(found & soft)
-        if cam is None or len(pts) < 2:
-            return xy, found, how, hint
-        # A marker lost before this frame (hidden, say) has no recent place to claim a point by.
-        owners = np.flatnonzero(soft & (found | self.found))
-        off = self._face_offsets(cam, xy[pts])[:, owners]  # (k, m, 2)
-        cost = ((off - self.face_disp[owners][None]) ** 2).sum(axis=-1)
-        rows, cols = linear_sum_assignment(cost)
-        new, old = owners[cols], pts[rows]
-        moved = new != old
-        if not moved.any():
-            return xy, found, how, hint
-        own = cost[rows, np.searchsorted(owners, old)]
-        # Only a clear case: the exchanged identities must explain those points far better,
-        # and each well: near where its new marker was, against its neighbours' spacing.
-        fit = cost[rows[moved], cols[moved]]
-        if fit.sum() > SWAP_SHARE * own[moved].sum() or np.any(
-            fit > (SWAP_REACH * self.spacing_mm[new[moved]]) ** 2
-        ):
-            return xy, found, how, hint
-        self.swaps_undone += 1
-        out_xy, out_found, out_how = xy.copy(), found.copy(), how.copy()
-        out_found[old[moved]] = False
-        out_xy[new[moved]] = xy[old[moved]]
-        out_how[new[moved]] = how[old[moved]]
-        out_found[new[moved]] = True
-        return out_xy, out_found, out_how, hint
+    def _look_again(
+        self,
+        image: np.ndarray,
+        pred: np.ndarray,
+        xy: np.ndarray,
+        found: np.ndarray,
+        how: np.ndarray,
+        frames: int,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """After a gap, the markers not found where their motion put them are looked for where
+        they last were on the face, as this frame's upper face places it, and kept where found
+        there (and the identity check agrees)."""
+        lost = np.flatnonzero(~found & ~self.rigid)
+        at = self.identity.where(xy, found, lost)
+        if at is None:
+            return xy, found, how
+        again = np.where(found[:, None], xy, pred)
+        again[lost] = at
+        xy2, count, peak, how2 = self._measure(image, again)
+        p, dp = self.params, self.detect
+        ok = np.zeros(len(xy), dtype=bool)
+        ok[lost] = (
+            (4 * count[lost] >= p.min_pixels)
+            & (4 * count[lost] <= p.merged_area_share * self.area[lost] * 1.5)
+            & (peak[lost] >= p.min_peak_share * self.neutral_peak[lost])
+            & (peak[lost] >= dp.min_peak)
+        )
+        # Each one found again must not sit on a marker found already.
+        held = xy[found]
+        d = np.hypot(*(xy2[:, None] - held[None]).transpose(2, 0, 1))
+        ok &= ~(d.min(axis=1, initial=np.inf) < self.diameter)
+        if not ok.any():
+            return xy, found, how
+        xy, found, how = xy.copy(), found.copy(), how.copy()
+        xy[ok] = xy2[ok]
+        ok[ok] = self.identity.plainly_own(xy, found, np.flatnonzero(ok))
+        xy[ok], how[ok], found[ok] = xy2[ok], how2[ok], True
+        checked = self.identity.check(image, xy, found, how, self.found, frames)
+        return checked.xy, checked.found, checked.how
 
     def _carried(
         self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float

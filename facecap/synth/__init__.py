@@ -220,7 +220,7 @@ class SynthTake:
         # the kept share comes out at 1 - drop.
         bursts: list[int] = []
         while sum(bursts) < want:
-            bursts.append(int(min(rng.integers(1, 6), want - sum(bursts))))
+            bursts.append(min(int(rng.integers(1, 6)), want - sum(bursts)))
         kept = rng.dirichlet(np.ones(len(bursts) + 1)) * (n - want)
         runs = np.maximum(np.diff(np.round(np.concatenate([[0], np.cumsum(kept)]))), 0)
         at = first + int(runs[0])

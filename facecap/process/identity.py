@@ -1,0 +1,260 @@
+"""Identity checks in every tracked frame: a marker carried from frame to frame is checked
+against the layout and the face, so a gap of dropped frames never leaves two markers swapped.
+
+Two checks, the cheaper one every frame:
+
+- **The face.** An affine camera is fitted to the face above the mouth (reference, brows,
+  cheeks, nose: what neither the jaw nor the lips move) on the layout's 3-D positions, and each
+  moving marker's point is expressed as its offset (mm, in the face's plane) from where that
+  camera images the marker's layout position. Where each marker was last seen on the face is
+  remembered. If the points are much better explained with identities exchanged — a marker
+  that took its neighbour's spot — they are exchanged back.
+- **The layout's rule** (`identify`, the neutral frame's identification), where identities are
+  at risk: after a gap, and while any marker is or just was lost. The tracker's points are
+  identified afresh (or the whole frame's spots, when some markers are missing and the frame
+  has the layout's count of them). Where that identification, complete and unambiguous,
+  disagrees with the tracker's, the markers concerned are lost for the frame and looked for
+  where the rule put them.
+
+Either way a marker that cannot be told apart is reported lost, never as another.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+from scipy.optimize import linear_sum_assignment
+
+from facecap.layout import Layout
+from facecap.process.detect import DetectParams, find_markers
+from facecap.process.identify import identify
+
+#: Identities are exchanged back only where that leaves the points' squared distances to where
+#: their markers were last seen at most this share of what they are as tracked ...
+SWAP_SHARE = 0.5
+#: ... and each point within this share of its new marker's nearest-neighbour spacing of where
+#: that marker was last seen.
+SWAP_REACH = 0.4
+#: A frame whose every point lies within this share of its marker's nearest-neighbour spacing
+#: of where that marker was last seen needs no search for exchanged identities.
+NEAR_SHARE = 0.2
+#: The face camera is fitted again without its worst marker if that one is off by more (px).
+REFIT_PX = 1.0
+#: A point within this (px) of the rule's is the rule's.
+SAME_PX = 1.0
+
+
+@njit(cache=True, nogil=True)
+def affine_camera(xyz: np.ndarray, xy: np.ndarray, use: np.ndarray, refit_px: float) -> np.ndarray:
+    """(4, 2) least-squares affine camera, image = [X 1] @ m, from the markers `use` (n,) bool
+    of 3-D positions `xyz` (n, 3) and image points `xy` (n, 2); fitted again without the worst
+    one if it is off by more than `refit_px` and 7 or more are used. All NaN with fewer than 6
+    or a degenerate set."""
+    n = xyz.shape[0]
+    out = np.full((4, 2), np.nan)
+    keep = use.copy()
+    for _ in range(2):
+        ata = np.zeros((4, 4))
+        atb = np.zeros((4, 2))
+        count = 0
+        for i in range(n):
+            if not keep[i]:
+                continue
+            count += 1
+            row = (xyz[i, 0], xyz[i, 1], xyz[i, 2], 1.0)
+            for a in range(4):
+                for b in range(4):
+                    ata[a, b] += row[a] * row[b]
+                atb[a, 0] += row[a] * xy[i, 0]
+                atb[a, 1] += row[a] * xy[i, 1]
+        if count < 6 or abs(np.linalg.det(ata)) < 1e-9:
+            return out
+        m = np.linalg.solve(ata, atb)
+        out = m
+        worst, worst_d = -1, refit_px
+        for i in range(n):
+            if not keep[i]:
+                continue
+            x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
+            du = x * m[0, 0] + y * m[1, 0] + z * m[2, 0] + m[3, 0] - xy[i, 0]
+            dv = x * m[0, 1] + y * m[1, 1] + z * m[2, 1] + m[3, 1] - xy[i, 1]
+            d = math.hypot(du, dv)
+            if d > worst_d:
+                worst, worst_d = i, d
+        if worst < 0 or count < 7:
+            return m
+        keep[worst] = False
+    return out
+
+
+@njit(cache=True, nogil=True)
+def own_offsets(xyz: np.ndarray, xy: np.ndarray, which: np.ndarray, cam: np.ndarray) -> np.ndarray:
+    """(k, 2) the markers `which` (indices) as offsets (mm, in the face's plane) from where the
+    affine camera `cam` (4, 2) images their own layout positions `xyz` (n, 3)."""
+    a, b, c, d = cam[0, 0], cam[0, 1], cam[1, 0], cam[1, 1]
+    det = a * d - b * c
+    out = np.empty((which.shape[0], 2))
+    for k in range(which.shape[0]):
+        i = which[k]
+        u = xy[i, 0] - (xyz[i, 0] * a + xyz[i, 1] * c + xyz[i, 2] * cam[2, 0] + cam[3, 0])
+        v = xy[i, 1] - (xyz[i, 0] * b + xyz[i, 1] * d + xyz[i, 2] * cam[2, 1] + cam[3, 1])
+        # [u v] = [dx dy] @ [[a b], [c d]]
+        out[k, 0] = (u * d - v * c) / det
+        out[k, 1] = (v * a - u * b) / det
+    return out
+
+
+@dataclass
+class Checked:
+    """One frame's identities after the check.
+
+    xy, found, how : the tracker's points, found flags and measurement kinds, exchanged where
+        identities were put right.
+    hint : (n, 2) where a marker that lost its point should be looked for next frame (NaN: as
+        usual).
+    """
+
+    xy: np.ndarray
+    found: np.ndarray
+    how: np.ndarray
+    hint: np.ndarray
+
+
+class IdentityCheck:
+    """The face as each marker was last seen on it, and the checks of every frame.
+
+    Parameters
+    ----------
+    layout : Layout
+    neutral_xy : (n, 2) the neutral frame's points (every marker found).
+    detect : DetectParams, for the whole-frame spots of the rule's check.
+    """
+
+    def __init__(self, layout: Layout, neutral_xy: np.ndarray, detect: DetectParams):
+        self.layout, self.detect = layout, detect
+        self.xyz = np.ascontiguousarray(layout.xyz_mm, dtype=np.float64)
+        self.upper = ~(layout.jaw | layout.follows_jaw)
+        self.soft = ~layout.rigid
+        gap = np.linalg.norm(self.xyz[:, None, :2] - self.xyz[None, :, :2], axis=-1)
+        np.fill_diagonal(gap, np.inf)
+        self.spacing_mm = gap.min(axis=1)
+        n = len(layout)
+        self.last = np.zeros((n, 2))  # where each marker was last seen on the face, mm
+        self.corrections = 0  # frames where identities were put right
+        self._cam: np.ndarray | None = None
+        self.update(np.asarray(neutral_xy, dtype=np.float64), np.ones(n, dtype=bool))
+
+    def camera(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray | None:
+        """(4, 2) affine camera of the upper face (`affine_camera`); None when too few."""
+        m = affine_camera(self.xyz, np.ascontiguousarray(xy), found & self.upper, REFIT_PX)
+        return None if np.isnan(m[0, 0]) else m
+
+    def offsets(self, cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
+        """(k, n, 2) each point of `xy` (k, 2) as an offset (mm, in the face's plane) from
+        where `cam` images each marker's layout position."""
+        at = self.xyz @ cam[:3] + cam[3]
+        return np.asarray((xy[:, None, :] - at[None]) @ np.linalg.inv(cam[:2]))
+
+    def _own(self, cam: np.ndarray, xy: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """(k, 2) the markers `which` (indices) as offsets from their own layout positions."""
+        return np.asarray(own_offsets(self.xyz, np.ascontiguousarray(xy), which, cam))
+
+    def where(self, xy: np.ndarray, found: np.ndarray, which: np.ndarray) -> np.ndarray | None:
+        """(k, 2) where the markers `which` (indices) would be in this frame at their last
+        places on the face, by the upper face's camera from the `found` points (None: too few
+        found)."""
+        cam = self.camera(xy, found)
+        if cam is None:
+            return None
+        return np.asarray(self.xyz[which] @ cam[:3] + cam[3] + self.last[which] @ cam[:2])
+
+    def plainly_own(self, xy: np.ndarray, found: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """(k,) bool: each of the markers `which` (indices) has its point in `xy` near where it
+        was last seen on the face (within ``SWAP_REACH`` of its spacing) and nearer there than
+        to where any other moving marker was (the upper face's camera from the `found`)."""
+        cam = self.camera(xy, found)
+        if cam is None or len(which) == 0:
+            return np.zeros(len(which), dtype=bool)
+        owners = np.flatnonzero(self.soft)
+        cost = ((self.offsets(cam, xy[which])[:, owners] - self.last[owners][None]) ** 2).sum(-1)
+        mine = cost[np.arange(len(which)), np.searchsorted(owners, which)]
+        return (mine <= cost.min(axis=1)) & (mine <= (SWAP_REACH * self.spacing_mm[which]) ** 2)
+
+    def update(self, xy: np.ndarray, found: np.ndarray) -> None:
+        """Remember where the `found` markers are on the face now (after `check`)."""
+        cam = self._cam if self._cam is not None else self.camera(xy, found)
+        self._cam = None
+        if cam is None or not found.any():
+            return
+        which = np.flatnonzero(found)
+        self.last[which] = self._own(cam, xy, which)
+
+    def check(
+        self,
+        image: np.ndarray,
+        xy: np.ndarray,
+        found: np.ndarray,
+        how: np.ndarray,
+        was_found: np.ndarray,
+        frames: int,
+    ) -> Checked:
+        """The checks of one frame (see the module notes); `was_found`: the last frame's."""
+        n = len(xy)
+        hint = np.full_like(xy, np.nan)
+        # The rule's check costs several times a frame's tracking: it is made where identities
+        # are at risk.
+        if frames > 1 or not was_found.all() or not found.all():
+            points: np.ndarray | None = xy
+            if not found.all():
+                det = find_markers(image, self.detect)
+                points = det.xy if len(det) == n else None
+            if points is not None:
+                ident = identify(points, self.layout)
+                if ident.complete:
+                    at = points[ident.index]
+                    wrong = found & ~(np.hypot(*(at - xy).T) < SAME_PX)
+                    self.corrections += int(wrong.any())
+                    # A marker whose spot the rule finds under another's point looks for it
+                    # there; a spot no tracked marker holds may be a stray, and is no guide.
+                    d = np.hypot(*(at[:, None] - xy[None]).transpose(2, 0, 1))
+                    d[:, ~found] = np.inf
+                    np.fill_diagonal(d, np.inf)
+                    taken = d.min(axis=1) < SAME_PX
+                    hint[taken] = at[taken]
+                    return Checked(xy, found & ~wrong, how, hint)
+        cam = self._cam = self.camera(xy, found)
+        pts = np.flatnonzero(found & self.soft)
+        unchanged = Checked(xy, found, how, hint)
+        if cam is None or len(pts) < 2:
+            return unchanged
+        # Every point near where its own marker was: no other marker can explain it better.
+        mine = self._own(cam, xy, pts) - self.last[pts]
+        if np.all((mine**2).sum(axis=1) < (NEAR_SHARE * self.spacing_mm[pts]) ** 2):
+            return unchanged
+        # A marker lost before this frame (hidden, say) has no recent place to claim a point by.
+        owners = np.flatnonzero(self.soft & (found | was_found))
+        off = self.offsets(cam, xy[pts])[:, owners]  # (k, m, 2)
+        cost = ((off - self.last[owners][None]) ** 2).sum(axis=-1)
+        rows, cols = linear_sum_assignment(cost)
+        new, old = owners[cols], pts[rows]
+        moved = new != old
+        if not moved.any():
+            return unchanged
+        own = cost[rows, np.searchsorted(owners, old)]
+        # Only a clear case: the exchanged identities must explain those points far better,
+        # and each well: near where its new marker was, against its neighbours' spacing.
+        fit = cost[rows[moved], cols[moved]]
+        if fit.sum() > SWAP_SHARE * own[moved].sum() or np.any(
+            fit > (SWAP_REACH * self.spacing_mm[new[moved]]) ** 2
+        ):
+            return unchanged
+        self.corrections += 1
+        out = Checked(xy.copy(), found.copy(), how.copy(), hint)
+        out.found[old[moved]] = False
+        out.xy[new[moved]] = xy[old[moved]]
+        out.how[new[moved]] = how[old[moved]]
+        out.found[new[moved]] = True
+        return out
