@@ -12,7 +12,7 @@ name renamed when complete:
 - ``OUT/X.faps.png`` — FAP curves over the audio waveform, a panel per face region;
 - ``OUT/X.tracking.png`` — tracked share per marker, and markers lost per frame;
 - ``OUT/X.head.png`` — head pose over time (when the take has ``X.head.csv``);
-- ``OUT/X.overlay.mp4`` — the session's video (from the neutral frame on, one video frame per
+- ``OUT/X.overlay.mp4`` — the session's video (every tracked frame, one video frame per
   tracked frame, shown at twice the size of frames narrower than 800 px) with a circle and the
   name of every marker; a lost marker is an orange circle with a cross at its last tracked
   position. Where OpenCV cannot write MP4 (``mp4v``) it writes ``X.overlay.avi`` (MJPG) and

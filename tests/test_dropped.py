@@ -57,7 +57,7 @@ def test_the_truth_holds_the_frames_the_session_holds(dropped):
 
 def test_half_the_frames_dropped_in_bursts_leave_no_identity_swapped(dropped):
     path, truth, root = dropped
-    with pytest.warns(FacecapWarning, match=r"frames \(\d+%\) missing after the neutral frame"):
+    with pytest.warns(FacecapWarning, match=r"frames \(\d+%\) missing between the frames tracked"):
         res = process_session(path, root / "out")
     report = json.loads(res.report_path.read_text())
     with open_session(path) as s:

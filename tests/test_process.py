@@ -180,7 +180,10 @@ def test_a_given_neutral_frame_is_used(takes, tmp_path):
     path, _ = takes["still"]
     res = process_session(path, tmp_path, ProcessParams(neutral=NeutralParams(frame=20)))
     assert res.neutral_frame == 20
-    assert read_tracks(res.tracks_path)["frame"][0] == 20
+    tracks = read_tracks(res.tracks_path)
+    # The frames before it are tracked backwards from it: every frame has its rows.
+    assert tracks["frame"][0] == 0 and len(np.unique(tracks["frame"])) == 75
+    assert json.loads(res.report_path.read_text())["neutral_frame"] == 20
 
 
 def test_the_neutral_frame_is_the_first_with_the_face_still(takes, tmp_path):

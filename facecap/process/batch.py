@@ -123,8 +123,9 @@ class TakeOutcome:
     """What became of one take: a row of ``summary.csv``.
 
     Quality figures (None for a failed take) come from the take's report: ``frames`` tracked
-    from the neutral frame on, ``tracked_share`` of marker·frames, ``lost_frames`` with at
-    least one marker lost, whole-frame ``rescans``, ``fap_frames`` in the .fap file.
+    (those before the neutral one backwards from it), ``tracked_share`` of marker·frames,
+    ``lost_frames`` with at least one marker lost, whole-frame ``rescans``, ``fap_frames`` in
+    the .fap file.
     ``seconds`` is the time spent on the take in this run (checking only, when skipped).
     """
 

@@ -15,7 +15,6 @@ import json
 import time
 import tomllib
 import warnings
-from collections.abc import Callable, Iterator
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
@@ -27,26 +26,12 @@ from facecap.errors import FacecapError, FacecapWarning, ParameterError
 from facecap.fap import FAP_NAMES, FapuProfile, faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.process.detect import (
-    Detections,
     DetectParams,
-    Method,
-    estimate_reflection_offset,
-    find_markers,
-    nearest_others,
-    refine,
 )
 from facecap.process.export import write_head_pose, write_tracks
 from facecap.process.headpose import PoseQuality
-from facecap.process.identify import (
-    IdentifyError,
-    describe_mismatch,
-    draw_found,
-    identify,
-    identify_by_sort,
-)
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
 from facecap.process.results import write_results
-from facecap.process.spotmodel import Reflection, bias_at, centre_bias
 from facecap.process.subject import (
     SUBJECT_SUFFIX,
     Subject,
@@ -54,8 +39,8 @@ from facecap.process.subject import (
     take_subject,
     write_subject,
 )
-from facecap.process.track import SeedTracker, Tracker, TrackParams
-from facecap.session import IMAGE_TOPIC, Frame, open_session
+from facecap.process.track import TrackParams
+from facecap.process.tracking import Progress, TrackedTake, track_session
 
 
 @dataclass(frozen=True)
@@ -149,243 +134,12 @@ class ProcessResult:
     wav_path: Path | None = None
 
 
-@dataclass
-class _Neutral:
-    frame: Frame
-    xy: np.ndarray  # (n, 2) in layout order
-    peak: np.ndarray
-    diameter: np.ndarray
-    reflection: tuple[float, float] | None
-
-
-def _identify_frame(frame: Frame, layout: Layout, p: ProcessParams) -> tuple[Detections, Any]:
-    det = find_markers(frame.image, p.detect)
-    if p.detect.method is Method.SEED:
-        return det, identify_by_sort(det.xy, layout)
-    return det, identify(det.xy, layout, area_px=det.area_px)
-
-
-def _still(frame: Frame, buffered: list[Any], p: ProcessParams) -> bool:
-    """Every marker of the candidate neutral frame (`buffered[0]`) is found again in `frame`,
-    bright like a marker, within the stillness tolerance of where it was."""
-    start, last = buffered[0][1], buffered[-1][1]
-    d = p.detect
-    xy, peak, _ = refine(
-        frame.image,
-        last,
-        half=d.window_half_px,
-        peak_fraction=d.peak_fraction,
-        others=nearest_others(last),
-    )
-    bright = bool((peak >= np.maximum(d.min_peak, 0.5 * buffered[0][2])).all())
-    return bright and float(np.max(np.hypot(*(xy - start).T))) <= p.neutral.still_px
-
-
-def find_neutral(
-    frames: Iterator[Frame], layout: Layout, p: ProcessParams, path: Path, out_dir: Path
-) -> tuple[_Neutral, list[Frame], int]:
-    """Consume `frames` up to the neutral frame and the frames needed to confirm it.
-
-    Returns the neutral frame's identification, the frames after it already read (to be
-    tracked next) and the first video frame's time (ns). Raises IdentifyError naming what was
-    found vs expected, the frame, and a PNG.
-    """
-    n = p.neutral
-    buffered: list[tuple[Frame, np.ndarray, np.ndarray, np.ndarray, Any]] = []
-    best: tuple[int, Frame, Detections, Any] | None = None
-    looked = 0
-    t0: int | None = None
-    for frame in frames:
-        t0 = frame.time_ns if t0 is None else t0
-        t = (frame.time_ns - t0) / 1e9
-        if n.frame is not None and frame.index < n.frame:
-            continue
-        if n.time_s is not None and t < n.time_s:
-            continue
-        if t > (n.time_s or 0.0) + n.search_s and n.frame is None:
-            break
-        if buffered and _still(frame, buffered, p):
-            # Confirmed by refining where the markers were, not by searching the whole frame.
-            buffered.append((frame, *buffered[-1][1:]))
-            if len(buffered) > n.still_frames:
-                return _Neutral(*buffered[0]), [b[0] for b in buffered[1:]], int(t0)
-            continue
-        det, ident = _identify_frame(frame, layout, p)
-        looked += 1
-        if best is None or ident.found > best[0]:
-            best = (ident.found, frame, det, ident)
-        if not ident.complete:
-            buffered.clear()
-            if n.frame is not None:
-                break
-            continue
-        xy = det.xy[ident.index]
-        refl = p.detect.reflection_offset_px or estimate_reflection_offset(frame.image, det.xy)
-        if p.detect.method is Method.SEED:
-            # The original design initializes on the first frame it identifies: no stillness
-            # test (its binary centres jitter by tenths of a pixel anyway).
-            diameter = 2.0 * np.sqrt(np.maximum(det.area_px[ident.index], 1) / np.pi)
-            return _Neutral(frame, xy, det.peak[ident.index], diameter, refl), [], int(t0)
-        if buffered and np.max(np.hypot(*(xy - buffered[0][1]).T)) > n.still_px:
-            buffered.clear()
-        diameter = 2.0 * np.sqrt(det.area_px[ident.index] / np.pi)
-        buffered.append((frame, xy, det.peak[ident.index], diameter, refl))
-        if n.frame is not None or n.time_s is not None or len(buffered) > n.still_frames:
-            return _Neutral(*buffered[0]), [b[0] for b in buffered[1:]], int(t0)
-    if best is None:
-        raise IdentifyError(f"{path}: no video frames to initialize from")
-    _found, frame, det, ident = best
-    png = out_dir / f"{path.stem}.identify.png"
-    draw_found(frame.image, det.xy, ident, layout, str(png))
-    what = "still and complete" if ident.complete else "complete"
-    raise IdentifyError(
-        f"{path}: no {what} layout in {looked} frame(s) searched; best was frame "
-        f"{frame.index}: {describe_mismatch(ident, layout, len(det))} (expected "
-        f"{len(layout)}); see {png}; tune --set detect.threshold or give --neutral-frame"
-    )
-
-
 def _file_hash(path: Path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as fh:
         for block in iter(lambda: fh.read(1 << 20), b""):
             h.update(block)
     return h.hexdigest()
-
-
-@dataclass(frozen=True)
-class TrackedTake:
-    """Tracking result of a whole take, rows from the neutral frame on.
-
-    frame (F,) session frame indices; time_s (F,) since the first video frame; xy (F, n, 2)
-    image px (NaN where lost); found (F, n) bool; first_ns: the first video frame's time.
-    """
-
-    frame: np.ndarray
-    time_s: np.ndarray
-    xy: np.ndarray
-    found: np.ndarray
-    first_ns: int
-    image_size: tuple[int, int]
-    nominal_fps: float
-    neutral: _Neutral
-    rescans: int
-    skipped: list[str]
-    seconds: float
-    image_topic: str = IMAGE_TOPIC
-    centre_bias: np.ndarray | None = None  # (n, 2, k, k, 2) px off every centre (`bias_at`)
-    reflection_model: Reflection | None = None
-    identity_corrections: int = 0  # frames where the tracker's identities were put right
-
-    @property
-    def dropped(self) -> tuple[int, int]:
-        """(frames missing between the tracked ones, gaps they fall in): the camera's or the
-        recorder's dropped frames, from the timestamps and the nominal rate."""
-        if len(self.time_s) < 2 or not self.nominal_fps:
-            return 0, 0
-        steps = np.round(np.diff(self.time_s) * self.nominal_fps).astype(np.int64)
-        missing = np.maximum(steps - 1, 0)
-        return int(missing.sum()), int(np.count_nonzero(missing))
-
-
-#: Called as ``progress(frames_read, frames_total)``; the total is None when the file has no index.
-Progress = Callable[[int, int | None], None]
-
-
-def track_session(
-    path: Path, layout: Layout, p: ProcessParams, out: Path, progress: Progress | None = None
-) -> TrackedTake:
-    """Find the neutral frame and track every marker through the take (streamed)."""
-    started = time.perf_counter()
-    with open_session(path, image_topic=p.image_topic) as session:
-        nominal = session.meta.fps if session.meta is not None else 0.0
-        total = session.frame_count
-        frames = session.frames()
-        neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
-        bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 1, 2)), None, None
-        floor = 0.0
-        if p.detect.method is not Method.SEED and p.detect.centre_bias:
-            image = neutral.frame.image
-            floor = (session.meta.pixel_floor if session.meta is not None else 0) / (
-                257.0 if image.dtype == np.uint16 else 1.0
-            )
-            bias, refl_model, shapes = centre_bias(
-                image,
-                neutral.xy,
-                neutral.reflection,
-                floor=floor,
-                half=p.detect.window_half_px,
-                peak_fraction=(p.detect.peak_fraction, p.detect.isolated_peak_fraction),
-                anchors=np.flatnonzero(layout.rigid),
-            )
-        tracker: Tracker | SeedTracker = (
-            SeedTracker(neutral.xy, p.detect)
-            if p.detect.method is Method.SEED
-            else Tracker(
-                layout,
-                neutral.xy,
-                neutral.peak,
-                neutral.diameter,
-                p.detect,
-                p.track,
-                neutral.reflection if refl_model is None else refl_model.offset_px,
-                centre_bias=bias,
-                spots=shapes,
-                reflection_model=refl_model,
-                pixel_floor=floor,
-            )
-        )
-        shape = neutral.frame.image.shape
-        index, times = [neutral.frame.index], [neutral.frame.time_ns]
-        first = neutral.xy - bias_at(bias, neutral.xy)
-        if p.detect.method is not Method.SEED:
-            # The neutral frame measured as every other frame is (the spot model fitted, not
-            # the detector's centroid less its bias): head poses are taken relative to it, and
-            # a few hundredths of a pixel there would tilt every one of them alike.
-            fitted, ok = tracker.step(neutral.frame.image, 1)
-            first = np.where(ok[:, None], fitted, first)
-        xys = [first.astype(np.float32)]
-        founds = [np.ones(len(layout), dtype=bool)]
-        skipped: list[str] = []
-
-        def rest() -> Iterator[Frame]:
-            yield from pending
-            yield from frames
-
-        period_ns = 1e9 / nominal if nominal else None
-        for frame in rest():
-            if frame.image.shape != shape:
-                skipped.append(f"frame {frame.index}: size {frame.image.shape}, not {shape}")
-                continue
-            # Frame periods since the last frame tracked: more than one after a dropped frame.
-            gap = 1 if period_ns is None else round((frame.time_ns - times[-1]) / period_ns)
-            xy, found = tracker.step(frame.image, max(gap, 1))
-            index.append(frame.index)
-            times.append(frame.time_ns)
-            xys.append(xy.astype(np.float32))
-            founds.append(found)
-            if progress is not None:
-                progress(frame.index + 1, total)
-    t = np.array(times, dtype=np.int64)
-    if not nominal and len(t) > 1:
-        nominal = float((len(t) - 1) / ((t[-1] - t[0]) / 1e9))
-    return TrackedTake(
-        frame=np.array(index, dtype=np.int64),
-        time_s=(t - t0) / 1e9,
-        xy=np.stack(xys).astype(np.float64),
-        found=np.stack(founds),
-        first_ns=t0,
-        image_size=(shape[1], shape[0]),
-        nominal_fps=nominal,
-        neutral=neutral,
-        rescans=tracker.rescans,
-        skipped=skipped,
-        seconds=time.perf_counter() - started,
-        image_topic=session.image_topic,
-        centre_bias=bias,
-        reflection_model=refl_model,
-        identity_corrections=tracker.identity.corrections if isinstance(tracker, Tracker) else 0,
-    )
 
 
 def take_faps(
@@ -476,7 +230,7 @@ def _warn_dropped(take: TrackedTake) -> None:
     share = missing / (missing + len(take.frame))
     lost = float((~take.found).mean())
     warnings.warn(
-        f"{missing} frames ({share:.0%}) missing after the neutral frame, in "
+        f"{missing} frames ({share:.0%}) missing between the frames tracked, in "
         f"{gaps} gaps (dropped by the camera or recorder); nothing is reported for them, the "
         f"FAP file interpolates across them. Identities were checked every frame "
         f"({take.identity_corrections} frames put right); {lost:.1%} of marker·frames lost",
@@ -662,7 +416,9 @@ def rectify_take(
     geometry, rp = layout, p.rectify
     if known is not None:
         geometry, rp = known.layout, replace(p.rectify, fit_rigid_model=False)
-    rect = rectify(take.xy, 0, geometry, rp, take.image_size, take.nominal_fps or 30.0)
+    rect = rectify(
+        take.xy, take.neutral_row, geometry, rp, take.image_size, take.nominal_fps or 30.0
+    )
     profile = fapu_profile(
         layout,
         rect.neutral_mm,

@@ -54,7 +54,8 @@ class SweepPoint:
     Attributes
     ----------
     value : the parameter's value (as parsed: int, float, str, bool).
-    frames : frames tracked (from the neutral frame on); 0 when it was not found.
+    frames : frames tracked (every frame; those before the neutral one backwards); 0 when it
+        was not found.
     neutral_frame : the neutral frame, or None when none was found (`error` says why).
     tracked_pct : marker-frames tracked, %.
     lost_frames_pct : frames with at least one marker lost, %.
