@@ -136,7 +136,9 @@ class IdentityCheck:
     def __init__(self, layout: Layout, neutral_xy: np.ndarray, detect: DetectParams):
         self.layout, self.detect = layout, detect
         self.xyz = np.ascontiguousarray(layout.xyz_mm, dtype=np.float64)
-        self.upper = ~(layout.jaw | layout.follows_jaw)
+        # Above the mouth: the sections before the one the lower lip is in.
+        lower = layout.section_index[layout.follows_jaw | layout.jaw]
+        self.upper = layout.section_index < (lower.min() if len(lower) else len(layout.sections))
         self.soft = ~layout.rigid
         gap = np.linalg.norm(self.xyz[:, None, :2] - self.xyz[None, :, :2], axis=-1)
         np.fill_diagonal(gap, np.inf)
