@@ -162,3 +162,43 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
     assert centroid_err[..., 1].mean() > 4 * fit_rms
     assert shape[:, 1] == pytest.approx(1.1, abs=0.03)  # the fitted blur followed
     assert shape[:, 0] == pytest.approx(3.3, abs=0.05)
+
+
+def test_the_reflections_shape_comes_from_every_clear_spot_not_four(tmp_path):
+    # Population subject 1028: its four reference markers alone put the reflection's extra
+    # blur at 0.87 px (truth 0.6), which moved every fitted centre 0.02 px up; the median over
+    # all spots that stand clear of the others' is nearer the truth.
+    from facecap.process.tracking import _clear_spots
+
+    r = synthesize(
+        "still", tmp_path / "s.mcap", SynthParams(seconds=2.0, seed=8140733, subject="1028")
+    )
+    with open_session(r.session_path) as session:
+        image = next(iter(session.frames())).image
+    p = DetectParams()
+    det = find_markers(image, p)
+    xy = det.xy[identify(det.xy, LAYOUT).index]
+    clear = _clear_spots(xy, (0.0, 9.0), p.window_half_px, LAYOUT.rigid)
+    assert len(clear) >= 10
+    fits = {}
+    for name, anchors in (("four", np.flatnonzero(LAYOUT.rigid)), ("clear", clear)):
+        _, refl, _ = centre_bias(
+            image,
+            xy,
+            (0.0, 9.0),
+            floor=40.0,
+            half=p.window_half_px,
+            peak_fraction=p.peak_fraction,
+            anchors=anchors,
+        )
+        assert refl is not None
+        fits[name] = refl
+    truth = {"gain": 0.3, "extra_blur_px": 0.6, "radius_ratio": 1.1}
+    off = {n: sum(abs(getattr(f, k) - v) / v for k, v in truth.items()) for n, f in fits.items()}
+    assert off["clear"] < off["four"]
+    assert fits["clear"].extra_blur_px == pytest.approx(0.6, abs=0.2)
+    # A crowded face (every spot near another's): the reference markers, as before.
+    crowded = LAYOUT.xyz_mm[:, :2] * np.array([0.4, -0.4])  # a face 0.4 px per mm
+    assert np.array_equal(
+        _clear_spots(crowded, (0.0, 9.0), 5, LAYOUT.rigid), np.flatnonzero(LAYOUT.rigid)
+    )

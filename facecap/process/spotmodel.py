@@ -232,7 +232,7 @@ def centre_bias(
     image: the neutral frame; xy (n, 2) its marker centres; offset_px the rig's reflection offset
     (None: no reflection, no bias); floor the session's pixel floor (8-bit units, 0 for none);
     half, peak_fraction: `refine`'s (peak fractions: one or several); anchors (k,) indices of
-    well-separated markers whose spots fix the reflection's shape (the reference markers).
+    well-separated markers whose spots fix the reflection's shape (the median of their fits).
     """
     n = len(xy)
     fractions = np.atleast_1d(np.asarray(peak_fraction, np.float64))

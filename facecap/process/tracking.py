@@ -181,6 +181,24 @@ class TrackedTake:
 Progress = Callable[[int, int | None], None]
 
 
+def _clear_spots(
+    xy: np.ndarray, reflection: tuple[float, float] | None, half: int, rigid: np.ndarray
+) -> np.ndarray:
+    """Indices of the markers whose spot and second reflection no other marker's spot or
+    reflection comes near (within the window they are fitted in): each says what the rig's
+    reflection looks like, and the more of them, the surer. Fewer than 3: the `rigid` ones."""
+    if reflection is None:
+        return np.flatnonzero(rigid)
+    lights = np.vstack([xy, xy + np.asarray(reflection)])  # spots, then their reflections
+    reach = float(np.hypot(*reflection)) + 2.0 * half + 2.0
+    d = np.hypot(*(xy[:, None] - lights[None]).transpose(2, 0, 1))
+    n = len(xy)
+    d[np.arange(n), np.arange(n)] = np.inf
+    d[np.arange(n), n + np.arange(n)] = np.inf
+    clear = np.flatnonzero(d.min(axis=1) > reach)
+    return clear if len(clear) >= 3 else np.flatnonzero(rigid)
+
+
 def _backwards(session: Any, first_ns: int, stop_ns: int) -> Iterator[Frame]:
     """The frames before `stop_ns`, last first, read ``BACKWARD_BLOCK_S`` at a time."""
     block = int(BACKWARD_BLOCK_S * 1e9)
@@ -216,7 +234,9 @@ def track_session(
                 floor=floor,
                 half=p.detect.window_half_px,
                 peak_fraction=(p.detect.peak_fraction, p.detect.isolated_peak_fraction),
-                anchors=np.flatnonzero(layout.rigid),
+                anchors=_clear_spots(
+                    neutral.xy, neutral.reflection, p.detect.window_half_px, layout.rigid
+                ),
             )
 
         def new_tracker() -> Tracker | SeedTracker:
