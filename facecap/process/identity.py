@@ -107,6 +107,27 @@ def own_offsets(xyz: np.ndarray, xy: np.ndarray, which: np.ndarray, cam: np.ndar
     return out
 
 
+@njit(cache=True, nogil=True)
+def all_near(
+    xyz: np.ndarray,
+    xy: np.ndarray,
+    use: np.ndarray,
+    last: np.ndarray,
+    reach2: np.ndarray,
+    cam: np.ndarray,
+) -> bool:
+    """Whether every marker `use` (n,) bool has its point within `reach2` (n,, squared mm) of
+    where it was last seen on the face (`last`, (n, 2) offsets, `own_offsets` measure)."""
+    which = np.flatnonzero(use)
+    off = own_offsets(xyz, xy, which, cam)
+    for k in range(which.shape[0]):
+        i = which[k]
+        du, dv = off[k, 0] - last[i, 0], off[k, 1] - last[i, 1]
+        if du * du + dv * dv >= reach2[i]:
+            return False
+    return True
+
+
 @dataclass
 class Checked:
     """One frame's identities after the check.
@@ -143,6 +164,7 @@ class IdentityCheck:
         gap = np.linalg.norm(self.xyz[:, None, :2] - self.xyz[None, :, :2], axis=-1)
         np.fill_diagonal(gap, np.inf)
         self.spacing_mm = gap.min(axis=1)
+        self.near2 = (NEAR_SHARE * self.spacing_mm) ** 2
         n = len(layout)
         self.last = np.zeros((n, 2))  # where each marker was last seen on the face, mm
         self.corrections = 0  # frames where identities were put right
@@ -228,13 +250,12 @@ class IdentityCheck:
                     hint[taken] = at[taken]
                     return Checked(xy, found & ~wrong, how, hint)
         cam = self._cam = self.camera(xy, found)
-        pts = np.flatnonzero(found & self.soft)
         unchanged = Checked(xy, found, how, hint)
-        if cam is None or len(pts) < 2:
-            return unchanged
         # Every point near where its own marker was: no other marker can explain it better.
-        mine = self._own(cam, xy, pts) - self.last[pts]
-        if np.all((mine**2).sum(axis=1) < (NEAR_SHARE * self.spacing_mm[pts]) ** 2):
+        if cam is None or all_near(self.xyz, xy, found & self.soft, self.last, self.near2, cam):
+            return unchanged
+        pts = np.flatnonzero(found & self.soft)
+        if len(pts) < 2:
             return unchanged
         # A marker lost before this frame (hidden, say) has no recent place to claim a point by.
         owners = np.flatnonzero(self.soft & (found | was_found))

@@ -261,8 +261,11 @@ class Tracker:
         """
         # The skull keeps its course over a gap; the jaw and lips turn back within a syllable,
         # so their own steps are carried one frame period at most.
-        steps = np.where(self.rigid, frames, min(frames, SOFT_STEPS_MAX))
-        pred = self.xy + self.params.velocity_gain * steps[:, None] * self.step_xy
+        if frames <= SOFT_STEPS_MAX:
+            pred = self.xy + self.params.velocity_gain * frames * self.step_xy
+        else:
+            steps = np.where(self.rigid, frames, SOFT_STEPS_MAX)
+            pred = self.xy + self.params.velocity_gain * steps[:, None] * self.step_xy
         if not self.found.all():
             self.head = self._head_pose()
             lost = ~self.found
