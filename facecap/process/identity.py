@@ -136,12 +136,14 @@ class Checked:
         identities were put right.
     hint : (n, 2) where a marker that lost its point should be looked for next frame (NaN: as
         usual).
+    confirmed : the layout's rule identified the frame (every found marker is the rule's).
     """
 
     xy: np.ndarray
     found: np.ndarray
     how: np.ndarray
     hint: np.ndarray
+    confirmed: bool = False
 
 
 class IdentityCheck:
@@ -195,17 +197,23 @@ class IdentityCheck:
             return None
         return np.asarray(self.xyz[which] @ cam[:3] + cam[3] + self.last[which] @ cam[:2])
 
-    def plainly_own(self, xy: np.ndarray, found: np.ndarray, which: np.ndarray) -> np.ndarray:
+    def plainly_own(
+        self, xy: np.ndarray, found: np.ndarray, which: np.ndarray, frames: int = 1
+    ) -> np.ndarray:
         """(k,) bool: each of the markers `which` (indices) has its point in `xy` near where it
-        was last seen on the face (within ``SWAP_REACH`` of its spacing) and nearer there than
-        to where any other moving marker was (the upper face's camera from the `found`)."""
+        was last seen on the face (within ``SWAP_REACH`` of its spacing, times the root of the
+        `frames` since) and clearly nearer there than to where any other moving marker was
+        (``SWAP_SHARE`` of the squared distance; the upper face's camera from the `found`)."""
         cam = self.camera(xy, found)
         if cam is None or len(which) == 0:
             return np.zeros(len(which), dtype=bool)
         owners = np.flatnonzero(self.soft)
         cost = ((self.offsets(cam, xy[which])[:, owners] - self.last[owners][None]) ** 2).sum(-1)
-        mine = cost[np.arange(len(which)), np.searchsorted(owners, which)]
-        return (mine <= cost.min(axis=1)) & (mine <= (SWAP_REACH * self.spacing_mm[which]) ** 2)
+        own = np.searchsorted(owners, which)
+        mine = cost[np.arange(len(which)), own].copy()
+        cost[np.arange(len(which)), own] = np.inf
+        reach2 = (SWAP_REACH * self.spacing_mm[which]) ** 2 * frames
+        return (mine <= SWAP_SHARE * cost.min(axis=1)) & (mine <= reach2)
 
     def update(self, xy: np.ndarray, found: np.ndarray) -> None:
         """Remember where the `found` markers are on the face now (after `check`)."""
@@ -248,7 +256,7 @@ class IdentityCheck:
                     np.fill_diagonal(d, np.inf)
                     taken = d.min(axis=1) < SAME_PX
                     hint[taken] = at[taken]
-                    return Checked(xy, found & ~wrong, how, hint)
+                    return Checked(xy, found & ~wrong, how, hint, confirmed=True)
         cam = self._cam = self.camera(xy, found)
         unchanged = Checked(xy, found, how, hint)
         # Every point near where its own marker was: no other marker can explain it better.

@@ -348,6 +348,11 @@ class Tracker:
         xy, found, how, hint = checked.xy, checked.found, checked.how, checked.hint
         if frames > 1 and not found.all():
             xy, found, how = self._look_again(image, pred, xy, found, how, frames)
+        if frames > 1 and not checked.confirmed:
+            # After a gap that the rule could not check, a moving marker is reported only where
+            # its point is plainly its own: the lips may have moved by a spacing since.
+            soft = np.flatnonzero(found & ~self.rigid)
+            found[soft] &= self.identity.plainly_own(xy, found, soft, frames)
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -420,7 +425,7 @@ class Tracker:
             return xy, found, how
         xy, found, how = xy.copy(), found.copy(), how.copy()
         xy[ok] = xy2[ok]
-        ok[ok] = self.identity.plainly_own(xy, found, np.flatnonzero(ok))
+        ok[ok] = self.identity.plainly_own(xy, found, np.flatnonzero(ok), frames)
         xy[ok], how[ok], found[ok] = xy2[ok], how2[ok], True
         checked = self.identity.check(image, xy, found, how, self.found, frames)
         return checked.xy, checked.found, checked.how
