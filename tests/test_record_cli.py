@@ -94,7 +94,10 @@ def _stop_with(tmp_path, recorder, *signals: signal.Signals) -> tuple[subprocess
     assert proc.stderr is not None
     proc.send_signal(signals[0])
     # Wait until the first signal is handled: two of one kind pending at once are one to Python.
+    # (Status lines, once a second, may come first.)
     acknowledged = proc.stderr.readline()
+    while acknowledged and "stopping, finishing the file" not in acknowledged:
+        acknowledged = proc.stderr.readline()
     assert "stopping, finishing the file" in acknowledged, acknowledged
     for sig in signals[1:]:
         proc.send_signal(sig)

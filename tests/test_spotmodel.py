@@ -117,8 +117,9 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
     """A head turned 45° moves markers off the focal plane: blurrier (0.8 → 1.1 px), smaller
     and dimmer than on the neutral frame. The centroid's pull toward the reflection grows with
     the blur, so the bias measured on the neutral frame no longer fits; the spot model fitted
-    each frame (`kernels.fit_markers`, as tracking does) follows the new shape and has no pull."""
-    from facecap.process.kernels import fit_markers
+    each frame (`spotkernels.fit_markers`, as tracking does) follows the new shape and has no
+    pull."""
+    from facecap.process.spotkernels import fit_markers
     from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
     from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
 

@@ -12,7 +12,7 @@ take on the neutral frame, what tracking then fits to every spot in every frame:
    the reflection's shape and its offset for all (the detector's estimate of the offset is
    good to about a pixel);
 2. every marker's own spot (radius, edge blur, amplitude, background), fitted as tracking fits
-   it (`kernels.fit_markers`), which starts the per-frame fits;
+   it (`spotkernels.fit_markers`), which starts the per-frame fits;
 3. for the centres whose per-frame fit fails, the centroid's bias: each fitted spot rendered
    without noise at a grid of sub-pixel phases, floored, measured with `refine` exactly as
    tracking does, each phase's offset kept (it holds the pull toward the nearest pixel centre,
@@ -30,7 +30,8 @@ import numpy as np
 from scipy.optimize import least_squares
 
 from facecap.process.detect import as_8bit_float, frame_pixels, refine
-from facecap.process.kernels import censored, fit_markers, fit_spot, phase_bias, spot_model
+from facecap.process.kernels import phase_bias
+from facecap.process.spotkernels import censored, fit_markers, fit_spot, spot_model
 
 log = logging.getLogger(__name__)
 
@@ -67,7 +68,7 @@ def bias_at(table: np.ndarray, xy: np.ndarray, which: np.ndarray | None = None) 
 
 
 def _render(q: np.ndarray, x: np.ndarray, y: np.ndarray, refl: Reflection) -> np.ndarray:
-    """The spot model (`kernels.spot_model`) for parameters q (m, 6) (cx, cy, r, s, a, b) at
+    """The spot model (`spotkernels.spot_model`) for parameters q (m, 6) (cx, cy, r, s, a, b) at
     pixel coordinates x, y (any shape): (m, *x.shape)."""
     full = np.column_stack(
         [q, np.tile([refl.gain, refl.extra_blur_px, refl.radius_ratio], (len(q), 1))]
@@ -180,7 +181,7 @@ def _fit_spots(
     start: np.ndarray,
 ) -> np.ndarray:
     """Every marker's spot (n, 4) (r, s, a, b) on the neutral frame, fitted as tracking fits
-    it (`kernels.fit_markers`, its other lights held as models) from `start` (the reference
+    it (`spotkernels.fit_markers`, its other lights held as models) from `start` (the reference
     markers' median spot); a marker whose fit fails gets `_fit`'s (NaN where that fails too)."""
     n = len(xy)
     shape = np.tile(np.asarray(start, np.float64), (n, 1))

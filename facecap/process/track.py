@@ -22,7 +22,8 @@ others is followed on its centroid but not reported that frame. A marker with to
 dim, on top of another marker, or where another marker's second reflection falls, is reported
 lost for that frame and looked for again in the next. When more than half are lost, the whole
 frame is scanned and matched to the predictions. Every frame the identities are checked
-against the layout and the face (`identity`). The per-frame loops are compiled (`kernels`).
+against the layout and the face (`identity`). The per-frame loops are compiled (`kernels`,
+`spotkernels`).
 """
 
 from __future__ import annotations
@@ -38,16 +39,8 @@ from facecap.errors import check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers, frame_pixels, refine
 from facecap.process.identity import IdentityCheck
-from facecap.process.kernels import (
-    affine_fit,
-    carry,
-    conflicts,
-    deblend,
-    fit_markers,
-    isolated_spots,
-    nearest_lights,
-    share_out,
-)
+from facecap.process.kernels import affine_fit, carry, conflicts, nearest_lights, share_out
+from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
 from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
 
 #: How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
@@ -518,7 +511,7 @@ class Tracker:
     def _fit(
         self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
     ) -> np.ndarray:
-        """Fit the spot model to the markers `which` (n,) with a known spot (`kernels.
+        """Fit the spot model to the markers `which` (n,) with a known spot (`spotkernels.
         fit_markers`), from their centres `xy` (updated in place; `ok`: every marker found,
         which the fits see as neighbours) and last fitted shapes; returns which fits held."""
         todo = which & self.fittable
@@ -550,7 +543,7 @@ class Tracker:
     ) -> np.ndarray:
         """Measure again, in place, the spots that another spot or reflection overlaps, with
         the others' models (their neutral spot, scaled by their peak now) subtracted, twice
-        (`kernels.deblend`); returns which were (n,) bool."""
+        (`spotkernels.deblend`); returns which were (n,) bool."""
         if self.spots is None:
             return np.zeros(len(xy), dtype=bool)
         pixels, w, h, scale = frame_pixels(image)
