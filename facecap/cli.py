@@ -250,7 +250,9 @@ def synth(
     r = synthesize(scenario, output, params, layout=layout, overwrite=overwrite)
     _say(
         ctx,
-        f"wrote {r.session_path} ({r.frames} frames, {r.bytes_written / 1e6:.1f} MB) and "
+        f"wrote {r.session_path} ({r.frames} frames"
+        + (f", {r.dropped} dropped" if r.dropped else "")
+        + f", {r.bytes_written / 1e6:.1f} MB) and "
         f"{r.truth_path.name} in {r.seconds_taken:.1f} s",
     )
 

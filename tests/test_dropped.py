@@ -55,6 +55,21 @@ def test_the_truth_holds_the_frames_the_session_holds(dropped):
     assert truth.meta["dropped_frames"] == 8 * 30 - len(frames)
 
 
+def test_the_synth_command_says_how_many_frames_it_wrote_and_dropped(tmp_path):
+    from click.testing import CliRunner
+
+    from facecap.cli import main
+
+    out = tmp_path / "busy.mcap"
+    args = ["synth", "speech", "-o", str(out), "--seconds", "3", "--drop", "0.4"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    with open_session(out) as s:
+        written = len(list(s.frames()))
+    assert written < 90
+    assert f"({written} frames, {90 - written} dropped, " in result.output
+
+
 def test_half_the_frames_dropped_in_bursts_leave_no_identity_swapped(dropped):
     path, truth, root = dropped
     with pytest.warns(FacecapWarning, match=r"frames \(\d+%\) missing between the frames tracked"):

@@ -459,10 +459,11 @@ class SynthTake:
 class SynthResult:
     session_path: Path
     truth_path: Path
-    frames: int
+    frames: int  # written to the session
     audio_samples: int
     seconds_taken: float
     bytes_written: int
+    dropped: int = 0  # the camera's frames not written (`SynthParams.drop`)
 
 
 def synthesize(
@@ -544,6 +545,13 @@ def synthesize(
         rows = np.flatnonzero(keep)
         truth = truth.at_frames(rows, truth.time_ns[rows], dropped_frames=int(np.sum(~keep)))
     truth.save(tpath)
+    dropped = int(np.sum(~keep))
     return SynthResult(
-        out, tpath, p.n_frames, next_sample, time.perf_counter() - t_start, out.stat().st_size
+        out,
+        tpath,
+        p.n_frames - dropped,
+        next_sample,
+        time.perf_counter() - t_start,
+        out.stat().st_size,
+        dropped,
     )
