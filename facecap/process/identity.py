@@ -184,6 +184,12 @@ class IdentityCheck:
         at = self.xyz @ cam[:3] + cam[3]
         return np.asarray((xy[:, None, :] - at[None]) @ np.linalg.inv(cam[:2]))
 
+    def _costs(self, cam: np.ndarray, points: np.ndarray, owners: np.ndarray) -> np.ndarray:
+        """(k, m) squared distance (mm²) of each point of `points` (k, 2), taken as each of the
+        markers `owners` (indices), from where that marker was last seen on the face."""
+        off = self.offsets(cam, points)[:, owners]
+        return np.asarray(((off - self.last[owners][None]) ** 2).sum(axis=-1))
+
     def _own(self, cam: np.ndarray, xy: np.ndarray, which: np.ndarray) -> np.ndarray:
         """(k, 2) the markers `which` (indices) as offsets from their own layout positions."""
         return np.asarray(own_offsets(self.xyz, np.ascontiguousarray(xy), which, cam))
@@ -208,7 +214,7 @@ class IdentityCheck:
         if cam is None or len(which) == 0:
             return np.zeros(len(which), dtype=bool)
         owners = np.flatnonzero(self.soft)
-        cost = ((self.offsets(cam, xy[which])[:, owners] - self.last[owners][None]) ** 2).sum(-1)
+        cost = self._costs(cam, xy[which], owners)
         own = np.searchsorted(owners, which)
         mine = cost[np.arange(len(which)), own].copy()
         cost[np.arange(len(which)), own] = np.inf
@@ -267,8 +273,7 @@ class IdentityCheck:
             return unchanged
         # A marker lost before this frame (hidden, say) has no recent place to claim a point by.
         owners = np.flatnonzero(self.soft & (found | was_found))
-        off = self.offsets(cam, xy[pts])[:, owners]  # (k, m, 2)
-        cost = ((off - self.last[owners][None]) ** 2).sum(axis=-1)
+        cost = self._costs(cam, xy[pts], owners)
         rows, cols = linear_sum_assignment(cost)
         new, old = owners[cols], pts[rows]
         moved = new != old

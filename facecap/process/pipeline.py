@@ -25,9 +25,7 @@ from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
 from facecap.fap import FAP_NAMES, FapuProfile, faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
-from facecap.process.detect import (
-    DetectParams,
-)
+from facecap.process.detect import DetectParams
 from facecap.process.export import write_head_pose, write_tracks
 from facecap.process.headpose import PoseQuality
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify

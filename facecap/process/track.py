@@ -323,16 +323,15 @@ class Tracker:
                 pred = carried
                 xy, count, peak, how = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
-        # two spots run together: neither centre can be measured until they part.
+        # two spots run together, against the spots' size in this frame: closer to the
+        # camera, every spot grows.
         area = 4 * count
-        found = area >= p.min_pixels
-        # ... against the spots' size in this frame: closer to the camera, every spot grows.
-        if found.sum() >= 3:
-            grown = area[found] / self.area[found]
-            mid = float(np.partition(grown, len(grown) // 2)[len(grown) // 2])
-            found &= area <= p.merged_area_share * max(mid, 1.0) * self.area
-        found &= peak >= p.min_peak_share * self.neutral_peak
-        found &= peak >= dp.min_peak
+        enough = area >= p.min_pixels
+        growth = np.inf
+        if enough.sum() >= 3:
+            grown = area[enough] / self.area[enough]
+            growth = max(float(np.partition(grown, len(grown) // 2)[len(grown) // 2]), 1.0)
+        found = self._plausible(count, peak, growth)
         found = self._resolve_conflicts(xy, peak, pred, found)
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
@@ -383,6 +382,18 @@ class Tracker:
         reported = found & (how != FIT_FAILED)
         return np.where(reported[:, None], xy - bias, np.nan), reported
 
+    def _plausible(self, count: np.ndarray, peak: np.ndarray, growth: float) -> np.ndarray:
+        """(n,) bool: each marker's share-out (`count` coarse pixels, `peak`) is a spot of its
+        own — enough pixels, not more than `growth` times its neutral spot's area allows (two
+        spots run together; inf: no bound), bright like the marker."""
+        p, dp = self.params, self.detect
+        area = 4 * count
+        ok = (area >= p.min_pixels) & (peak >= p.min_peak_share * self.neutral_peak)
+        ok &= peak >= dp.min_peak
+        if np.isfinite(growth):
+            ok &= area <= p.merged_area_share * growth * self.area
+        return np.asarray(ok)
+
     def _look_again(
         self,
         image: np.ndarray,
@@ -402,14 +413,8 @@ class Tracker:
         again = np.where(found[:, None], xy, pred)
         again[lost] = at
         xy2, count, peak, how2 = self._measure(image, again)
-        p, dp = self.params, self.detect
         ok = np.zeros(len(xy), dtype=bool)
-        ok[lost] = (
-            (4 * count[lost] >= p.min_pixels)
-            & (4 * count[lost] <= p.merged_area_share * self.area[lost] * 1.5)
-            & (peak[lost] >= p.min_peak_share * self.neutral_peak[lost])
-            & (peak[lost] >= dp.min_peak)
-        )
+        ok[lost] = self._plausible(count, peak, 1.5)[lost]
         # Each one found again must not sit on a marker found already.
         held = xy[found]
         d = np.hypot(*(xy2[:, None] - held[None]).transpose(2, 0, 1))

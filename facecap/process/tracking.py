@@ -210,6 +210,28 @@ def _backwards(session: Any, first_ns: int, stop_ns: int) -> Iterator[Frame]:
         end = start
 
 
+def _follow(
+    tracker: Tracker | SeedTracker,
+    frames: Iterator[Frame],
+    start: Frame,
+    period_ns: float | None,
+    skipped: list[str],
+) -> Iterator[tuple[Frame, np.ndarray, np.ndarray]]:
+    """Track `frames` (onward or backward in time) from `start`, the frame the tracker is at:
+    each frame with its points (float32) and found flags. A frame of another size is skipped
+    (and said in `skipped`)."""
+    shape, last_ns = start.image.shape, start.time_ns
+    for frame in frames:
+        if frame.image.shape != shape:
+            skipped.append(f"frame {frame.index}: size {frame.image.shape}, not {shape}")
+            continue
+        # Frame periods since the last frame tracked: more than one after a dropped frame.
+        gap = 1 if period_ns is None else round(abs(frame.time_ns - last_ns) / period_ns)
+        xy, found = tracker.step(frame.image, max(gap, 1))
+        last_ns = frame.time_ns
+        yield frame, xy.astype(np.float32), found
+
+
 def track_session(
     path: Path, layout: Layout, p: ProcessParams, out: Path, progress: Progress | None = None
 ) -> TrackedTake:
@@ -275,16 +297,10 @@ def track_session(
             yield from frames
 
         period_ns = 1e9 / nominal if nominal else None
-        for frame in rest():
-            if frame.image.shape != shape:
-                skipped.append(f"frame {frame.index}: size {frame.image.shape}, not {shape}")
-                continue
-            # Frame periods since the last frame tracked: more than one after a dropped frame.
-            gap = 1 if period_ns is None else round((frame.time_ns - times[-1]) / period_ns)
-            xy, found = tracker.step(frame.image, max(gap, 1))
+        for frame, xy, found in _follow(tracker, rest(), neutral.frame, period_ns, skipped):
             index.append(frame.index)
             times.append(frame.time_ns)
-            xys.append(xy.astype(np.float32))
+            xys.append(xy)
             founds.append(found)
             if progress is not None:
                 progress(frame.index + 1, total)
@@ -296,15 +312,9 @@ def track_session(
             # backwards from it, by a tracker of their own.
             back = new_tracker()
             back.step(neutral.frame.image, 1)
-            last_ns = neutral.frame.time_ns
-            for frame in _backwards(session, t0, neutral.frame.time_ns):
-                if frame.image.shape != shape:
-                    skipped.append(f"frame {frame.index}: size {frame.image.shape}, not {shape}")
-                    continue
-                gap = 1 if period_ns is None else round((last_ns - frame.time_ns) / period_ns)
-                xy, found = back.step(frame.image, max(gap, 1))
-                before.append((frame.index, frame.time_ns, xy.astype(np.float32), found))
-                last_ns = frame.time_ns
+            earlier = _backwards(session, t0, neutral.frame.time_ns)
+            for frame, xy, found in _follow(back, earlier, neutral.frame, period_ns, skipped):
+                before.append((frame.index, frame.time_ns, xy, found))
             assert isinstance(back, Tracker)
             corrections += back.identity.corrections
             rescans += back.rescans
