@@ -170,7 +170,6 @@ class IdentityCheck:
         n = len(layout)
         self.last = np.zeros((n, 2))  # where each marker was last seen on the face, mm
         self.corrections = 0  # frames where identities were put right
-        self._cam: np.ndarray | None = None
         self.update(np.asarray(neutral_xy, dtype=np.float64), np.ones(n, dtype=bool))
 
     def camera(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray | None:
@@ -223,8 +222,7 @@ class IdentityCheck:
 
     def update(self, xy: np.ndarray, found: np.ndarray) -> None:
         """Remember where the `found` markers are on the face now (after `check`)."""
-        cam = self._cam if self._cam is not None else self.camera(xy, found)
-        self._cam = None
+        cam = self.camera(xy, found)
         if cam is None or not found.any():
             return
         which = np.flatnonzero(found)
@@ -263,7 +261,7 @@ class IdentityCheck:
                     taken = d.min(axis=1) < SAME_PX
                     hint[taken] = at[taken]
                     return Checked(xy, found & ~wrong, how, hint, confirmed=True)
-        cam = self._cam = self.camera(xy, found)
+        cam = self.camera(xy, found)
         unchanged = Checked(xy, found, how, hint)
         # Every point near where its own marker was: no other marker can explain it better.
         if cam is None or all_near(self.xyz, xy, found & self.soft, self.last, self.near2, cam):
