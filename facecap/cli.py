@@ -178,6 +178,15 @@ def _say(ctx: click.Context, text: str) -> None:
     help="Share of the frames after the neutral start that the camera drops, in bursts of 1-5 "
     "(a busy machine, a USB webcam); the truth holds the frames written.",
 )
+@click.option(
+    "--artefacts",
+    default="",
+    metavar="NAMES",
+    help="Real rigs' and faces' artefacts, comma-separated, or all: spots (3-5 mm markers, "
+    "±30 %% brightness, incidence falloff, saturated centres), mjpeg, shutter (rolling), "
+    "flicker, distortion (lens), hand (over the mouth for 1.5 s), falloff (a marker falls "
+    "off), blinks (corneal glints); each one's strength drawn from --seed.",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -199,6 +208,7 @@ def synth(
     layout_path: str | None,
     subject: str | None,
     drop: float,
+    artefacts: str,
     overwrite: bool,
 ) -> None:
     """Write a synthetic take of SCENARIO and its ground truth.
@@ -210,6 +220,7 @@ def synth(
     from dataclasses import replace
 
     from facecap.synth import SCENARIOS, SynthParams, synthesize
+    from facecap.synth.artefacts import parse_artefacts
     from facecap.synth.render import Optics
 
     if scenario not in SCENARIOS:
@@ -229,6 +240,10 @@ def synth(
             f"{subject!r}; use default or a population subject number such as 17",
             param_hint="--subject",
         )
+    try:
+        shown = parse_artefacts(artefacts)
+    except ValueError as e:
+        raise click.BadParameter(str(e), param_hint="--artefacts") from None
     params = SynthParams(
         seconds=seconds,
         seed=seed,
@@ -243,6 +258,7 @@ def synth(
         motion_file=motion_file,
         subject=subject,
         drop=drop,
+        artefacts=shown,
     )
     from facecap.layout import load_layout
 

@@ -9,13 +9,14 @@ from a population (`facecap.synth.subject`).
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from facecap.errors import check_fields
 from facecap.layout import Layout, load_layout
+from facecap.synth.artefacts import ARTEFACTS, HAND_AXES_MM, Rig, jpeg_roundtrip
 from facecap.synth.audio import AudioTrack
 from facecap.synth.face import Face
 from facecap.synth.mocap import MocapMotion
@@ -35,6 +36,9 @@ AUDIO_BLOCK = 1024
 #: nose-tip marker); a face's own is its ``anatomy``.
 NOSE_CENTRE_MM = np.array(Anatomy().nose_centre_mm)
 NOSE_RADIUS_MM = Anatomy().nose_radius_mm
+#: With the ``spots`` artefact a head-on marker's peak is this many times the default's: past
+#: full scale, as real IR-lit markers are.
+SATURATED_PEAK = 1.8
 #: ``SynthParams.subject`` values besides a population subject's number.
 SUBJECT_DEFAULT = "default"
 SUBJECT_FROM_SEED = "seed"
@@ -68,6 +72,8 @@ class SynthParams:
     # Share of the frames after the neutral start that the camera drops (not written), in
     # bursts of 1-5 frames, as a busy machine or a USB webcam does.
     drop: float = 0.0
+    # Real rigs' and faces' artefacts to show (`facecap.synth.artefacts.ARTEFACTS`).
+    artefacts: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         checks = [
@@ -100,6 +106,16 @@ class SynthParams:
                 "inside the neutral start",
             ),
             ("drop", 0.0 <= self.drop <= 0.6, "between 0 and 0.6 (a share of the frames)"),
+            (
+                "artefacts",
+                all(a in ARTEFACTS for a in self.artefacts),
+                f"names from {', '.join(ARTEFACTS)}",
+            ),
+            (
+                "bits",
+                self.bits == 8 or "mjpeg" not in self.artefacts,
+                "8 with the mjpeg artefact (MJPEG frames are 8-bit)",
+            ),
             (
                 "subject",
                 isinstance(self.subject, str)
@@ -141,6 +157,7 @@ class FrameState:
     shift_mm: np.ndarray
     r_cam: np.ndarray
     t_cam_mm: np.ndarray
+    t_s: np.ndarray  # (t,) the take times
 
 
 @dataclass(frozen=True)
@@ -190,7 +207,10 @@ class SynthTake:
             if p.motion_file
             else None
         )
-        self.camera = p.camera
+        self.rig = Rig.draw(
+            tuple(p.artefacts), p.seed, p.seconds, len(self.layout.names), self.layout.rigid
+        )
+        self.camera = replace(p.camera, dist=self.rig.dist)
         self.flash_frame = round(p.flash_s * p.fps)
         self.frame_times_s = self._frame_times()
         self.audio = AudioTrack(
@@ -202,6 +222,10 @@ class SynthTake:
             seed=p.seed,
         )
         self._glint_head_mm = np.array(self.face.anatomy.eyes_mm)
+        self._glints_on = p.optics.glints or self.rig.blinks_s is not None
+        y = self.face.neutral_mm[:, 1]
+        low = y < y.min() + 0.45 * (y.max() - y.min())  # the mouth and chin
+        self._mouth_mm = self.face.neutral_mm[low].mean(axis=0)
         self._bank: NoiseBank | None = None  # drawn on the first render
 
     def kept_frames(self) -> np.ndarray:
@@ -248,14 +272,15 @@ class SynthTake:
         ypr, shift = self.motion.pose(t)
         r, tc = self.camera.head_to_camera(ypr, shift)
         cam = np.einsum("tij,tnj->tni", r, xyz) + tc[:, None, :]
-        return FrameState(xyz, cam, ypr, shift, r, tc)
+        return FrameState(xyz, cam, ypr, shift, r, tc, t)
 
     def visibility(self, s: FrameState) -> np.ndarray:
         """(t, n) bool: the marker is seen.
 
-        Seen means: it faces the camera (within the hidden angle), its whole disc images inside
-        the frame, the nose does not stand between it and the camera, and no nearer marker's
-        disc overlaps its own (the nearer one covers it).
+        Seen means: it is on the face (the ``falloff`` artefact), it faces the camera (within the
+        hidden angle), its whole disc images inside the frame, neither the nose nor a hand
+        (``hand``) stands between it and the camera, and no nearer marker's disc overlaps its
+        own (the nearer one covers it).
         """
         o = self.params.optics
         cam = s.xyz_cam_mm
@@ -263,7 +288,7 @@ class SynthTake:
         to_cam = -cam / np.linalg.norm(cam, axis=-1, keepdims=True)
         facing = np.sum(normals * to_cam, axis=-1) > np.cos(np.radians(o.hidden_beyond_deg))
         xy = self.camera.project(cam)
-        r = 0.5 * o.marker_diameter_mm * self.camera.focal_px / cam[..., 2]
+        r = 0.5 * self._diameters_mm() * self.camera.focal_px / cam[..., 2]
         inside = (xy[..., 0] >= r) & (xy[..., 0] <= self.camera.width - 1 - r)
         inside &= (xy[..., 1] >= r) & (xy[..., 1] <= self.camera.height - 1 - r)
         # The nose as a sphere: a marker behind it, on the line of sight, is covered.
@@ -278,13 +303,67 @@ class SynthTake:
         gap = np.linalg.norm(cam + u[..., None] * ray - c[:, None, :], axis=-1)
         on_nose = np.linalg.norm(rel, axis=-1) < nose_r + 3.0
         free = (gap >= nose_r) | on_nose
-        seen = facing & inside & free
+        seen = facing & inside & free & self.rig.attached(s.t_s, cam.shape[1])
+        seen &= ~self._under_hand(s, xy)
         # Discs that overlap: the farther marker is covered by the nearer.
         d = np.linalg.norm(xy[:, :, None] - xy[:, None, :], axis=-1)
         touch = d < r[:, :, None] + r[:, None, :]
         nearer = cam[:, None, :, 2] < cam[:, :, None, 2]  # [t, i, j]: j is nearer than i
         covered = np.any(touch & nearer & seen[:, None, :], axis=2)
         return seen & ~covered
+
+    def _diameters_mm(self) -> np.ndarray:
+        """(n,) each marker's diameter (one size for all without the ``spots`` artefact)."""
+        d = self.rig.diameter_mm
+        if d is None:
+            return np.full(len(self.layout.names), self.params.optics.marker_diameter_mm)
+        return d
+
+    def _under_hand(self, s: FrameState, xy: np.ndarray) -> np.ndarray:
+        """(t, n) bool: the marker at image position `xy` (t, n, 2) is behind the hand."""
+        hidden = np.zeros(xy.shape[:2], dtype=bool)
+        hand = self.rig.hand
+        if hand is None:
+            return hidden
+        offset = hand.offset_mm(s.t_s)
+        near = ~np.isnan(offset)
+        if not near.any():
+            return hidden
+        palm = self._mouth_mm + offset[near, None] * np.array([1.0, 0.0, 0.0])  # head mm
+        centre = np.einsum("tij,tj->ti", s.r_cam[near], palm) + s.t_cam_mm[near]
+        axes = np.array(HAND_AXES_MM) * (self.camera.focal_px / centre[:, 2])[:, None]
+        rel = (xy[near] - self.camera.project(centre)[:, None]) / axes[:, None]
+        hidden[near] = np.sum(rel * rel, axis=-1) < 1.0
+        return hidden
+
+    def _row_delay_s(self, xy: np.ndarray) -> np.ndarray:
+        """Rolling shutter: how much later than the frame time (its middle row's) the rows at
+        image positions `xy` (..., 2) are exposed (s); 0 without the ``shutter`` artefact."""
+        h = self.params.height
+        return (xy[..., 1] - (h - 1) / 2.0) / h * self.rig.readout_ms / 1000.0
+
+    def _shutter_cam(self, t_s: float, xy: np.ndarray, offsets_s: np.ndarray) -> np.ndarray:
+        """(n, s, 3) camera positions of every marker at its row's time (frame-time image
+        position `xy` (n, 2)) plus `offsets_s` (s,)."""
+        n = len(xy)
+        times = (t_s + self._row_delay_s(xy))[:, None] + offsets_s[None, :]
+        cam = self.state(times.ravel()).xyz_cam_mm.reshape(n, len(offsets_s), n, 3)
+        return cam[np.arange(n), :, np.arange(n)]
+
+    def _image_xy(self, s: FrameState) -> np.ndarray:
+        """(t, n, 2) where the frames show the markers of state `s`: the projection, each
+        marker at its row's time under a rolling shutter."""
+        xy = self.camera.project(s.xyz_cam_mm)
+        if not self.rig.readout_ms:
+            return xy
+        n = xy.shape[1]
+        out = np.empty_like(xy)
+        for a in range(0, len(xy), 256):
+            b = min(a + 256, len(xy))
+            times = (s.t_s[a:b, None] + self._row_delay_s(xy[a:b])).ravel()
+            cam = self.state(times).xyz_cam_mm.reshape(b - a, n, n, 3)
+            out[a:b] = self.camera.project(cam[:, np.arange(n), np.arange(n)])
+        return out
 
     def render(self, t_s: float, index: int) -> np.ndarray:
         """The camera frame (h, w) uint8 (or uint16) exposed around take time `t_s` (s).
@@ -298,17 +377,24 @@ class SynthTake:
         if self._bank is None:
             self._bank = NoiseBank.draw(np.random.default_rng([p.seed, 5]))
             self._warm_up()
-        return expose(
+        gain = float(self.rig.gain(np.array(t_s)))
+        quality = self.rig.jpeg_quality
+        frame = expose(
             scene.spots,
-            skin_grid(self.camera, *scene.skin, level=o.skin_level),
+            skin_grid(self.camera, *scene.skin, level=o.skin_level * gain),
             optics=o,
             shape=(p.height, p.width),
             bits=p.bits,
-            pixel_floor=p.pixel_floor,
-            lift=scene.lift,
+            # A webcam compresses the whole frame; the pixel floor comes after, in the recorder.
+            pixel_floor=0 if quality else p.pixel_floor,
+            lift=scene.lift * gain,
             rng=scene.rng,
             bank=self._bank,
         )
+        if quality:
+            frame = jpeg_roundtrip(frame, quality)
+            frame[frame < p.pixel_floor] = 0
+        return frame
 
     def scene(self, t_s: float, index: int) -> Scene:
         """What frame `index`, exposed around take time `t_s` (s), sees (see `Scene`)."""
@@ -318,14 +404,32 @@ class SynthTake:
         s_all = self.state(np.concatenate([[t_s], sub]))
         mid = FrameState(*(getattr(s_all, f)[:1] for f in FrameState.__dataclass_fields__))
         vis = self.visibility(mid)[0]
-        centres = np.swapaxes(cam.project(s_all.xyz_cam_mm[1:]), 0, 1)[vis]  # (m, s, 2)
+        rig = self.rig
+        mid_xy = cam.project(mid.xyz_cam_mm[0])
+        if rig.readout_ms:
+            exposed = self._shutter_cam(t_s, mid_xy, sub - t_s)  # (n, s, 3)
+        else:
+            exposed = np.swapaxes(s_all.xyz_cam_mm[1:], 0, 1)
+        centres = cam.project(exposed[vis])  # (m, s, 2)
         z = mid.xyz_cam_mm[0, vis, 2]
         normals = np.einsum("ij,nj->ni", mid.r_cam[0], self.face.normals[vis])
         to_cam = -mid.xyz_cam_mm[0, vis] / np.linalg.norm(mid.xyz_cam_mm[0, vis], axis=-1)[:, None]
         facing = np.clip(np.sum(normals * to_cam, axis=-1), 0.0, 1.0)
-        radius = 0.5 * o.marker_diameter_mm * cam.focal_px / z
+        radius = 0.5 * self._diameters_mm()[vis] * cam.focal_px / z
         sigma = o.edge_blur_px + o.defocus_px_per_mm * np.abs(z - p.distance_mm)
-        peak = o.marker_peak * (p.distance_mm / z) ** 2 * (0.4 + 0.6 * facing)
+        if rig.brightness is None:
+            peak = o.marker_peak * (p.distance_mm / z) ** 2 * (0.4 + 0.6 * facing)
+        else:
+            # Real retro-reflectors: each its own brightness, steeper falloff with incidence,
+            # and head-on centres past full scale (flat tops at 255).
+            peak = (
+                o.marker_peak
+                * SATURATED_PEAK
+                * rig.brightness[vis]
+                * (p.distance_mm / z) ** 2
+                * (0.25 + 0.75 * facing**2)
+            )
+        peak = peak * rig.gain(t_s + self._row_delay_s(mid_xy[vis]))
         parts = [Spots(centres, radius, sigma, peak)]
         if o.reflection:
             shifted = centres + np.array([0.0, o.reflection_offset_px])
@@ -338,8 +442,8 @@ class SynthTake:
                 )
             )
         rng = np.random.default_rng([p.seed, index, 2])
-        if o.glints:
-            parts.append(self._glints(mid, rng))
+        if self._glints_on:
+            parts.append(self._glints(mid, rng, rig.eyes_open(t_s)))
         lift = o.flash_level if index == self.flash_frame else 0.0
         return Scene(Spots.concat(parts), self._skin_ellipse(mid), lift, rng)
 
@@ -371,9 +475,9 @@ class SynthTake:
             float(-s.ypr_deg[0, 2]),
         )
 
-    def _glints(self, s: FrameState, rng: np.random.Generator) -> Spots:
-        """Corneal glints (always, when the eyes face the camera) and a rare skin glint."""
-        pts = self._glint_head_mm
+    def _glints(self, s: FrameState, rng: np.random.Generator, eyes_open: bool) -> Spots:
+        """Corneal glints (while the eyes are open) and a rare skin glint."""
+        pts = self._glint_head_mm if eyes_open else np.zeros((0, 3))
         if rng.random() < 0.1:
             pts = np.vstack(
                 [
@@ -432,12 +536,14 @@ class SynthTake:
             "audio_start_ns": int(self.time_ns(self.audio.start_s)),
             "audio_rate_hz": p.audio_rate_hz if p.audio_channels else 0,
             "neutral_s": NEUTRAL_S,
+            "artefacts": self.rig.info(list(self.layout.names)),
+            "dist_coeffs": list(self.camera.dist),
             "params": {k: v for k, v in asdict(p).items() if k != "optics"}
             | {"optics": asdict(p.optics)},
         }
         return GroundTruth(
             time_ns=self.time_ns(t),
-            image_xy_px=self.camera.project(s.xyz_cam_mm),
+            image_xy_px=self._image_xy(s),
             visible=self.visibility(s),
             neutral_xy_px=self.camera.project(neutral_cam),
             xyz_head_mm=s.xyz_head_mm,
@@ -510,7 +616,8 @@ def synthesize(
             "synth.seed": str(p.seed),
             "synth.subject": p.subject if p.subject_number is None else str(p.subject_number),
             "synth.truth": tpath.name,
-        },
+        }
+        | ({"synth.artefacts": ",".join(p.artefacts)} if p.artefacts else {}),
     )
     times_ns = take.time_ns(take.frame_times_s)
     audio_t0 = int(take.time_ns(take.audio.start_s))

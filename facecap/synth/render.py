@@ -62,6 +62,8 @@ class Camera:
     focal_px: float = 800.0
     distance_mm: float = 460.0
     aim_y_mm: float = -3.0
+    #: Lens distortion, OpenCV's (k1, k2, p1, p2, k3); empty: a pinhole without distortion.
+    dist: tuple[float, ...] = ()
 
     @property
     def matrix(self) -> np.ndarray:
@@ -91,13 +93,20 @@ class Camera:
         return r_cam, t_cam
 
     def project(self, xyz_cam_mm: np.ndarray) -> np.ndarray:
-        """(..., 2) pixel positions of (..., 3) camera-coordinate points."""
+        """(..., 2) pixel positions of (..., 3) camera-coordinate points (through `dist`, by
+        OpenCV's model, as ``cv2.projectPoints`` does)."""
         p = np.asarray(xyz_cam_mm, dtype=np.float64)
         k = self.matrix
-        return np.stack(
-            [k[0, 0] * p[..., 0] / p[..., 2] + k[0, 2], k[1, 1] * p[..., 1] / p[..., 2] + k[1, 2]],
-            axis=-1,
-        )
+        x, y = p[..., 0] / p[..., 2], p[..., 1] / p[..., 2]
+        if self.dist:
+            k1, k2, p1, p2, k3 = (tuple(self.dist) + (0.0,) * 5)[:5]
+            r2 = x * x + y * y
+            radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+            x, y = (
+                x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x),
+                y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y,
+            )
+        return np.stack([k[0, 0] * x + k[0, 2], k[1, 1] * y + k[1, 2]], axis=-1)
 
 
 @dataclass(frozen=True)
