@@ -220,6 +220,12 @@ class IdentityCheck:
         reach2 = (SWAP_REACH * self.spacing_mm[which]) ** 2 * frames
         return (mine <= SWAP_SHARE * cost.min(axis=1)) & (mine <= reach2)
 
+    def confirms(self, xy: np.ndarray) -> bool:
+        """The layout's rule identifies the points `xy` (n, 2), one for each marker, completely
+        and as those markers."""
+        ident = identify(np.asarray(xy, dtype=np.float64), self.layout)
+        return bool(ident.complete and np.array_equal(ident.index, np.arange(len(xy))))
+
     def update(self, xy: np.ndarray, found: np.ndarray) -> None:
         """Remember where the `found` markers are on the face now (after `check`)."""
         cam = self.camera(xy, found)

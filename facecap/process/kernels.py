@@ -139,7 +139,7 @@ def refine_spots(
 @njit(cache=True, nogil=True)
 def share_out(
     image: np.ndarray,
-    threshold: float,
+    threshold: np.ndarray,
     centres: np.ndarray,
     reach_share: float,
     min_reach: float,
@@ -147,18 +147,27 @@ def share_out(
     rank: np.ndarray,
     iterations: int,
     skin: float,
+    reflection: np.ndarray,
+    reflection_peak: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, float]:
     """Share the bright pixels around markers out among them and re-centre each on its share
     (Lloyd iterations).
 
     A marker reaches `reach_share` of the distance from its centre to the nearest other's
     (clipped to [min_reach, max_reach] px). The box around all reaches is looked at on every
-    other row and column; a pixel is bright above `threshold` plus how far the median of every
-    fourth of those (the face's own background) lies above `skin`, the face's usual level (a
-    sync flash lifts the whole frame), and weighs its value above that. A pixel goes to the
-    nearest centre if within that centre's reach. Markers of `rank` 0 share the pixels first;
+    other row and column; a pixel is bright above its marker's `threshold` (m,) plus how far
+    the median of every fourth of those (the face's own background) lies above `skin`, the
+    face's usual level (a sync flash lifts the whole frame), and weighs its value above that.
+    A pixel goes to the nearest centre if within that centre's reach and above its threshold.
+    Markers of `rank` 0 share the pixels first;
     those of rank 1 may only take what no rank-0 marker claims, so a re-appearing marker never
-    steals a tracked one's spot.
+    steals a tracked one's spot. A pixel nearer a rank-0 marker's second reflection, or its
+    own marker's, (at
+    `reflection` (dx, dy) from it; NaN for a rig without) than to the marker it would go to,
+    and no brighter than that reflection can be (`reflection_peak` (m,), the image's units),
+    is the reflection's, in no marker's share: a bright marker's
+    reflection rises above the threshold, and would double its share or pull a neighbour's
+    centre onto it.
 
     Returns the new centres (m, 2), each marker's pixel count (m,), on the coarse grid, and the
     median (0 for an empty box).
@@ -187,20 +196,23 @@ def share_out(
     sample = image[y0:y1:8, x0:x1:8].ravel().astype(np.float64)
     mid = len(sample) // 2
     level = np.partition(sample, mid)[mid]
-    thr = threshold + max(level - skin, 0.0)
+    lift = max(level - skin, 0.0)
+    thr = threshold.min() + lift
     cap = ((y1 - y0 + 1) // 2) * ((x1 - x0 + 1) // 2)
     px = np.empty(cap)
     py = np.empty(cap)
-    pw = np.empty(cap)
+    pv = np.empty(cap)
     k = 0
     for y in range(y0, y1, 2):
         for x in range(x0, x1, 2):
             v = float(image[y, x])
             if v > thr:
-                px[k], py[k], pw[k] = x, y, v - thr
+                px[k], py[k], pv[k] = x, y, v
                 k += 1
     owner = np.full(k, -1, dtype=np.int64)
     claimed = np.zeros(k, dtype=np.bool_)
+    with_reflection = not np.isnan(reflection[0])
+    tracked = np.flatnonzero(rank == 0)
     sw = np.zeros(m)
     sx = np.zeros(m)
     sy = np.zeros(m)
@@ -222,11 +234,29 @@ def share_out(
                     d2 = dx * dx + dy * dy
                     if d2 < best_d2:
                         best, best_d2 = i, d2
-                if best_d2 <= r2[best]:
-                    owner[p] = best
-                    sw[best] += pw[p]
-                    sx[best] += pw[p] * px[p]
-                    sy[best] += pw[p] * py[p]
+                if best_d2 > r2[best] or pv[p] <= threshold[best] + lift:
+                    continue
+                if with_reflection:
+                    # Nearer a tracked marker's reflection, or its own, than to any marker: the
+                    # reflection's.
+                    on_reflection = False
+                    for t in range(len(tracked) + 1):
+                        i = tracked[t] if t < len(tracked) else best
+                        if pv[p] > reflection_peak[i] + lift:
+                            continue
+                        dx = px[p] - out[i, 0] - reflection[0]
+                        dy = py[p] - out[i, 1] - reflection[1]
+                        if dx * dx + dy * dy < best_d2:
+                            on_reflection = True
+                            break
+                    if on_reflection:
+                        owner[p] = -2  # taken, but into no marker's share
+                        continue
+                owner[p] = best
+                weight = pv[p] - threshold[best] - lift
+                sw[best] += weight
+                sx[best] += weight * px[p]
+                sy[best] += weight * py[p]
             for i in members:
                 if sw[i] > 0.0:
                     out[i, 0], out[i, 1] = sx[i] / sw[i], sy[i] / sw[i]
@@ -235,7 +265,7 @@ def share_out(
         for p in range(k):
             if owner[p] >= 0:
                 count[owner[p]] += 1
-                claimed[p] = True
+            claimed[p] |= owner[p] != -1
     return out, count, level
 
 

@@ -18,6 +18,9 @@ from facecap.process.kernels import SQRT2, SQRT_PI, light_models, nearest_lights
 #: ½ erfc(u) and its derivative, tabulated for `spot_model` and `fit_spots` (a libm erfc and exp
 #: per pixel and light would be most of a frame's fit): u in [-DISC_U, DISC_U], DISC_STEPS per unit.
 DISC_U, DISC_STEPS = 6.0, 512
+#: A pixel at or above this (8-bit units) is at full scale: IR-lit markers' centres saturate, and
+#: such a pixel only says "at least this bright".
+FULL_SCALE = 254.5
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
     np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
@@ -95,13 +98,18 @@ def censored(
     value: np.ndarray, grad: np.ndarray, z: np.ndarray, floor: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Residuals (p,) and Jacobian (p, k) of a model's `value` (p,) and derivatives `grad`
-    (p, k) against pixels z (p,) cut by a pixel floor: a pixel at or below `floor` only says
-    "not above the floor", so its residual is the model's excess over the floor, if any."""
+    (p, k) against pixels z (p,) cut by a pixel floor and by full scale: a pixel at or below
+    `floor` only says "not above the floor", so its residual is the model's excess over the
+    floor, if any; a saturated one (`FULL_SCALE`) the model's shortfall below it, if any."""
     p = value.shape[0]
     r = np.empty(p)
     jac = grad.copy()
     for i in range(p):
-        if z[i] > floor:
+        if z[i] >= FULL_SCALE:
+            r[i] = min(value[i] - z[i], 0.0)
+            if value[i] >= z[i]:
+                jac[i, :] = 0.0
+        elif z[i] > floor:
             r[i] = value[i] - z[i]
         else:
             r[i] = max(value[i] - floor, 0.0)
@@ -213,9 +221,10 @@ def fit_spots(
     The model (`spot_model`'s): b + a·disc(cx, cy, r, s) plus the marker's second reflection,
     gain·a·disc(cx + dx, cy + dy, ratio·r, s + extra), plus the other lights that reach the
     window (held fixed: `lights` (n, k, 2) positions, `models` (n, k, 3) radius, edge blur,
-    amplitude; amplitude 0 for none); residuals censored at the pixel `floor` as `censored`
-    does. Markers with `todo` (n,) False are left as they are; where `free_shape` (n,) is
-    False only the centre and amplitude are fitted, the radius, blur and background held.
+    amplitude; amplitude 0 for none); residuals censored at the pixel `floor` and at full
+    scale as `censored` does. Markers with `todo` (n,) False are left as they are; where
+    `free_shape` (n,) is False only the centre and amplitude are fitted, the radius, blur and
+    background held; a saturated spot's blur is held too.
 
     xy (n, 2) and shape (n, 4) (r, s, a, b) are the start (the centroid and the marker's last
     fitted shape); reflection = (gain, extra blur, radius ratio) at `offset` (dx, dy), gain 0
@@ -245,6 +254,7 @@ def fit_spots(
         for _ in range(steps[i]):
             jtj[:, :] = 0.0
             jtr[:] = 0.0
+            saturated = False
             inv0 = 1.0 / (SQRT2 * s)
             s1 = s + extra
             inv1 = 1.0 / (SQRT2 * s1)
@@ -273,7 +283,12 @@ def fit_spots(
                     if gain <= 0.0:
                         v1 = dv1 = 0.0
                     value += a * (v0 + gain * v1)
-                    if z > floor:
+                    if z >= FULL_SCALE:
+                        saturated = True
+                        if value >= z:
+                            continue  # saturated, and the model is too: no information
+                        res = value - z
+                    elif z > floor:
                         res = value - z
                     elif value > floor:
                         res = value - floor
@@ -303,6 +318,13 @@ def fit_spots(
                     jtj[:, p] = 0.0
                     jtj[p, p] = 1.0
                     jtr[p] = 0.0
+            elif saturated:
+                # A flat top hides the amplitude: only the edge is seen, where a brighter,
+                # blurrier spot looks like a dimmer, sharper one. The blur is held.
+                jtj[3, :] = 0.0
+                jtj[:, 3] = 0.0
+                jtj[3, 3] = 1.0
+                jtr[3] = 0.0
             if not _solve6(jtj, jtr, step):
                 held = False
                 break

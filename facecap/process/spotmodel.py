@@ -270,7 +270,7 @@ def centre_bias(
         # Peak 1 and no background at each phase, then scaled: (phases, h, w).
         phased = np.column_stack([at, np.tile([r, s, 1.0, 0.0], (len(at), 1))])
         shape = _render(phased, grid_x, grid_y, refl)
-        spot = b + a * shape
+        spot = np.minimum(b + a * shape, 255.0)  # a saturated spot's flat top, as the frame's
         frames.append(np.where(spot > floor, spot, 0.0).astype(np.float32))
         owner.append(i)
     if not frames:

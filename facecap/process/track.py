@@ -49,6 +49,20 @@ CENTROID, ISOLATED_CENTROID, FITTED, FIT_FAILED = 0, 1, 2, 3
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
 OVERLAPPED_FIT_STEPS = 2
+#: A pixel is taken for a marker's second reflection up to this many times the reflection's
+#: expected peak, plus this many 8-bit units (`Tracker._reflection_peak`).
+REFLECTION_PEAK_MARGIN, REFLECTION_PEAK_SLACK = 1.25, 10.0
+#: A marker's pixels are those above this share of its last peak (down from the detector's
+#: threshold), and this many 8-bit units above the background (`Tracker._thresholds`).
+DIM_SHARE, DIM_MARGIN = 0.5, 15.0
+#: ... eased in from none where another marker is predicted this many of its spot's diameters
+#: away to all where the nearest is this many away.
+DIM_CLEAR = (1.8, 2.8)
+#: A marker found again after it was lost is its own where it is near where it was last seen on
+#: the face, by the reach of this many frames at most (`IdentityCheck.plainly_own`).
+LOST_REACH_FRAMES = 9
+#: Each frame a found marker's reference area moves this share of the way to its area now.
+AREA_UPDATE = 0.25
 #: Over a gap of dropped frames, a moving marker's own last step is carried at most this many
 #: times (the head's motion carries it the rest of the way).
 SOFT_STEPS_MAX = 1
@@ -187,10 +201,12 @@ class Tracker:
         spots: np.ndarray | None = None,
         reflection_model: Reflection | None = None,
         pixel_floor: float = 0.0,
+        neutral_image: np.ndarray | None = None,
     ):
         self.layout, self.detect, self.params = layout, detect, params
         self.neutral_xy = np.asarray(neutral_xy, dtype=np.float64).copy()
         self.neutral_peak = np.asarray(neutral_peak, dtype=np.float64).copy()
+        self.peak = self.neutral_peak.copy()  # each marker's peak when last found
         self.diameter = np.asarray(neutral_diameter_px, dtype=np.float64).copy()
         self.area = np.pi / 4.0 * self.diameter**2
         # Two markers closer than this (squared px) are on one spot.
@@ -207,6 +223,7 @@ class Tracker:
         self.step_xy = np.zeros_like(self.xy)
         self.resid_xy = np.zeros_like(self.xy)  # last step less the head's motion
         self.found = np.ones(len(layout), dtype=bool)
+        self.lost_for = np.zeros(len(layout), dtype=np.int64)  # frame periods since last found
         self.rigid = layout.rigid.copy()
         self.jaw, self.follows_jaw = layout.jaw & ~layout.rigid, layout.follows_jaw & ~layout.jaw
         d = np.hypot(*(self.neutral_xy[:, None] - self.neutral_xy[None]).transpose(2, 0, 1))
@@ -235,6 +252,13 @@ class Tracker:
         self.reflection_shape = (
             np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
         )
+        if neutral_image is not None:
+            # Each spot's area as a frame's share-out measures it (`_plausible` bounds it by
+            # that): the detector's blob holds a bright marker's second reflection too where
+            # the two touch above the threshold.
+            share = 4.0 * self._measure(neutral_image, self.neutral_xy)[1]
+            self.area = np.where(share >= params.min_pixels, share, self.area)
+        self.neutral_area = self.area.copy()
 
     def _head_pose(self) -> np.ndarray:
         use = self.found & self.rigid
@@ -345,6 +369,19 @@ class Tracker:
             # its point is plainly its own: the lips may have moved by a spacing since.
             soft = np.flatnonzero(found & ~self.rigid)
             found[soft] &= self.identity.plainly_own(xy, found, soft, frames)
+        back = np.flatnonzero(found & ~self.found & ~self.rigid)
+        if len(back) and not checked.confirmed:
+            # So too a marker found again after it was lost (hidden by a hand or a neighbour):
+            # a spot coming back beside it may be a lost neighbour's.
+            since = np.minimum(self.lost_for[back] + frames, LOST_REACH_FRAMES)
+            own = self._plainly_own_since(xy, found, back, since)
+            held_back = back[~own]
+            found[held_back] = False
+            # Where that leaves every marker with a point (the ones held back their measured
+            # spots), the rule may still settle it: identified, completely, as the tracker has.
+            if len(held_back) and (found | np.isin(np.arange(len(found)), held_back)).all():
+                if self.identity.confirms(xy):
+                    found[held_back] = True
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -371,7 +408,13 @@ class Tracker:
         # for there next frame.
         known = ~found & ~np.isnan(hint[:, 0])
         self.xy[known] = hint[known]
+        self.lost_for = np.where(found, 0, self.lost_for + frames)
         self.found = found
+        self.peak[found] = peak[found]
+        # Averaged over frames: a share's count on the coarse grid varies with the spot's
+        # sub-pixel phase.
+        seen = found & enough
+        self.area[seen] += AREA_UPDATE * (area[seen] - self.area[seen])
         self.identity.update(xy, found)
         # A fitted centre has no bias; a centroid has its peak fraction's.
         bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
@@ -382,16 +425,31 @@ class Tracker:
         reported = found & (how != FIT_FAILED)
         return np.where(reported[:, None], xy - bias, np.nan), reported
 
+    def _plainly_own_since(
+        self, xy: np.ndarray, found: np.ndarray, which: np.ndarray, since: np.ndarray
+    ) -> np.ndarray:
+        """`IdentityCheck.plainly_own` for markers `which` each lost `since` frame periods."""
+        out = np.zeros(len(which), dtype=bool)
+        for f in np.unique(since):
+            at = since == f
+            out[at] = self.identity.plainly_own(xy, found, which[at], int(f))
+        return out
+
     def _plausible(self, count: np.ndarray, peak: np.ndarray, growth: float) -> np.ndarray:
         """(n,) bool: each marker's share-out (`count` coarse pixels, `peak`) is a spot of its
-        own — enough pixels, not more than `growth` times its neutral spot's area allows (two
-        spots run together; inf: no bound), bright like the marker."""
+        own — enough pixels, not more than `growth` times its spot's recent area allows (two
+        spots run together; inf: no bound), nor its neutral spot's by the square of that (a
+        spot turning to the light brightens, and grows, over many frames), bright like the
+        marker."""
         p, dp = self.params, self.detect
         area = 4 * count
         ok = (area >= p.min_pixels) & (peak >= p.min_peak_share * self.neutral_peak)
         ok &= peak >= dp.min_peak
         if np.isfinite(growth):
-            ok &= area <= p.merged_area_share * growth * self.area
+            # A marker lost last frame: against the larger of its last and its neutral spot.
+            recent = np.where(self.found, self.area, np.maximum(self.area, self.neutral_area))
+            ok &= area <= p.merged_area_share * growth * recent
+            ok &= area <= p.merged_area_share**2 * growth * self.neutral_area
         return np.asarray(ok)
 
     def _look_again(
@@ -457,21 +515,39 @@ class Tracker:
         isolated peak fraction (ISOLATED_CENTROID) or the other (CENTROID).
         """
         p, dp = self.params, self.detect
-        thr = dp.threshold * (257.0 if image.dtype == np.uint16 else 1.0)
+        unit = 257.0 if image.dtype == np.uint16 else 1.0
+        thr = dp.threshold * unit
         # Markers tracked last frame share the pixels first; those that were lost may only
         # take what no tracked marker claims, so a re-appearing marker never steals a spot.
         rank = (~self.found).astype(np.int64)
-        centres, count, level = share_out(
-            image,
-            thr,
-            pred,
-            p.reach_share,
-            p.min_reach_px,
-            p.max_reach_px,
-            rank,
-            p.iterations,
-            self.skin,
-        )
+        standard = np.full(len(pred), thr)
+
+        def share(thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+            return share_out(
+                image,
+                thresholds,
+                pred,
+                p.reach_share,
+                p.min_reach_px,
+                p.max_reach_px,
+                rank,
+                p.iterations,
+                self.skin,
+                self.reflection,
+                self._reflection_peak() * unit,
+            )
+
+        # A marker that has dimmed (turned away from the light) has its own lower threshold,
+        # as far as no other marker is near: into a share among neighbours their skirts reach.
+        # Eased in with the room around it, so that its share's area does not jump.
+        gap = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
+        np.fill_diagonal(gap, np.inf)
+        lo, hi = DIM_CLEAR
+        size = self.diameter
+        if self.shape is not None:  # the fitted disc's, where known: a blob holds more
+            size = np.where(np.isfinite(self.shape[:, 0]), 2.0 * self.shape[:, 0], size)
+        room = np.clip((gap.min(axis=1) / size - lo) / (hi - lo), 0.0, 1.0)
+        centres, count, level = share(standard - room * (standard - self._thresholds(unit)))
         # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
         # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
         # turned markers that the same threshold keeps where the floor zeroed the skin.
@@ -512,6 +588,25 @@ class Tracker:
         how[found & self.fittable & ~fitted & ~alone] = FIT_FAILED
         how[fitted] = FITTED
         return xy, count, peak, how
+
+    def _thresholds(self, unit: float) -> np.ndarray:
+        """(n,) each marker's share-out threshold (image units): the detector's, or for a
+        marker that has dimmed since (a retro-reflector turned away from the light falls off
+        steeply) `DIM_SHARE` of its last peak, but at least `DIM_MARGIN` above the background
+        (the pixel floor, or the skin where nothing is floored)."""
+        dp = self.detect
+        skin = self.skin / unit if np.isfinite(self.skin) else dp.threshold
+        low = min(max(self.pixel_floor, skin) + DIM_MARGIN, dp.threshold)
+        return np.clip(DIM_SHARE * self.peak, low, dp.threshold) * unit
+
+    def _reflection_peak(self) -> np.ndarray:
+        """(n,) the brightest each marker's second reflection may be (8-bit units): its gain
+        times the marker's amplitude as last fitted (a saturated spot's fit still tells the
+        amplitude its flat top hides), with a margin for noise and a brightening spot."""
+        gain = self.reflection_shape[0]
+        amplitude = self.neutral_peak if self.shape is None else self.shape[:, 2]
+        peak = REFLECTION_PEAK_MARGIN * gain * np.where(np.isfinite(amplitude), amplitude, 0.0)
+        return np.where(gain > 0, peak + REFLECTION_PEAK_SLACK, 0.0)
 
     def _fit(
         self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray

@@ -276,6 +276,7 @@ def track_session(
                 spots=shapes,
                 reflection_model=refl_model,
                 pixel_floor=floor,
+                neutral_image=neutral.frame.image,
             )
 
         tracker = new_tracker()
