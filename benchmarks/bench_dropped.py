@@ -45,7 +45,12 @@ def one_take(job: tuple[int, str, float, float, str]) -> dict:
         a = read_track_arrays(res.tracks_path, len(g.time_ns), len(g.meta["marker_names"]))
         t = score_tracking(a["xy"], g, int(a["start"]))
         report = json.loads(res.report_path.read_text())
-        corr = [f.correlation for f in score_faps(fap_series(res.fap_path, report["fapu_mm"], g))]
+        corr = [
+            f.correlation
+            for f in score_faps(
+                fap_series(res.fap_path, report["fapu_mm"], g, report["faps"].get("not_measured"))
+            )
+        ]
         return {
             "subject": subject,
             "scenario": scenario,

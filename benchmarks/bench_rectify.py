@@ -121,7 +121,7 @@ def fap_tables(root: Path, seconds: float, seed: int) -> None:
         res = process_session(r.session_path, root / f"fap-out-{scenario}")
         report = json.loads(res.report_path.read_text())
         assert res.fap_path is not None
-        series = fap_series(res.fap_path, report["fapu_mm"], g)
+        series = fap_series(res.fap_path, report["fapu_mm"], g, report["faps"].get("not_measured"))
         scores = {f.number: f for f in score_faps(series)}
         moving = [s for s in series if s[0] in scores]
         still = [s for s in series if s[0] not in scores]

@@ -117,7 +117,9 @@ def one_take(job: tuple[int | str, str, float, str]) -> dict:
             out["limit"] = binned_rms(lim, angle)
         if scenario != "still" and res.fap_path is not None:
             report = json.loads(res.report_path.read_text())
-            series = fap_series(res.fap_path, report["fapu_mm"], g)
+            series = fap_series(
+                res.fap_path, report["fapu_mm"], g, report["faps"].get("not_measured")
+            )
             scores = score_faps(series)
             if scenario == "brow-left":
                 # Only the left brow moves: our largest still FAP against the smallest range

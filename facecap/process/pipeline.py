@@ -140,6 +140,19 @@ def _file_hash(path: Path) -> str:
     return h.hexdigest()
 
 
+def _not_measured(numbers: list[int], values: np.ndarray) -> dict[str, list[list[int]]]:
+    """For each FAP, the runs of `.fap` frames [first, last] where it was not measured (a
+    marker it needs lost or hidden): the file, which has a value for every frame, holds the
+    last measured one there."""
+    out: dict[str, list[list[int]]] = {}
+    for j, number in enumerate(numbers):
+        gap = np.concatenate([[False], np.isnan(values[:, j]), [False]])
+        edges = np.flatnonzero(np.diff(gap.astype(np.int8)))
+        if len(edges):
+            out[str(number)] = [[int(a), int(b) - 1] for a, b in edges.reshape(-1, 2)]
+    return out
+
+
 def take_faps(
     layout: Layout, rect: Rectified, profile: FapuProfile, method: RectifyMethod
 ) -> tuple[list[int], np.ndarray]:
@@ -369,7 +382,12 @@ def process_session(
             ),
         },
         "fapu_mm": profile.to_dict(),
-        "faps": {"numbers": numbers, "fps": fps_out, "frames": int(len(fap_values))},
+        "faps": {
+            "numbers": numbers,
+            "fps": fps_out,
+            "frames": int(len(fap_values)),
+            "not_measured": _not_measured(numbers, fap_values),
+        },
         "audio": None
         if audio is None
         else {

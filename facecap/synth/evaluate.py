@@ -246,15 +246,19 @@ def score_head(head_path: str | Path, truth: GroundTruth) -> HeadScore:
 
 
 def fap_series(
-    fap_path: str | Path, fapu_mm: dict[str, float], truth: GroundTruth
+    fap_path: str | Path,
+    fapu_mm: dict[str, float],
+    truth: GroundTruth,
+    not_measured: dict[str, list[list[int]]] | None = None,
 ) -> list[tuple[int, np.ndarray, np.ndarray]]:
     """Every FAP of a ``.fap`` file but the head's, as (number, ours, truth) on its frames.
 
     The ``.fap`` is on a uniform grid from the first video frame; the truth is interpolated
     there from its frames' times. Grid frames that fall in a gap of the session (a dropped
-    video frame: nothing was measured there, and the truth is not known) are left out. Ours is
-    expressed in the true FAPU (`fapu_mm` is the FAPU the file was written with, from
-    ``X.report.json``).
+    video frame: nothing was measured there, and the truth is not known) are left out, and so,
+    as NaN, are a FAP's frames the report says were not measured (`not_measured`, the report's
+    ``faps.not_measured``: the file holds the last value there). Ours is expressed in the true
+    FAPU (`fapu_mm` is the FAPU the file was written with, from ``X.report.json``).
     """
     from facecap.process.fapfile import read_fap
 
@@ -275,7 +279,10 @@ def fap_series(
         if number in HEAD_FAPS:
             continue
         unit = units[int(number)]
-        ours = fap.values[:n, j][keep] * ours_fapu.unit_mm(unit) / true_fapu.unit_mm(unit)
+        ours = fap.values[:n, j] * ours_fapu.unit_mm(unit) / true_fapu.unit_mm(unit)
+        for a, b in (not_measured or {}).get(str(int(number)), []):
+            ours[a : b + 1] = np.nan
+        ours = ours[keep]
         true = np.interp(t_grid[keep], t_true, truth.fap(int(number)))
         out.append((int(number), ours, true))
     return out
@@ -417,7 +424,11 @@ def evaluate(result: ProcessResult, truth: GroundTruth, rigid: np.ndarray) -> Ac
         Path(result.tracks_path).name.replace(".tracks.csv", ".head.csv")
     )
     faps = (
-        score_faps(fap_series(result.fap_path, report["fapu_mm"], truth))
+        score_faps(
+            fap_series(
+                result.fap_path, report["fapu_mm"], truth, report["faps"].get("not_measured")
+            )
+        )
         if result.fap_path is not None
         else []
     )
