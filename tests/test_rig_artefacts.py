@@ -46,7 +46,7 @@ def run(tmp_path, scenario: str, subject: int, artefacts: tuple[str, ...], secon
     ],
 )
 def test_real_spots_and_mjpeg_keep_every_identity(tmp_path, scenario, subject, artefacts, rms_px):
-    res, truth, acc = run(tmp_path, scenario, subject, artefacts)
+    _, truth, acc = run(tmp_path, scenario, subject, artefacts)
     t = acc.tracking
     assert t.switches == 0
     assert t.on_hidden == 0
