@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 import warnings
 from collections.abc import Callable
 from functools import wraps
@@ -216,6 +217,10 @@ def synth(
     Scenarios: still, brow-left, lips, jaw, speech, turn15, turn30, turn45, nod, tilt, mixed.
     Each starts with 1.5 s of a neutral, head-on face. The face is a subject drawn from a
     population (size, proportions, reference plate, placement) unless --subject default.
+
+    SCENARIO board writes a printed 9x6 checkerboard (25 mm squares) held at many angles, for
+    `facecap calibrate`, seen through the lens that --artefacts distortion gives the same
+    --seed (no truth file; the lens is in the session's metadata).
     """
     from dataclasses import replace
 
@@ -223,9 +228,9 @@ def synth(
     from facecap.synth.artefacts import parse_artefacts
     from facecap.synth.render import Optics
 
-    if scenario not in SCENARIOS:
+    if scenario not in SCENARIOS and scenario != "board":
         raise click.BadParameter(
-            f"{scenario!r}; choose one of: {', '.join(SCENARIOS)}", param_hint="SCENARIO"
+            f"{scenario!r}; choose one of: {', '.join(SCENARIOS)}, board", param_hint="SCENARIO"
         )
     try:
         width, height = (int(v) for v in size.lower().split("x"))
@@ -244,6 +249,18 @@ def synth(
         shown = parse_artefacts(artefacts)
     except ValueError as e:
         raise click.BadParameter(str(e), param_hint="--artefacts") from None
+    if scenario == "board":
+        from facecap.synth.artefacts import lens
+        from facecap.synth.board import synthesize_board
+        from facecap.synth.render import Camera
+
+        camera = Camera(width, height, dist=lens(seed) if "distortion" in shown else ())
+        t0 = time.perf_counter()
+        path = synthesize_board(
+            output, camera, seconds=seconds, fps=float(fps), seed=seed, overwrite=overwrite
+        )
+        _say(ctx, f"wrote {path} (a 9x6 checkerboard) in {time.perf_counter() - t0:.1f} s")
+        return
     params = SynthParams(
         seconds=seconds,
         seed=seed,

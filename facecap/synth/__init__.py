@@ -16,7 +16,7 @@ import numpy as np
 
 from facecap.errors import check_fields
 from facecap.layout import Layout, load_layout
-from facecap.synth.artefacts import ARTEFACTS, HAND_AXES_MM, Rig, jpeg_roundtrip
+from facecap.synth.artefacts import ARTEFACTS, HAND_AXES_MM, MIN_SECONDS, Rig, jpeg_roundtrip
 from facecap.synth.audio import AudioTrack
 from facecap.synth.face import Face
 from facecap.synth.mocap import MocapMotion
@@ -115,6 +115,12 @@ class SynthParams:
                 "bits",
                 self.bits == 8 or "mjpeg" not in self.artefacts,
                 "8 with the mjpeg artefact (MJPEG frames are 8-bit)",
+            ),
+            (
+                "seconds",
+                all(self.seconds >= MIN_SECONDS.get(a, 0.0) for a in self.artefacts),
+                "long enough for the artefacts: "
+                + ", ".join(f"{a} ≥ {s:g} s" for a, s in MIN_SECONDS.items()),
             ),
             (
                 "subject",

@@ -38,6 +38,9 @@ HAND_S, HAND_MOVE_S = 1.5, 0.3
 HAND_AXES_MM = (48.0, 38.0)
 #: A blink: how long the eyes are shut (s); blinks start 2-6 s apart.
 BLINK_S = 0.15
+#: The shortest take that can show each artefact (s): the hand comes a second after the neutral
+#: start and stays `HAND_S`; a marker falls off after it.
+MIN_SECONDS = {"hand": NEUTRAL_S + 1.0 + HAND_S + 0.5, "falloff": NEUTRAL_S + 1.0}
 
 
 def parse_artefacts(text: str | None) -> tuple[str, ...]:
@@ -45,14 +48,12 @@ def parse_artefacts(text: str | None) -> tuple[str, ...]:
     if not text:
         return ()
     names = {n.strip().lower() for n in text.split(",") if n.strip()}
-    if "all" in names:
-        return ARTEFACTS
-    unknown = sorted(names - set(ARTEFACTS))
+    unknown = sorted(names - set(ARTEFACTS) - {"all"})
     if unknown:
         raise ValueError(
             f"unknown artefact {', '.join(unknown)}; choose from {', '.join(ARTEFACTS)} or all"
         )
-    return tuple(n for n in ARTEFACTS if n in names)
+    return ARTEFACTS if "all" in names else tuple(n for n in ARTEFACTS if n in names)
 
 
 @dataclass(frozen=True)
@@ -137,7 +138,8 @@ class Rig:
         )
         movable = np.flatnonzero(~np.asarray(rigid, dtype=bool))
         r = rng["falloff"]
-        off = (int(r.choice(movable)) if len(movable) else 0, float(r.uniform(0.4, 0.7) * seconds))
+        when = max(float(r.uniform(0.4, 0.7) * seconds), NEUTRAL_S + 0.5)
+        off = (int(r.choice(movable)) if len(movable) else 0, when)
         r = rng["blinks"]
         gaps = r.uniform(2.0, 6.0, int(seconds / 2.0) + 2)
         blinks = NEUTRAL_S + np.cumsum(gaps) - gaps[0] * r.uniform(0.2, 1.0)

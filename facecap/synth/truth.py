@@ -6,8 +6,12 @@ layout order (pixel centres at integer coordinates; head coordinates mm, +x subj
 
 ==================  ==============  =========================================================
 ``time_ns``         (F,) int64      each frame's timestamp in the session (mid-exposure)
-``image_xy_px``     (F, n, 2)       where each marker images (also when hidden)
-``visible``         (F, n) bool     the marker faces the camera and lies inside the image
+``image_xy_px``     (F, n, 2)       where the frame shows each marker (also when hidden): through
+                                    the lens (``dist_coeffs``) and, under a rolling shutter, at
+                                    its row's exposure time
+``visible``         (F, n) bool     the marker faces the camera, lies inside the image, and
+                                    nothing covers it (the nose, a nearer marker, a hand) nor
+                                    has it fallen off
 ``neutral_xy_px``   (F, n, 2)       the marker in the neutral (frame 0) view: head motion removed
 ``xyz_head_mm``     (F, n, 3)       marker positions in head coordinates
 ``disp_mm``         (F, n, 3)       displacement from the neutral face, head coordinates
@@ -16,7 +20,7 @@ layout order (pixel centres at integer coordinates; head coordinates mm, +x subj
 ``head_shift_mm``   (F, 3)          head translation, head axes
 ``head_R``          (F, 3, 3)       head → camera rotation: X_cam = R · X_head + t
 ``head_t_mm``       (F, 3)          head → camera translation
-``camera_matrix``   (3, 3)          intrinsics K (no distortion)
+``camera_matrix``   (3, 3)          intrinsics K (the lens: ``meta["dist_coeffs"]``)
 ``neutral_mm``      (n, 3)          this subject's neutral marker positions
 ``fap_numbers``     (K,) int        FAPs given in ``fap_values``, ascending
 ``fap_values``      (F, K) float    true FAP values (FAPU; AU for 48-50), not rounded, from
@@ -24,7 +28,10 @@ layout order (pixel centres at integer coordinates; head coordinates mm, +x subj
 ``meta_json``       str             JSON: format, scenario, seed, fps, width, height, frames,
                                     marker_names, sections, rigid, fapu_mm, subject,
                                     flash_frame, flash_time_ns, click_time_ns, click_sample,
-                                    audio_start_ns, audio_rate_hz, neutral_s, params
+                                    audio_start_ns, audio_rate_hz, neutral_s, params,
+                                    artefacts (`synth.artefacts.Rig.info`: the names
+                                    shown and each one's drawn setting), dist_coeffs
+                                    (OpenCV's k1 k2 p1 p2 k3; [] for none)
 ==================  ==============  =========================================================
 
 ``subject`` (added within format 1; older files lack it) is who the face is, its true geometry
