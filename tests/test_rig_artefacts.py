@@ -43,6 +43,9 @@ def run(tmp_path, scenario: str, subject: int, artefacts: tuple[str, ...], secon
         ("turn30", 1401, ("spots",), 0.035),
         # Under MJPEG the issue allows 0.05 px; with the spots too.
         ("turn30", 1402, ("mjpeg", "spots"), 0.05),
+        # Corneal glints and the odd skin glint, one on a marker's edge now and then (a bright
+        # point a pixel across that pulled its centre by pixels: 0.040 px over the take).
+        ("speech", 1402, ("blinks",), 0.025),
     ],
 )
 def test_real_spots_and_mjpeg_keep_every_identity(tmp_path, scenario, subject, artefacts, rms_px):

@@ -204,6 +204,35 @@ def refine(
     return refine_spots(pixels, w, h, base, g, half, fraction, scale, others, models, iterations)
 
 
+#: A pixel this far (8-bit units) above the median of its 3×3 neighbourhood is a glint's (a
+#: specular point a pixel or two across), not a marker's: a marker's spot, blurred over pixels,
+#: never peaks so sharply.
+SPIKE = 60.0
+
+
+def despike(image: np.ndarray, near: np.ndarray | None = None, margin: int = 16) -> np.ndarray:
+    """The frame with every glint spike (`SPIKE` above its 3×3 median) set to that median: a
+    glint on a marker's spot would pull its centre by pixels. Only within `margin` px of the
+    box around the points `near` (k, 2), when given (the face: elsewhere nothing is measured)."""
+    h, w = image.shape
+    x0, y0, x1, y1 = 0, 0, w, h
+    if near is not None and len(near) and np.isfinite(near).all():
+        lo, hi = np.floor(near.min(axis=0)) - margin, np.ceil(near.max(axis=0)) + margin + 1
+        x0, y0 = int(max(lo[0], 0)), int(max(lo[1], 0))
+        x1, y1 = int(min(hi[0], w)), int(min(hi[1], h))
+        if x1 - x0 < 3 or y1 - y0 < 3:
+            return image
+    crop = image[y0:y1, x0:x1]
+    med = cv2.medianBlur(np.ascontiguousarray(crop), 3)
+    scale = 257 if image.dtype == np.uint16 else 1
+    spike = crop.astype(np.int32) - med > SPIKE * scale
+    if not spike.any():
+        return image
+    out = image.copy()
+    out[y0:y1, x0:x1][spike] = med[spike]
+    return out
+
+
 def frame_pixels(image: np.ndarray) -> tuple[np.ndarray, int, int, float]:
     """A frame (h, w) or stack (F, h, w) as the compiled kernels take it: its pixels laid out
     flat, its width and height, and the scale that gives 8-bit units (1/257 for uint16)."""

@@ -37,7 +37,7 @@ from scipy.optimize import linear_sum_assignment
 
 from facecap.errors import check_fields
 from facecap.layout import Layout
-from facecap.process.detect import DetectParams, find_markers, frame_pixels, refine
+from facecap.process.detect import DetectParams, despike, find_markers, frame_pixels, refine
 from facecap.process.identity import IdentityCheck
 from facecap.process.kernels import affine_fit, carry, conflicts, nearest_lights, share_out
 from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
@@ -320,6 +320,7 @@ class Tracker:
         frames = max(int(frames), 1)
         gain = p.velocity_gain * min(frames, SOFT_STEPS_MAX)
         pred = self.predict(frames)
+        image = despike(image, pred)
         # The reference markers (well apart, on the skull) and the chin are found first: the
         # head motion they show in this frame carries the others, plus a share of their own
         # last step; and the lower lip rides on the jaw, whose motion in this frame is most of
