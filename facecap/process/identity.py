@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from itertools import combinations
 
 import numpy as np
 from numba import njit
@@ -31,7 +30,7 @@ from scipy.optimize import linear_sum_assignment
 
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, find_markers
-from facecap.process.identify import Identification, identify
+from facecap.process.identify import identify
 
 #: Identities are exchanged back only where that leaves the points' squared distances to where
 #: their markers were last seen at most this share of what they are as tracked ...
@@ -46,9 +45,6 @@ NEAR_SHARE = 0.2
 REFIT_PX = 1.0
 #: A point within this (px) of the rule's is the rule's.
 SAME_PX = 1.0
-#: The whole frame's spots are checked by the rule with up to this many markers lost for long
-#: (fallen off, say) standing in where they are predicted, chosen among at most this many.
-MAX_STAND_INS, MAX_CANDIDATES = 1, 12
 
 
 @njit(cache=True, nogil=True)
@@ -224,44 +220,6 @@ class IdentityCheck:
         reach2 = (SWAP_REACH * self.spacing_mm[which]) ** 2 * frames
         return (mine <= SWAP_SHARE * cost.min(axis=1)) & (mine <= reach2)
 
-    def _with_stand_ins(
-        self, spots: np.ndarray, gone: np.ndarray, found: np.ndarray
-    ) -> tuple[np.ndarray | None, np.ndarray, Identification | None]:
-        """The frame's `spots` (k, 2), short of the layout's count by at most
-        `MAX_STAND_INS`, completed by markers lost for long standing where they are predicted
-        (`gone`): every choice of which are missing is identified, and taken only if the
-        choices that hold all identify the spots alike (a fallen-off marker's stand-in and a
-        hidden one's would give their spots to different markers). Returns the points, the
-        stand-ins (indices) and the identification; None, empty, None when none holds or
-        they disagree."""
-        n = len(gone)
-        short = n - len(spots)
-        lost = np.flatnonzero(np.isfinite(gone[:, 0]) & ~found)
-        none = (None, np.zeros(0, dtype=np.int64), None)
-        if not 0 < short <= MAX_STAND_INS or len(lost) < short or len(lost) > MAX_CANDIDATES:
-            return none
-        held: list[tuple[np.ndarray, np.ndarray, Identification]] = []
-        for choice in combinations(lost.tolist(), short):
-            stand_in = np.array(choice, dtype=np.int64)
-            points = np.vstack([spots, gone[stand_in]])
-            ident = identify(points, self.layout)
-            # The stand-ins must be their own markers: the rule checks the others' order.
-            if ident.complete and np.array_equal(
-                ident.index[stand_in], len(spots) + np.arange(short)
-            ):
-                held.append((points, stand_in, ident))
-        if not held:
-            return none
-        first = held[0][2].index
-        real = first < len(spots)
-        for _, _, ident in held[1:]:
-            if (
-                not np.array_equal(ident.index[real], first[real])
-                or (ident.index < len(spots)).sum() != real.sum()
-            ):
-                return none
-        return held[0]
-
     def confirms(self, xy: np.ndarray) -> bool:
         """The layout's rule identifies the points `xy` (n, 2), one for each marker, completely
         and as those markers."""
@@ -284,26 +242,19 @@ class IdentityCheck:
         how: np.ndarray,
         was_found: np.ndarray,
         frames: int,
-        gone: np.ndarray | None = None,
     ) -> Checked:
-        """The checks of one frame (see the module notes); `was_found`: the last frame's;
-        `gone` (n, 2): where the markers lost for long (fallen off, say) are predicted, NaN for
-        the others."""
+        """The checks of one frame (see the module notes); `was_found`: the last frame's."""
         n = len(xy)
         hint = np.full_like(xy, np.nan)
         # The rule's check costs several times a frame's tracking: it is made where identities
         # are at risk.
         if frames > 1 or not was_found.all() or not found.all():
             points: np.ndarray | None = xy
-            stand_in = np.zeros(0, dtype=np.int64)
-            ident = None
             if not found.all():
                 det = find_markers(image, self.detect)
                 points = det.xy if len(det) == n else None
-                if points is None and gone is not None:
-                    points, stand_in, ident = self._with_stand_ins(det.xy, gone, found)
             if points is not None:
-                ident = ident if ident is not None else identify(points, self.layout)
+                ident = identify(points, self.layout)
                 if ident.complete:
                     at = points[ident.index]
                     wrong = found & ~(np.hypot(*(at - xy).T) < SAME_PX)
@@ -315,12 +266,6 @@ class IdentityCheck:
                     np.fill_diagonal(d, np.inf)
                     taken = d.min(axis=1) < SAME_PX
                     hint[taken] = at[taken]
-                    # With stand-ins the frame's spots are the layout's count only with the
-                    # markers missing: a lost one is looked for where the rule put it.
-                    if len(stand_in):
-                        free = ~found & ~taken
-                        free[stand_in] = False
-                        hint[free] = at[free]
                     return Checked(xy, found & ~wrong, how, hint, confirmed=True)
         cam = self.camera(xy, found)
         unchanged = Checked(xy, found, how, hint)

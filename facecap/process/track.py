@@ -361,9 +361,7 @@ class Tracker:
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
-        long_lost = ~self.found & (self.lost_for >= LOST_REACH_FRAMES)
-        gone = np.where(long_lost[:, None], pred, np.nan) if long_lost.any() else None
-        checked = self.identity.check(image, xy, found, how, self.found, frames, gone)
+        checked = self.identity.check(image, xy, found, how, self.found, frames)
         xy, found, how, hint = checked.xy, checked.found, checked.how, checked.hint
         if frames > 1 and not found.all():
             xy, found, how = self._look_again(image, pred, xy, found, how, frames)
@@ -380,13 +378,10 @@ class Tracker:
             own = self._plainly_own_since(xy, found, back, since)
             held_back = back[~own]
             found[held_back] = False
-            # The rule may still settle it: the frame's points (the ones held back their
-            # measured spots; a marker with none, fallen off or still hidden, where it is
-            # predicted, one at most) identified, completely, as the tracker has them.
-            have = found.copy()
-            have[held_back] = True
-            if len(held_back) and (~have).sum() <= 1:
-                if self.identity.confirms(np.where(have[:, None], xy, pred)):
+            # Where that leaves every marker with a point (the ones held back their measured
+            # spots), the rule may still settle it: identified, completely, as the tracker has.
+            if len(held_back) and (found | np.isin(np.arange(len(found)), held_back)).all():
+                if self.identity.confirms(xy):
                     found[held_back] = True
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
@@ -422,17 +417,6 @@ class Tracker:
         seen = found & enough
         self.area[seen] += AREA_UPDATE * (area[seen] - self.area[seen])
         self.identity.update(xy, found)
-        stale = known & (self.lost_for >= LOST_REACH_FRAMES)
-        if stale.any():
-            # A marker lost for long is predicted from its offset on the face when last seen,
-            # which the lips have left since: where the rule put it is the better guess (for
-            # one lost a moment the prediction is: the rule's order is not a turned head's).
-            self.disp_neutral[stale] = (
-                _apply_h(np.linalg.inv(self._head_pose()), hint[stale]) - self.neutral_xy[stale]
-            )
-            cam = self._camera(self.xy, self.found)
-            if cam is not None:
-                self.disp_camera[stale] = hint[stale] - self._image(cam, stale)
         # A fitted centre has no bias; a centroid has its peak fraction's.
         bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
         bias[how == FITTED] = 0.0
