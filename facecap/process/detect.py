@@ -222,12 +222,13 @@ def despike(image: np.ndarray, near: np.ndarray | None = None, margin: int = 16)
         x1, y1 = int(min(hi[0], w)), int(min(hi[1], h))
         if x1 - x0 < 3 or y1 - y0 < 3:
             return image
-    crop = image[y0:y1, x0:x1]
-    med = cv2.medianBlur(np.ascontiguousarray(crop), 3)
-    scale = 257 if image.dtype == np.uint16 else 1
-    spike = crop.astype(np.int32) - med > SPIKE * scale
-    if not spike.any():
+    crop = np.ascontiguousarray(image[y0:y1, x0:x1])
+    med = cv2.medianBlur(crop, 3)
+    excess = cv2.subtract(crop, med)  # saturating: 0 where below the median
+    limit = SPIKE * (257 if image.dtype == np.uint16 else 1)
+    if cv2.minMaxLoc(excess)[1] <= limit:
         return image
+    spike = excess > limit
     out = image.copy()
     out[y0:y1, x0:x1][spike] = med[spike]
     return out
