@@ -439,9 +439,9 @@ class Tracker:
     def _plausible(self, count: np.ndarray, peak: np.ndarray, growth: float) -> np.ndarray:
         """(n,) bool: each marker's share-out (`count` coarse pixels, `peak`) is a spot of its
         own — enough pixels, not more than `growth` times its spot's recent area allows (two
-        spots run together; inf: no bound), nor its neutral spot's by the square of that (a
-        spot turning to the light brightens, and grows, over many frames), bright like the
-        marker."""
+        spots run together, suddenly; inf: no bound: a spot turning to the light or blurring
+        as the head comes closer grows over many frames, and two that slowly come together
+        are `_resolve_conflicts`'), bright like the marker."""
         p, dp = self.params, self.detect
         area = 4 * count
         ok = (area >= p.min_pixels) & (peak >= p.min_peak_share * self.neutral_peak)
@@ -450,7 +450,6 @@ class Tracker:
             # A marker lost last frame: against the larger of its last and its neutral spot.
             recent = np.where(self.found, self.area, np.maximum(self.area, self.neutral_area))
             ok &= area <= p.merged_area_share * growth * recent
-            ok &= area <= p.merged_area_share**2 * growth * self.neutral_area
         return np.asarray(ok)
 
     def _look_again(
