@@ -11,7 +11,9 @@ is tracked by three methods on the same frames and scored against its exact trut
   camera that `facecap.process.calibrate.calibrate` measures from a checkerboard take through
   the same lens (`synthesize_board`, 8 s at 10 fps; one calibration per take seed, as
   ``facecap process --camera camera.json`` uses it). Head-motion removal (neutral-view error
-  RMS of the moving markers, mm) and the median FAP correlation are its figures;
+  RMS of the moving markers, mm) and the median FAP correlation are its figures. With the
+  camera, facecap's neutral view (``rx,ry``) is a pinhole's, the truth's is through the lens:
+  the note gives the error against the truth's neutral view with the lens undone as well;
 - ``facecap, no camera``: the distorted takes again, processed without the camera (contrast);
 - ``facecap seed``: the original design's detector (`bench_tracking.SEED_PARAMS`), from its own
   neutral frame (facecap's, given, where it finds none);
@@ -24,12 +26,14 @@ Targets (issue 13): each artefact alone, 0 identity switches, 0 points on hidden
 ≤ 1 % of visible, centre error ≤ 0.035 px (≤ 0.05 px under ``mjpeg``), and better than trackpy
 on the same frames (lower centre error, and no more lost, switches or points on hidden markers);
 all together on `turn30`: 0 switches, lost ≤ 2 %, head-motion removal within 1.5 × the same
-take's ``none`` figure, FAP median correlation ≥ 0.95. The takes that miss one are listed; no
-assertion is made. trackpy is optional (``pip install -e '.[bench]'``): its rows are skipped.
+take's ``none`` figure (with the camera, against the pinhole's neutral view), FAP median
+correlation ≥ 0.95. The takes that miss one are listed; no assertion is made. trackpy is
+optional (``pip install -e '.[bench]'``): its rows are skipped.
 
-A default run (3 subjects, 10 conditions, 3 scenarios: 90 takes, 9 calibrations) took 21 min
-of wall time with 2 workers on a 2-core machine that was busy with other work (load ~2); trackpy
-is most of it (~12 s a take, facecap ~2.5 s).
+A default run (3 subjects, 10 conditions, 3 scenarios: 90 takes, 9 calibrations) takes about
+31 min of CPU time: 18 min of wall time with 2 workers on a 2-core machine doing other work
+(load 2-4), 31 min at load up to 24. trackpy is most of it (~12 s a take of 240 frames;
+facecap ~2.5 s, the seed method ~1.3 s, the synthesis ~2 s).
 
     python benchmarks/bench_artefacts.py [--subjects 3] [--first 1100] [--workers 2]
         [--only hand,mjpeg,all] [--json rows.json]
@@ -57,7 +61,7 @@ from facecap.process.pipeline import NeutralParams, ProcessParams, process_sessi
 from facecap.synth import SynthParams, synthesize
 from facecap.synth.artefacts import ARTEFACTS, lens
 from facecap.synth.board import synthesize_board
-from facecap.synth.evaluate import evaluate, score_tracking
+from facecap.synth.evaluate import evaluate, read_track_arrays, score_rectify, score_tracking
 from facecap.synth.render import Camera
 from facecap.synth.truth import GroundTruth
 
@@ -142,6 +146,13 @@ def _facecap(job: tuple, method: str, path: Path, out: Path, params: ProcessPara
         acc = evaluate(res, truth, rigid)
     corr = [f.correlation for f in acc.faps]
     said = sorted({f"{w.category.__name__}: {w.message}" for w in caught})
+    extra = {}
+    if params.rectify.dist_coeffs is not None and truth.meta.get("dist_coeffs"):
+        # With the camera, rx,ry come out undistorted (a pinhole's neutral view), while the
+        # truth's neutral view is through the lens: score them against the pinhole's as well.
+        rxy = read_track_arrays(res.tracks_path, *truth.visible.shape)["rxy"]
+        pinhole = replace(truth, neutral_xy_px=pinhole_view(truth))
+        extra["rectify_pinhole_mm"] = score_rectify(rxy, pinhole, rigid, acc.start).rms_mm
     row = _row(
         job,
         method,
@@ -149,8 +160,29 @@ def _facecap(job: tuple, method: str, path: Path, out: Path, params: ProcessPara
         rectify_mm=acc.rectify.rms_mm,
         fap_corr=float(np.nanmedian(corr)) if corr else float("nan"),
         warnings=said,
+        **extra,
     )
     return row, acc.start
+
+
+def pinhole_view(truth: GroundTruth) -> np.ndarray:
+    """(F, n, 2) the truth's neutral view without its lens: the pixel each point would be at
+    through a pinhole (the lens's `Camera.project` inverted by fixed-point steps)."""
+    k = truth.camera_matrix
+    lens_ = Camera(
+        int(truth.meta["width"]),
+        int(truth.meta["height"]),
+        float(k[0, 0]),
+        dist=tuple(truth.meta["dist_coeffs"]),
+    )
+    if not np.allclose(lens_.matrix, k):
+        raise RuntimeError("the truth's camera matrix is not a synthetic Camera's")
+    seen = truth.neutral_xy_px
+    xy = seen.copy()
+    for _ in range(100):  # the lens moves a point by < 10 % of its distance from the centre
+        ray = np.concatenate([(xy - k[:2, 2]) / k[0, 0], np.ones((*xy.shape[:-1], 1))], -1)
+        xy = xy + (seen - lens_.project(ray))
+    return xy
 
 
 def one_take(job: tuple[int, str, str, float, str]) -> list[dict]:
@@ -239,6 +271,9 @@ def print_tables(rows: list[dict], scenarios: tuple[str, ...], conditions: tuple
                 notes = sorted({r["note"] for r in rs if r.get("note")})
                 if len(ok) < len(rs):
                     notes.insert(0, f"{len(rs) - len(ok)} did not start")
+                pin = [r["rectify_pinhole_mm"] for r in ok if "rectify_pinhole_mm" in r]
+                if pin:
+                    notes.insert(0, f"against the pinhole's neutral view: {_cell(pin, '.3f')} mm")
                 fc = method.startswith("facecap") and method != "facecap seed"
                 print(
                     f"| {cond if first else ''} | {method} | {len(ok)}/{len(rs)} "
@@ -272,8 +307,10 @@ def misses(rows: list[dict]) -> list[str]:
                 bad.append(f"{r['switches']} switches")
             if r["lost_pct"] > ALL_LOST_PCT:
                 bad.append(f"lost {r['lost_pct']:.2f} %")
-            if base and not r["rectify_mm"] <= ALL_RECTIFY_RATIO * base:
-                bad.append(f"head motion removed {r['rectify_mm']:.3f} mm vs {base:.3f} none")
+            # With the camera, against the pinhole's neutral view (what the camera gives).
+            got = r.get("rectify_pinhole_mm", r["rectify_mm"])
+            if base and not got <= ALL_RECTIFY_RATIO * base:
+                bad.append(f"head motion removed {got:.3f} mm vs {base:.3f} none")
             if not r["fap_corr"] >= ALL_FAP_CORR:
                 bad.append(f"FAP median corr {r['fap_corr']:.3f}")
         else:

@@ -338,6 +338,8 @@ def _refine_depths(
             zz[i] += 1.0
             a = project0(to_plane(zz)[:, i]) - r0  # parallax per mm of depth
             lr, la = _lowpass(r0, frames), _lowpass(a, frames)
+            if not np.isfinite(lr).any():
+                break  # never seen: no parallax to measure its depth by
             lr -= np.nanmean(lr, axis=0)
             la -= np.nanmean(la, axis=0)
             den = float(np.nansum(la * la))
