@@ -213,6 +213,7 @@ def share_out(
     claimed = np.zeros(k, dtype=np.bool_)
     with_reflection = not np.isnan(reflection[0])
     tracked = np.flatnonzero(rank == 0)
+    brightest_reflection = reflection_peak.max() if m else 0.0
     sw = np.zeros(m)
     sx = np.zeros(m)
     sy = np.zeros(m)
@@ -236,7 +237,7 @@ def share_out(
                         best, best_d2 = i, d2
                 if best_d2 > r2[best] or pv[p] <= threshold[best] + lift:
                     continue
-                if with_reflection:
+                if with_reflection and pv[p] <= brightest_reflection + lift:
                     # Nearer a tracked marker's reflection, or its own, than to any marker: the
                     # reflection's.
                     on_reflection = False

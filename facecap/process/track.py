@@ -540,14 +540,17 @@ class Tracker:
         # A marker that has dimmed (turned away from the light) has its own lower threshold,
         # as far as no other marker is near: into a share among neighbours their skirts reach.
         # Eased in with the room around it, so that its share's area does not jump.
-        gap = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
-        np.fill_diagonal(gap, np.inf)
-        lo, hi = DIM_CLEAR
-        size = self.diameter
-        if self.shape is not None:  # the fitted disc's, where known: a blob holds more
-            size = np.where(np.isfinite(self.shape[:, 0]), 2.0 * self.shape[:, 0], size)
-        room = np.clip((gap.min(axis=1) / size - lo) / (hi - lo), 0.0, 1.0)
-        centres, count, level = share(standard - room * (standard - self._thresholds(unit)))
+        lower = self._thresholds(unit)
+        if (lower < standard).any():
+            gap = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
+            np.fill_diagonal(gap, np.inf)
+            lo, hi = DIM_CLEAR
+            size = self.diameter
+            if self.shape is not None:  # the fitted disc's, where known: a blob holds more
+                size = np.where(np.isfinite(self.shape[:, 0]), 2.0 * self.shape[:, 0], size)
+            room = np.clip((gap.min(axis=1) / size - lo) / (hi - lo), 0.0, 1.0)
+            standard = standard - room * (standard - lower)
+        centres, count, level = share(standard)
         # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
         # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
         # turned markers that the same threshold keeps where the floor zeroed the skin.
