@@ -203,12 +203,13 @@ class IdentityCheck:
         return np.asarray(self.xyz[which] @ cam[:3] + cam[3] + self.last[which] @ cam[:2])
 
     def plainly_own(
-        self, xy: np.ndarray, found: np.ndarray, which: np.ndarray, frames: int = 1
+        self, xy: np.ndarray, found: np.ndarray, which: np.ndarray, frames: int | np.ndarray = 1
     ) -> np.ndarray:
         """(k,) bool: each of the markers `which` (indices) has its point in `xy` near where it
         was last seen on the face (within ``SWAP_REACH`` of its spacing, times the root of the
-        `frames` since) and clearly nearer there than to where any other moving marker was
-        (``SWAP_SHARE`` of the squared distance; the upper face's camera from the `found`)."""
+        `frames` since: one for all, or (k,) one each) and clearly nearer there than to where
+        any other moving marker was (``SWAP_SHARE`` of the squared distance; the upper face's
+        camera from the `found`)."""
         cam = self.camera(xy, found)
         if cam is None or len(which) == 0:
             return np.zeros(len(which), dtype=bool)

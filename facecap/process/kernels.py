@@ -159,15 +159,13 @@ def share_out(
     the median of every fourth of those (the face's own background) lies above `skin`, the
     face's usual level (a sync flash lifts the whole frame), and weighs its value above that.
     A pixel goes to the nearest centre if within that centre's reach and above its threshold.
-    Markers of `rank` 0 share the pixels first;
-    those of rank 1 may only take what no rank-0 marker claims, so a re-appearing marker never
-    steals a tracked one's spot. A pixel nearer a rank-0 marker's second reflection, or its
-    own marker's, (at
-    `reflection` (dx, dy) from it; NaN for a rig without) than to the marker it would go to,
-    and no brighter than that reflection can be (`reflection_peak` (m,), the image's units),
-    is the reflection's, in no marker's share: a bright marker's
-    reflection rises above the threshold, and would double its share or pull a neighbour's
-    centre onto it.
+    Markers of `rank` 0 share the pixels first; those of rank 1 may only take what no rank-0
+    marker claims, so a re-appearing marker never steals a tracked one's spot. A pixel nearer
+    the second reflection of a rank-0 marker, or of the marker it would go to, (at
+    `reflection` (dx, dy) from it; NaN for a rig without) than to that marker, and no brighter
+    than that reflection can be (`reflection_peak` (m,), the image's units), is the
+    reflection's, in no marker's share: a bright marker's reflection rises above the
+    threshold, and would double its share or pull a neighbour's centre onto it.
 
     Returns the new centres (m, 2), each marker's pixel count (m,), on the coarse grid, and the
     median (0 for an empty box).

@@ -93,28 +93,31 @@ def spot_model(
     return value, grad
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _censored_pixel(value: float, z: float, floor: float) -> tuple[float, bool]:
+    """One pixel's residual against a model's `value`, and whether it tells anything: a pixel
+    at or below `floor` only says "not above the floor" (the model's excess over it, if any), a
+    saturated one (`FULL_SCALE`) "at least this bright" (the model's shortfall, if any)."""
+    if z >= FULL_SCALE:
+        return min(value - z, 0.0), value < z
+    if z > floor:
+        return value - z, True
+    return max(value - floor, 0.0), value > floor
+
+
 @njit(cache=True, nogil=True)
 def censored(
     value: np.ndarray, grad: np.ndarray, z: np.ndarray, floor: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Residuals (p,) and Jacobian (p, k) of a model's `value` (p,) and derivatives `grad`
-    (p, k) against pixels z (p,) cut by a pixel floor and by full scale: a pixel at or below
-    `floor` only says "not above the floor", so its residual is the model's excess over the
-    floor, if any; a saturated one (`FULL_SCALE`) the model's shortfall below it, if any."""
+    (p, k) against pixels z (p,) cut by a pixel floor and by full scale (`_censored_pixel`)."""
     p = value.shape[0]
     r = np.empty(p)
     jac = grad.copy()
     for i in range(p):
-        if z[i] >= FULL_SCALE:
-            r[i] = min(value[i] - z[i], 0.0)
-            if value[i] >= z[i]:
-                jac[i, :] = 0.0
-        elif z[i] > floor:
-            r[i] = value[i] - z[i]
-        else:
-            r[i] = max(value[i] - floor, 0.0)
-            if value[i] <= floor:
-                jac[i, :] = 0.0
+        r[i], informative = _censored_pixel(value[i], z[i], floor)
+        if not informative:
+            jac[i, :] = 0.0
     return r, jac
 
 
@@ -283,17 +286,10 @@ def fit_spots(
                     if gain <= 0.0:
                         v1 = dv1 = 0.0
                     value += a * (v0 + gain * v1)
-                    if z >= FULL_SCALE:
-                        saturated = True
-                        if value >= z:
-                            continue  # saturated, and the model is too: no information
-                        res = value - z
-                    elif z > floor:
-                        res = value - z
-                    elif value > floor:
-                        res = value - floor
-                    else:
-                        continue  # "below the floor", and so is the model: no information
+                    saturated |= z >= FULL_SCALE
+                    res, informative = _censored_pixel(value, z, floor)
+                    if not informative:
+                        continue
                     # d(value)/d(cx, cy, r, s, a, b)
                     p0, p1 = a * dv0 * inv0, a * gain * dv1 * inv1
                     g[0] = -(p0 * ux / d0 + p1 * vx / d1)

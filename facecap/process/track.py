@@ -375,14 +375,13 @@ class Tracker:
             # So too a marker found again after it was lost (hidden by a hand or a neighbour):
             # a spot coming back beside it may be a lost neighbour's.
             since = np.minimum(self.lost_for[back] + frames, LOST_REACH_FRAMES)
-            own = self._plainly_own_since(xy, found, back, since)
-            held_back = back[~own]
+            held_back = back[~self.identity.plainly_own(xy, found, back, since)]
+            have = found.copy()  # every marker with a point, the ones held back included
             found[held_back] = False
-            # Where that leaves every marker with a point (the ones held back their measured
-            # spots), the rule may still settle it: identified, completely, as the tracker has.
-            if len(held_back) and (found | np.isin(np.arange(len(found)), held_back)).all():
-                if self.identity.confirms(xy):
-                    found[held_back] = True
+            # Where every marker has a point (the ones held back their measured spots), the
+            # rule may still settle it: identified, completely, as the tracker has them.
+            if len(held_back) and have.all() and self.identity.confirms(xy):
+                found[held_back] = True
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
         both = found & self.found
@@ -425,16 +424,6 @@ class Tracker:
         # off), and dropping it from the tracker's state would send it looking elsewhere.
         reported = found & (how != FIT_FAILED)
         return np.where(reported[:, None], xy - bias, np.nan), reported
-
-    def _plainly_own_since(
-        self, xy: np.ndarray, found: np.ndarray, which: np.ndarray, since: np.ndarray
-    ) -> np.ndarray:
-        """`IdentityCheck.plainly_own` for markers `which` each lost `since` frame periods."""
-        out = np.zeros(len(which), dtype=bool)
-        for f in np.unique(since):
-            at = since == f
-            out[at] = self.identity.plainly_own(xy, found, which[at], int(f))
-        return out
 
     def _plausible(self, count: np.ndarray, peak: np.ndarray, growth: float) -> np.ndarray:
         """(n,) bool: each marker's share-out (`count` coarse pixels, `peak`) is a spot of its
@@ -520,28 +509,12 @@ class Tracker:
         # Markers tracked last frame share the pixels first; those that were lost may only
         # take what no tracked marker claims, so a re-appearing marker never steals a spot.
         rank = (~self.found).astype(np.int64)
-        standard = np.full(len(pred), thr)
-
-        def share(thresholds: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-            return share_out(
-                image,
-                thresholds,
-                pred,
-                p.reach_share,
-                p.min_reach_px,
-                p.max_reach_px,
-                rank,
-                p.iterations,
-                self.skin,
-                self.reflection,
-                self._reflection_peak() * unit,
-            )
-
+        threshold = np.full(len(pred), thr)
         # A marker that has dimmed (turned away from the light) has its own lower threshold,
         # as far as no other marker is near: into a share among neighbours their skirts reach.
         # Eased in with the room around it, so that its share's area does not jump.
         lower = self._thresholds(unit)
-        if (lower < standard).any():
+        if (lower < threshold).any():
             gap = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
             np.fill_diagonal(gap, np.inf)
             lo, hi = DIM_CLEAR
@@ -549,8 +522,20 @@ class Tracker:
             if self.shape is not None:  # the fitted disc's, where known: a blob holds more
                 size = np.where(np.isfinite(self.shape[:, 0]), 2.0 * self.shape[:, 0], size)
             room = np.clip((gap.min(axis=1) / size - lo) / (hi - lo), 0.0, 1.0)
-            standard = standard - room * (standard - lower)
-        centres, count, level = share(standard)
+            threshold = threshold - room * (threshold - lower)
+        centres, count, level = share_out(
+            image,
+            threshold,
+            pred,
+            p.reach_share,
+            p.min_reach_px,
+            p.max_reach_px,
+            rank,
+            p.iterations,
+            self.skin,
+            self.reflection,
+            self._reflection_peak() * unit,
+        )
         # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
         # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
         # turned markers that the same threshold keeps where the floor zeroed the skin.
