@@ -348,13 +348,17 @@ class SynthTake:
         h = self.params.height
         return (xy[..., 1] - (h - 1) / 2.0) / h * self.rig.readout_ms / 1000.0
 
+    def _each_at(self, times_s: np.ndarray) -> np.ndarray:
+        """(t, n, 3) camera positions of each marker i at its own times `times_s[:, i]` (t, n)."""
+        t, n = times_s.shape
+        cam = self.state(times_s.ravel()).xyz_cam_mm.reshape(t, n, n, 3)
+        return cam[:, np.arange(n), np.arange(n)]
+
     def _shutter_cam(self, t_s: float, xy: np.ndarray, offsets_s: np.ndarray) -> np.ndarray:
         """(n, s, 3) camera positions of every marker at its row's time (frame-time image
         position `xy` (n, 2)) plus `offsets_s` (s,)."""
-        n = len(xy)
-        times = (t_s + self._row_delay_s(xy))[:, None] + offsets_s[None, :]
-        cam = self.state(times.ravel()).xyz_cam_mm.reshape(n, len(offsets_s), n, 3)
-        return cam[np.arange(n), :, np.arange(n)]
+        times = (t_s + self._row_delay_s(xy))[None, :] + offsets_s[:, None]  # (s, n)
+        return np.swapaxes(self._each_at(times), 0, 1)
 
     def _image_xy(self, s: FrameState) -> np.ndarray:
         """(t, n, 2) where the frames show the markers of state `s`: the projection, each
@@ -362,13 +366,11 @@ class SynthTake:
         xy = self.camera.project(s.xyz_cam_mm)
         if not self.rig.readout_ms:
             return xy
-        n = xy.shape[1]
         out = np.empty_like(xy)
         for a in range(0, len(xy), 256):
             b = min(a + 256, len(xy))
-            times = (s.t_s[a:b, None] + self._row_delay_s(xy[a:b])).ravel()
-            cam = self.state(times).xyz_cam_mm.reshape(b - a, n, n, 3)
-            out[a:b] = self.camera.project(cam[:, np.arange(n), np.arange(n)])
+            times = s.t_s[a:b, None] + self._row_delay_s(xy[a:b])
+            out[a:b] = self.camera.project(self._each_at(times))
         return out
 
     def render(self, t_s: float, index: int) -> np.ndarray:
