@@ -1,7 +1,7 @@
 """Identity checks in every tracked frame: a marker carried from frame to frame is checked
 against the layout and the face, so a gap of dropped frames never leaves two markers swapped.
 
-Two checks, the cheaper one every frame:
+The checks, the cheaper one every frame:
 
 - **The face.** An affine camera is fitted to the face above the mouth (reference, brows,
   cheeks, nose: what neither the jaw nor the lips move) on the layout's 3-D positions, and each
@@ -12,9 +12,14 @@ Two checks, the cheaper one every frame:
 - **The layout's rule** (`identify`, the neutral frame's identification), where identities are
   at risk: after a gap, and while any marker is or just was lost. The tracker's points are
   identified afresh (or the whole frame's spots, when some markers are missing and the frame
-  has the layout's count of them). Where that identification, complete and unambiguous,
-  disagrees with the tracker's, the markers concerned are lost for the frame and looked for
-  where the rule put them.
+  has the layout's count of them). Where that identification, complete and unambiguous, and
+  agreeing on the reference markers (a rule that moves them took a stray for a marker),
+  disagrees with the tracker's, the markers concerned are lost for the frame; one whose spot
+  the rule finds under another's point is looked for there where the face agrees (nearer
+  where it was last seen than where the point's holder was).
+- **Found again.** A marker found after a gap or after it was lost is reported only where its
+  point is plainly its own (`plainly_own`): near where it was, nearer there than any other
+  marker, and within reach of every place it has been seen at on the face.
 
 Either way a marker that cannot be told apart is reported lost, never as another.
 """
@@ -169,6 +174,9 @@ class IdentityCheck:
         self.near2 = (NEAR_SHARE * self.spacing_mm) ** 2
         n = len(layout)
         self.last = np.zeros((n, 2))  # where each marker was last seen on the face, mm
+        # The box of every place each marker has been seen at on the face (mm): how far it
+        # moves on the face, which bounds where it can be after it was lost for a while.
+        self.seen_lo, self.seen_hi = np.zeros((n, 2)), np.zeros((n, 2))
         self.corrections = 0  # frames where identities were put right
         self.update(np.asarray(neutral_xy, dtype=np.float64), np.ones(n, dtype=bool))
 
@@ -207,19 +215,26 @@ class IdentityCheck:
     ) -> np.ndarray:
         """(k,) bool: each of the markers `which` (indices) has its point in `xy` near where it
         was last seen on the face (within ``SWAP_REACH`` of its spacing, times the root of the
-        `frames` since: one for all, or (k,) one each) and clearly nearer there than to where
-        any other moving marker was (``SWAP_SHARE`` of the squared distance; the upper face's
-        camera from the `found`)."""
+        `frames` since: one for all, or (k,) one each), within that reach of every place it has
+        been seen at (the longer it was lost the farther it may have gone, but not beyond where
+        it moves), and clearly nearer where it was than where any other moving marker was
+        (``SWAP_SHARE`` of the squared distance; the upper face's camera from the `found`)."""
         cam = self.camera(xy, found)
         if cam is None or len(which) == 0:
             return np.zeros(len(which), dtype=bool)
         owners = np.flatnonzero(self.soft)
-        cost = self._costs(cam, xy[which], owners)
+        k = np.arange(len(which))
+        off = self.offsets(cam, xy[which])  # (k, n, 2): each point as each marker
+        cost = ((off[:, owners] - self.last[owners][None]) ** 2).sum(axis=-1)
         own = np.searchsorted(owners, which)
-        mine = cost[np.arange(len(which)), own].copy()
-        cost[np.arange(len(which)), own] = np.inf
-        reach2 = (SWAP_REACH * self.spacing_mm[which]) ** 2 * frames
-        return (mine <= SWAP_SHARE * cost.min(axis=1)) & (mine <= reach2)
+        mine = cost[k, own].copy()
+        cost[k, own] = np.inf
+        reach2 = (SWAP_REACH * self.spacing_mm[which]) ** 2
+        at, lo, hi = off[k, which], self.seen_lo[which], self.seen_hi[which]
+        beyond = ((np.maximum(lo - at, 0.0) + np.maximum(at - hi, 0.0)) ** 2).sum(axis=-1)
+        return (
+            (mine <= SWAP_SHARE * cost.min(axis=1)) & (mine <= reach2 * frames) & (beyond <= reach2)
+        )
 
     def confirms(self, xy: np.ndarray) -> bool:
         """The layout's rule identifies the points `xy` (n, 2), one for each marker, completely
@@ -234,6 +249,8 @@ class IdentityCheck:
             return
         which = np.flatnonzero(found)
         self.last[which] = self._own(cam, xy, which)
+        self.seen_lo[which] = np.minimum(self.seen_lo[which], self.last[which])
+        self.seen_hi[which] = np.maximum(self.seen_hi[which], self.last[which])
 
     def check(
         self,
@@ -256,16 +273,27 @@ class IdentityCheck:
                 points = det.xy if len(det) == n else None
             if points is not None:
                 ident = identify(points, self.layout)
-                if ident.complete:
-                    at = points[ident.index]
-                    wrong = found & ~(np.hypot(*(at - xy).T) < SAME_PX)
+                at = points[ident.index] if ident.complete else xy
+                wrong = found & ~(np.hypot(*(at - xy).T) < SAME_PX)
+                # The reference markers, big and apart on the skull, are not what swaps: a rule
+                # that finds them elsewhere took a stray for a marker.
+                if ident.complete and not (wrong & ~self.soft).any():
                     self.corrections += int(wrong.any())
                     # A marker whose spot the rule finds under another's point looks for it
                     # there; a spot no tracked marker holds may be a stray, and is no guide.
                     d = np.hypot(*(at[:, None] - xy[None]).transpose(2, 0, 1))
                     d[:, ~found] = np.inf
                     np.fill_diagonal(d, np.inf)
-                    taken = d.min(axis=1) < SAME_PX
+                    taken = np.flatnonzero(d.min(axis=1) < SAME_PX)
+                    cam = self.camera(xy, found)
+                    if len(taken) and cam is not None:
+                        # ... where the face agrees: nearer its own last place than its holder's.
+                        holder = d[taken].argmin(axis=1)
+                        off = self.offsets(cam, at[taken])
+                        k = np.arange(len(taken))
+                        mine = ((off[k, taken] - self.last[taken]) ** 2).sum(axis=-1)
+                        theirs = ((off[k, holder] - self.last[holder]) ** 2).sum(axis=-1)
+                        taken = taken[mine <= SWAP_SHARE * theirs]
                     hint[taken] = at[taken]
                     return Checked(xy, found & ~wrong, how, hint, confirmed=True)
         cam = self.camera(xy, found)

@@ -410,6 +410,13 @@ class Tracker:
         self.xy[known] = hint[known]
         self.lost_for = np.where(found, 0, self.lost_for + frames)
         self.found = found
+        if known.any():
+            # A lost marker is predicted from its offset on the face: the hint's, now.
+            inv = np.linalg.inv(self._head_pose())
+            self.disp_neutral[known] = _apply_h(inv, hint[known]) - self.neutral_xy[known]
+            cam = self._camera(self.xy, found)
+            if cam is not None:
+                self.disp_camera[known] = hint[known] - self._image(cam, known)
         self.peak[found] = peak[found]
         # Averaged over frames: a share's count on the coarse grid varies with the spot's
         # sub-pixel phase.
