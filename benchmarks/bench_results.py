@@ -17,17 +17,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from facecap.layout import load_layout
-from facecap.process.export import write_tracks
-from facecap.process.pipeline import (
-    ProcessParams,
-    fapu_profile,
-    process_session,
-    take_faps,
-    track_session,
-    write_take_results,
-)
-from facecap.process.rectify import rectify
+from facecap.outputs import writers
+from facecap.process.pipeline import compute_take, process_session
 from facecap.report import (
     fap_figure,
     head_figure,
@@ -57,44 +48,20 @@ def main() -> None:
         out = root / "out"
         process_session(session, out)  # loads the compiled kernels; and what the report reads
         t_process = cpu(lambda: process_session(session, out))
-        layout, p = load_layout(None), ProcessParams()
         holder: dict[str, object] = {}
-        t_track = cpu(lambda: holder.update(take=track_session(session, layout, p, out)))
-        take = holder["take"]
-        assert hasattr(take, "xy")
-        rect = rectify(take.xy, 0, layout, p.rectify, take.image_size, take.nominal_fps)
-        profile = fapu_profile(layout, rect.neutral_mm, None)
-        numbers, values = take_faps(layout, rect, profile, p.rectify.method)
-        frames = len(take.frame)
+        t_track = cpu(lambda: holder.update(result=compute_take(session, out_dir=out)))
+        result = holder["result"]
+        assert hasattr(result, "frame")
+        frames = len(result.frame)
 
-        def tracks() -> None:
-            write_tracks(
-                root / "bench.tracks.csv",
-                layout.names,
-                take.frame,
-                take.time_s,
-                take.xy,
-                rect.rxy_px,
-                take.found,
-            )
+        def one(w: object) -> Callable[[], None]:
+            return lambda: w.write(result, root / f"bench{w.suffix}")  # type: ignore[attr-defined]
 
-        def results() -> None:
-            write_take_results(
-                root / "bench.results.mcap",
-                session,
-                take,
-                rect,
-                layout,
-                numbers,
-                values,
-                p.rectify.method,
-            )
-
+        written = [(f"write X{w.suffix}", cpu(one(w))) for w in writers()]
         outputs = load_outputs(out, "take")
         rows = [
-            ("track the take (baseline)", t_track),
-            ("write X.tracks.csv", cpu(tracks)),
-            ("write X.results.mcap", cpu(results)),
+            ("compute the take (baseline)", t_track),
+            *written,
             ("facecap process, all of it", t_process),
             ("report: X.faps.png", cpu(lambda: fap_figure(outputs))),
             ("report: X.tracking.png", cpu(lambda: tracking_figure(outputs))),

@@ -416,6 +416,12 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     help="Initialize on the first still frame from this time (s) on.",
 )
 @click.option("--image-topic", default=None, help="Image channel when the file has several.")
+@click.option(
+    "--formats",
+    default=None,
+    help="Outputs to write, comma-separated: tracks, faps, head, subject, fap, results, wav, "
+    "c3d, trc, or all [default: all but trc]; the report is always written.",
+)
 @click.pass_context
 @_friendly
 def process(
@@ -440,6 +446,7 @@ def process(
     neutral_frame: int | None,
     neutral_time: float | None,
     image_topic: str | None,
+    formats: str | None,
 ) -> None:
     """Find, identify and track the markers of session FILES, remove head motion, and write
     OUT/X.fap, X.tracks.csv, X.head.csv, X.wav, X.results.mcap (open it over the session in
@@ -473,6 +480,7 @@ def process(
         "neutral_frame": "neutral.frame",
         "neutral_time": "neutral.time_s",
         "image_topic": "image_topic",
+        "formats": "formats",
     }
     for option in ctx.command.params:
         if option.name in keys and ctx.get_parameter_source(option.name) is not (

@@ -32,6 +32,7 @@ from urllib.parse import urlsplit
 
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
+from facecap.outputs import REPORT_SUFFIX, writers
 from facecap.process.fapfile import atomic_output
 from facecap.process.pipeline import (
     ProcessParams,
@@ -77,7 +78,7 @@ SUMMARY_COLUMNS = (
 )
 
 #: What process_session may write for take X besides X.report.json (written last).
-OUTPUT_SUFFIXES = (".fap", ".tracks.csv", ".head.csv", ".subject.toml", ".wav", ".results.mcap")
+OUTPUT_SUFFIXES = tuple(w.suffix for w in writers())
 
 #: How long to try to reach a Dask scheduler (s).
 DASK_CONNECT_TIMEOUT_S = 10.0
@@ -115,7 +116,7 @@ class Take:
 
     @property
     def report_path(self) -> Path:
-        return self.out_dir / f"{self.path.stem}.report.json"
+        return self.out_dir / f"{self.path.stem}{REPORT_SUFFIX}"
 
 
 @dataclass(frozen=True)
@@ -289,7 +290,7 @@ def output_digests(out_dir: str | Path) -> dict[str, str]:
         if f.name == SUMMARY_NAME or not f.is_file():
             continue
         data = f.read_bytes()
-        if f.name.endswith(".report.json"):
+        if f.name.endswith(REPORT_SUFFIX):
             report = json.loads(data)
             del report["timings_s"]
             data = json.dumps(report, sort_keys=True).encode()

@@ -6,7 +6,11 @@ video frames, ``time`` seconds since the session's first video frame, ``x,y`` im
 centres at integer coordinates), empty when the marker is not found; ``rx,ry`` the same point with
 head motion removed, in pixels of the neutral view (empty when the head pose is unknown or when not
 found); ``status`` is ``tracked`` or ``lost`` (lost: not found in this frame — hidden, facing
-away, or out of the window; its x, y are empty).
+away, or out of the window; its x, y are empty). Then, in mm: ``hx,hy,hz`` the point in the
+head's axes (x toward the subject's left, y up, z toward the camera, head-on in the neutral
+frame; z is the marker's neutral depth), ``cx,cy,cz`` in the camera's (x right, y down, z away)
+— empty without a 3-D head pose — and last ``sigma_px,sigma_mm``, the point's uncertainty
+(`quality`). Files of facecap before 0.14 end at ``status``.
 """
 
 from __future__ import annotations
@@ -17,7 +21,9 @@ from typing import TextIO
 
 import numpy as np
 
-TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status"
+TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status,hx,hy,hz,cx,cy,cz,sigma_px,sigma_mm"
+#: The columns after ``status``: head mm, camera mm, uncertainty.
+EXTRA_COLUMNS = 8
 
 
 def _num(v: float) -> str:
@@ -32,7 +38,7 @@ def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
 
 
 class TracksWriter:
-    """Streams ``tracks.csv`` rows, a block of frames at a time (vectorized formatting).
+    """Streams ``tracks.csv`` rows, a block of frames at a time.
 
     Parameters
     ----------
@@ -45,14 +51,22 @@ class TracksWriter:
         self._fh.write(TRACKS_HEADER + "\n")
         self._names = list(names)
         self._block = block_frames
-        self._rows: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._rows: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self._none = np.full((len(self._names), EXTRA_COLUMNS), np.nan)
         self.frames = 0
 
     def add(
-        self, frame: int, time_s: float, xy: np.ndarray, rxy: np.ndarray, found: np.ndarray
+        self,
+        frame: int,
+        time_s: float,
+        xy: np.ndarray,
+        rxy: np.ndarray,
+        found: np.ndarray,
+        extra: np.ndarray | None = None,
     ) -> None:
-        """One frame: xy, rxy (n, 2) float (NaN where unknown), found (n,) bool."""
-        self._rows.append((frame, time_s, xy, rxy, found))
+        """One frame: xy, rxy (n, 2) float (NaN where unknown), found (n,) bool, extra (n, 8)
+        hx, hy, hz, cx, cy, cz, sigma_px, sigma_mm (None: all empty)."""
+        self._rows.append((frame, time_s, xy, rxy, found, self._none if extra is None else extra))
         self.frames += 1
         if len(self._rows) >= self._block:
             self._flush()
@@ -60,14 +74,15 @@ class TracksWriter:
     def _flush(self) -> None:
         # Plain string formatting: about 4x faster than NumPy's char functions for this.
         lines = []
-        for frame, time_s, xy, rxy, found in self._rows:
+        for frame, time_s, xy, rxy, found, extra in self._rows:
             head = f"{frame},{time_s:.6f},"
-            for name, (x, y), (rx, ry), ok in zip(
-                self._names, xy.tolist(), rxy.tolist(), found.tolist(), strict=True
+            for name, (x, y), (rx, ry), ok, more in zip(
+                self._names, xy.tolist(), rxy.tolist(), found.tolist(), extra.tolist(), strict=True
             ):
+                tail = ",".join(_num(v) for v in more)
                 lines.append(
                     f"{head}{name},{_num(x)},{_num(y)},{_num(rx)},{_num(ry)},"
-                    f"{'tracked' if ok else 'lost'}\n"
+                    f"{'tracked' if ok else 'lost'},{tail}\n"
                 )
         self._fh.write("".join(lines))
         self._rows.clear()
@@ -85,15 +100,18 @@ def write_tracks(
     xy: np.ndarray,
     rxy: np.ndarray | None,
     found: np.ndarray,
+    extra: np.ndarray | None = None,
 ) -> None:
     """A whole take's ``tracks.csv``: frame (F,), time_s (F,), xy (F, n, 2), rxy (F, n, 2) or
-    None (head motion not removed: empty ``rx,ry``), found (F, n)."""
+    None (head motion not removed: empty ``rx,ry``), found (F, n), extra (F, n, 8) or None
+    (``hx`` … ``sigma_mm``; empty)."""
     no_rxy = np.full((len(names), 2), np.nan)
     writer = TracksWriter(path, names)
     try:
         for k in range(len(frame)):
             r = no_rxy if rxy is None else rxy[k]
-            writer.add(int(frame[k]), float(time_s[k]), xy[k], r, found[k])
+            more = None if extra is None else extra[k]
+            writer.add(int(frame[k]), float(time_s[k]), xy[k], r, found[k], more)
     finally:
         writer.close()
 
@@ -142,14 +160,15 @@ def write_head_pose(
 
 def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
     """Read a tracks.csv back: arrays frame, time, point (str), x, y, rx, ry (NaN when empty),
-    status (str), one entry per row."""
+    status (str), and hx … sigma_mm (NaN when empty or, in older files, absent), one entry per
+    row."""
     import csv
 
     with open(path, newline="", encoding="utf-8") as fh:
         rows = list(csv.DictReader(fh))
 
     def num(key: str) -> np.ndarray:
-        return np.array([float(r[key]) if r[key] != "" else np.nan for r in rows])
+        return np.array([float(r[key]) if r.get(key) else np.nan for r in rows])
 
     return {
         "frame": np.array([int(r["frame"]) for r in rows], dtype=np.int64),
@@ -160,4 +179,5 @@ def read_tracks(path: str | Path) -> dict[str, np.ndarray]:
         "rx": num("rx"),
         "ry": num("ry"),
         "status": np.array([r["status"] for r in rows]),
+        **{key: num(key) for key in TRACKS_HEADER.split(",")[8:]},
     }

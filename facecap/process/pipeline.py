@@ -17,21 +17,19 @@ import tomllib
 import warnings
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
-from facecap.fap import FAP_NAMES, FapuProfile, faps_from_displacements, head_faps
+from facecap.fap import FapuProfile, faps_from_displacements, head_faps
 from facecap.layout import Layout, load_layout
 from facecap.process.detect import DetectParams
-from facecap.process.export import write_head_pose, write_tracks
+from facecap.process.fapfile import atomic_output
 from facecap.process.headpose import PoseQuality
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
-from facecap.process.results import write_results
 from facecap.process.subject import (
-    SUBJECT_SUFFIX,
     Subject,
     load_subject,
     take_subject,
@@ -39,6 +37,9 @@ from facecap.process.subject import (
 )
 from facecap.process.track import TrackParams
 from facecap.process.tracking import Progress, TrackedTake, track_session
+
+if TYPE_CHECKING:
+    from facecap.outputs import TakeResults
 
 
 @dataclass(frozen=True)
@@ -117,6 +118,15 @@ class ProcessParams:
     layout_path: str | None = None
     image_topic: str | None = None
     subject_path: str | None = None
+    #: Output formats, comma-separated (`facecap.outputs`: fap, tracks, faps, head, subject,
+    #: results, wav, c3d, trc; "all"); None: the default ones.
+    formats: str | None = None
+
+    def __post_init__(self) -> None:
+        if self.formats is not None:
+            from facecap.outputs import parse_formats
+
+            parse_formats(self.formats)
 
 
 @dataclass(frozen=True)
@@ -168,39 +178,6 @@ def take_faps(
     return [numbers[i] for i in order], values[:, order]
 
 
-def write_take_results(
-    out_path: Path,
-    session_path: Path,
-    take: TrackedTake,
-    rect: Rectified,
-    layout: Layout,
-    numbers: list[int],
-    values: np.ndarray,
-    method: RectifyMethod,
-) -> None:
-    """``X.results.mcap`` of a tracked take (`results.write_results`), on the camera's times."""
-    pose = method is RectifyMethod.POSE3D
-    write_results(
-        out_path,
-        names=layout.names,
-        frame=take.frame,
-        time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
-        xy_px=take.xy,
-        found=take.found,
-        rxy_px=rect.rxy_px,
-        fap_names=[FAP_NAMES[n] for n in numbers],
-        fap_values=values,
-        ypr_deg=rect.ypr_deg if pose else None,
-        shift_mm=rect.shift_mm if pose else None,
-        diameter_px=take.neutral.diameter,
-        metadata={
-            "session": str(session_path),
-            "image_topic": take.image_topic,
-            "layout": layout.name,
-        },
-    )
-
-
 def fapu_profile(
     layout: Layout,
     neutral_mm: np.ndarray,
@@ -250,6 +227,91 @@ def _warn_dropped(take: TrackedTake) -> None:
     )
 
 
+def compute_take(
+    path: str | Path,
+    params: ProcessParams | None = None,
+    *,
+    out_dir: str | Path | None = None,
+    progress: Progress | None = None,
+) -> TakeResults:
+    """Track session `path`, remove head motion and compute the FAPs: every result of the take
+    in one object (`facecap.outputs.TakeResults`), from which each output file is written.
+
+    `out_dir`: where a failed identification's picture goes (the session's folder by default).
+    Raises as `process_session`."""
+    from facecap.outputs import TakeResults
+    from facecap.process.fapfile import resample_faps
+    from facecap.process.quality import point_sigma_px
+
+    p = params or ProcessParams()
+    path = Path(path)
+    layout = load_layout(p.layout_path)
+    known = None if p.subject_path is None else load_subject(p.subject_path, layout)
+    started = time.perf_counter()
+    take = track_session(path, layout, p, Path(out_dir or path.parent), progress)
+    _warn_dropped(take)
+    t1 = time.perf_counter()
+    rect, profile = rectify_take(take, layout, p, known)
+    numbers, values = take_faps(layout, rect, profile, p.rectify.method)
+    fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
+    # FAP frame k is at k / fps from the first video frame, like the WAV's sample k·rate/fps.
+    lead = take.time_s[0] > 0
+    grid_times = np.concatenate([[0.0], take.time_s]) if lead else take.time_s
+    grid_values = np.vstack([np.full((1, values.shape[1]), np.nan), values]) if lead else values
+    fap_grid, _ = resample_faps(grid_values, grid_times, fps_out)
+    pose3d = p.rectify.method is RectifyMethod.POSE3D
+    f_n, n = take.found.shape
+    none3 = np.full((f_n, n, 3), np.nan)
+    head_mm = rect.head_mm if rect.head_mm is not None else none3
+    camera_mm = rect.camera_mm if rect.camera_mm is not None else none3
+    reported = take.found[..., None]
+    head_mm, camera_mm = np.where(reported, head_mm, np.nan), np.where(reported, camera_mm, np.nan)
+    sigma_px = point_sigma_px(take.xy, take.found, take.frame)
+    quality = None
+    if pose3d and rect.pose is not None:
+        hp = rect.pose
+        words = [PoseQuality(q).word for q in hp.quality.tolist()]
+        quality = (hp.reproj_px, hp.se_deg, hp.se_mm, words)
+    if not pose3d or rect.head_mm is None:
+        z_source = "none"
+    else:
+        z_source = "subject file" if known is not None else "subject neutral depth"
+    t2 = time.perf_counter()
+    return TakeResults(
+        stem=path.stem,
+        session_path=path,
+        layout=layout,
+        frame=take.frame,
+        time_s=take.time_s,
+        time_ns=take.first_ns + np.round(take.time_s * 1e9).astype(np.int64),
+        first_ns=take.first_ns,
+        fps=float(take.nominal_fps or 30.0),
+        neutral_row=take.neutral_row,
+        xy_px=take.xy,
+        found=take.found,
+        rxy_px=rect.rxy_px,
+        head_mm=head_mm,
+        camera_mm=camera_mm,
+        z_source=z_source,
+        depth_se_mm=(rect.depth_se_mm if rect.depth_se_mm is not None else np.full(n, np.nan)),
+        sigma_px=sigma_px,
+        sigma_mm=sigma_px / rect.px_per_mm,
+        ypr_deg=rect.ypr_deg,
+        shift_mm=rect.shift_mm,
+        pose_quality=quality,
+        fap_numbers=numbers,
+        fap_values=values,
+        fap_fps=fps_out,
+        fap_grid=fap_grid,
+        take=take,
+        rect=rect,
+        profile=profile,
+        params=p,
+        subject=take_subject(layout, rect, profile, path.name, known) if pose3d else None,
+        timings={"track": t1 - started, "rectify_and_faps": t2 - t1},
+    )
+
+
 def process_session(
     path: str | Path,
     out_dir: str | Path,
@@ -257,8 +319,9 @@ def process_session(
     *,
     progress: Progress | None = None,
 ) -> ProcessResult:
-    """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.head.csv``, ``X.wav``,
-    ``X.results.mcap`` and ``X.report.json``.
+    """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.faps.csv``,
+    ``X.head.csv``, ``X.subject.toml``, ``X.wav``, ``X.results.mcap`` (the formats
+    `ProcessParams.formats` chooses: `facecap.outputs`) and ``X.report.json``.
 
     Every output is written under a temporary name and renamed when complete; an earlier
     ``X.report.json`` is removed before the first output is replaced and the new one is written
@@ -275,61 +338,50 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.process.audio import export_wav
-    from facecap.process.fapfile import atomic_output, resample_faps, write_fap
+    from facecap.outputs import REPORT_SUFFIX, parse_formats, write_outputs
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
+    formats = parse_formats(p.formats)
     if not out.is_dir():
         try:
             out.mkdir(parents=True)
         except OSError as e:
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
-    layout = load_layout(p.layout_path)
-    known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     started = time.perf_counter()
-    take = track_session(path, layout, p, out, progress)
-    _warn_dropped(take)
-    t1 = time.perf_counter()
-    rect, profile = rectify_take(take, layout, p, known)
-    numbers, values = take_faps(layout, rect, profile, p.rectify.method)
+    result = compute_take(path, p, out_dir=out, progress=progress)
     t2 = time.perf_counter()
-    stem = path.stem
-    report_path = out / f"{stem}.report.json"
+    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
     report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
-    tracks = out / f"{stem}.tracks.csv"
-    with atomic_output(tracks) as tmp:
-        write_tracks(tmp, layout.names, take.frame, take.time_s, take.xy, rect.rxy_px, take.found)
-    head_path = out / f"{stem}.head.csv"
-    subject_path = out / f"{stem}{SUBJECT_SUFFIX}"
-    pose3d = p.rectify.method is RectifyMethod.POSE3D
-    if pose3d:
-        quality = None
-        if rect.pose is not None:
-            hp = rect.pose
-            words = [PoseQuality(q).word for q in hp.quality.tolist()]
-            quality = (hp.reproj_px, hp.se_deg, hp.se_mm, words)
-        with atomic_output(head_path) as tmp:
-            write_head_pose(tmp, take.frame, take.time_s, rect.ypr_deg, rect.shift_mm, quality)
-        with atomic_output(subject_path) as tmp:
-            write_subject(tmp, take_subject(layout, rect, profile, path.name, known))
-    results_path = out / f"{stem}.results.mcap"
-    write_take_results(results_path, path, take, rect, layout, numbers, values, p.rectify.method)
-    fps_out = p.fap.fps or max(int(round(take.nominal_fps)), 1)
-    # FAP frame k is at k / fps from the first video frame, like the WAV's sample k·rate/fps.
-    grid_times = np.concatenate([[0.0], take.time_s]) if take.time_s[0] > 0 else take.time_s
-    grid_values = (
-        np.vstack([np.full((1, values.shape[1]), np.nan), values]) if take.time_s[0] > 0 else values
-    )
-    fap_values, _ = resample_faps(grid_values, grid_times, fps_out)
-    fap_path = out / f"{stem}.fap"
-    write_fap(fap_path, stem, fps_out, numbers, fap_values)
-    wav_path = out / f"{stem}.wav"
-    audio = export_wav(path, wav_path, first_frame_ns=take.first_ns)
+    written = write_outputs(result, out, formats)
     seconds = time.perf_counter() - started
+    result.timings["export"] = seconds - (t2 - started)
+    result.timings["total"] = seconds
+    result.report = take_report(result, [w.name for w in written])
+    with atomic_output(report_path) as tmp:
+        tmp.write_text(json.dumps(result.report, indent=2), encoding="utf-8")
+    take = result.take
+    return ProcessResult(
+        result.written.get("tracks", out / f"{path.stem}.tracks.csv"),
+        report_path,
+        int(len(take.frame)),
+        int(take.neutral.frame.index),
+        float(take.found.mean()),
+        seconds,
+        result.report,
+        result.written.get("fap"),
+        None if result.audio is None else result.audio.path,
+    )
+
+
+def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
+    """``X.report.json`` of a processed take whose `outputs` (file names) are written."""
+    take, rect, layout, p = result.take, result.rect, result.layout, result.params
+    path, audio = result.session_path, result.audio
     share = take.found.mean(axis=0)
     rig = layout.rigid
-    report: dict[str, Any] = {
+    timings = result.timings
+    return {
         "software_version": __version__,
         "input": {"path": str(path), "sha256": _file_hash(path)},
         "parameters": _params_dict(p),
@@ -381,12 +433,17 @@ def process_session(
                 else None
             ),
         },
-        "fapu_mm": profile.to_dict(),
+        "points_3d": {
+            "z_source": result.z_source,
+            "sigma_px_median": _median_or_none(result.sigma_px),
+            "sigma_mm_median": _median_or_none(result.sigma_mm),
+        },
+        "fapu_mm": result.profile.to_dict(),
         "faps": {
-            "numbers": numbers,
-            "fps": fps_out,
-            "frames": int(len(fap_values)),
-            "not_measured": _not_measured(numbers, fap_values),
+            "numbers": result.fap_numbers,
+            "fps": result.fap_fps,
+            "frames": int(len(result.fap_grid)),
+            "not_measured": _not_measured(result.fap_numbers, result.fap_grid),
         },
         "audio": None
         if audio is None
@@ -398,30 +455,19 @@ def process_session(
             "padded_samples": audio.padded_samples,
             "trimmed_samples": audio.trimmed_samples,
         },
-        "outputs": [fap_path.name, tracks.name, results_path.name]
-        + ([head_path.name, subject_path.name] if pose3d else [])
-        + ([audio.path.name] if audio else []),
+        "outputs": outputs,
         "timings_s": {
-            "track": t1 - started,
-            "rectify_and_faps": t2 - t1,
-            "export": seconds - (t2 - started),
-            "total": seconds,
-            "track_fps": len(take.frame) / max(t1 - started, 1e-9),
+            "track": timings.get("track", 0.0),
+            "rectify_and_faps": timings.get("rectify_and_faps", 0.0),
+            "export": timings.get("export", 0.0),
+            "total": timings.get("total", 0.0),
+            "track_fps": len(take.frame) / max(timings.get("track", 0.0), 1e-9),
         },
     }
-    with atomic_output(report_path) as tmp:
-        tmp.write_text(json.dumps(report, indent=2), encoding="utf-8")
-    return ProcessResult(
-        tracks,
-        report_path,
-        int(len(take.frame)),
-        int(take.neutral.frame.index),
-        float(share.mean()),
-        seconds,
-        report,
-        fap_path,
-        None if audio is None else audio.path,
-    )
+
+
+def _median_or_none(v: np.ndarray) -> float | None:
+    return None if not np.isfinite(v).any() else round(float(np.nanmedian(v)), 4)
 
 
 def rectify_take(

@@ -179,6 +179,12 @@ class Rectified:
         `fit_rigid_model`).
     depth_se_mm : (n,) or None, each moving marker's depth standard error, mm (pose3d; NaN
         for markers not refined: the layout's depth, ±`DEPTH_PRIOR_MM`, stands).
+    head_mm : (F, n, 3) or None, each marker's 3-D position in the face's axes (those of
+        `xyz_mm`: x toward the subject's left, y up, z toward the camera, head-on in the
+        neutral frame), mm: where the camera's ray to it meets its neutral depth (pose3d; NaN
+        where lost or without a pose).
+    camera_mm : (F, n, 3) or None, the same points in the camera's axes (x right, y down, z
+        away from the camera), mm (pose3d).
     """
 
     rxy_px: np.ndarray
@@ -192,6 +198,8 @@ class Rectified:
     pose: HeadPose | None = None
     rigid_fit: RigidFit | None = None
     depth_se_mm: np.ndarray | None = None
+    head_mm: np.ndarray | None = None
+    camera_mm: np.ndarray | None = None
 
 
 def _homography(src: np.ndarray, dst: np.ndarray, robust: bool) -> np.ndarray | None:
@@ -458,6 +466,8 @@ def _rectify_pose3d(
     # Back onto the face and into the neutral view, a block of frames at a time.
     rxy = np.full((f_n, n, 2), np.nan)
     disp = np.full((f_n, n, 2), np.nan)
+    face_mm = np.full((f_n, n, 3), np.nan)
+    cam_mm = np.full((f_n, n, 3), np.nan)
     head0 = to_plane(depth, slice(neutral_index, neutral_index + 1))[0]
     head0[layout.rigid] = layout.xyz_mm[layout.rigid]
     for a in range(0, f_n, BLOCK_FRAMES):
@@ -468,8 +478,12 @@ def _rectify_pose3d(
         )
         rxy[block] = project0(head)
         disp[block] = ((head - head0) @ face_axes)[..., :2]
+        face_mm[block] = head @ face_axes
+        cam_mm[block] = np.einsum("fij,fnj->fni", rots[block], head) + trans[block, None, :]
     rel = np.einsum("fij,kj->fik", HEAD_ON @ rots, (HEAD_ON @ r0))
     ypr = ypr_from_rotation(rel)
     shift = trans - t0
     xyz0 = head0 @ face_axes
-    return Rectified(rxy, disp, ypr, shift, scale, depth, xyz0[:, :2], xyz0, pose, fit, depth_se)
+    return Rectified(
+        rxy, disp, ypr, shift, scale, depth, xyz0[:, :2], xyz0, pose, fit, depth_se, face_mm, cam_mm
+    )

@@ -1,0 +1,16 @@
+"""``X.subject.toml``: the subject's geometry and FAPU as this take measured them."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from facecap.outputs import TakeResults, Writer, register
+from facecap.process.subject import SUBJECT_SUFFIX, write_subject
+
+
+def write(result: TakeResults, path: Path) -> None:
+    if result.subject is not None:
+        write_subject(path, result.subject)
+
+
+register(Writer("subject", SUBJECT_SUFFIX, write, pose3d_only=True, doc="subject geometry"))

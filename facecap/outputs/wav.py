@@ -1,0 +1,15 @@
+"""``X.wav``: the session's audio from the first video frame on (`facecap.process.audio`)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from facecap.outputs import TakeResults, Writer, register
+from facecap.process.audio import export_wav
+
+
+def write(result: TakeResults, path: Path) -> None:
+    result.audio = export_wav(result.session_path, path, first_frame_ns=result.first_ns)
+
+
+register(Writer("wav", ".wav", write, own_temp=True, doc="aligned audio"))
