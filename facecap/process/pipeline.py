@@ -140,6 +140,8 @@ class ProcessResult:
     report: dict[str, Any]
     fap_path: Path | None = None
     wav_path: Path | None = None
+    #: Every output written, by format name (`facecap.outputs`).
+    paths: dict[str, Path] = field(default_factory=dict)
 
 
 def _file_hash(path: Path) -> str:
@@ -371,6 +373,7 @@ def process_session(
         result.report,
         result.written.get("fap"),
         None if result.audio is None else result.audio.path,
+        dict(result.written),
     )
 
 

@@ -420,9 +420,7 @@ def evaluate(result: ProcessResult, truth: GroundTruth, rigid: np.ndarray) -> Ac
     arrays = read_track_arrays(result.tracks_path, frames, n)
     start = int(arrays["start"])
     report = json.loads(Path(result.report_path).read_text(encoding="utf-8"))
-    head_path = Path(result.tracks_path).with_name(
-        Path(result.tracks_path).name.replace(".tracks.csv", ".head.csv")
-    )
+    head_path = result.paths.get("head")
     faps = (
         score_faps(
             fap_series(
@@ -446,7 +444,7 @@ def evaluate(result: ProcessResult, truth: GroundTruth, rigid: np.ndarray) -> Ac
         start=start,
         tracking=score_tracking(arrays["xy"], truth, start),
         rectify=score_rectify(arrays["rxy"], truth, rigid, start),
-        head=score_head(head_path, truth) if head_path.exists() else None,
+        head=score_head(head_path, truth) if head_path is not None else None,
         faps=faps,
         av_sync_ms=sync,
     )
