@@ -991,18 +991,34 @@ def subject(
     show_default=True,
     help="Also write the overlay video, X.overlay.mp4.",
 )
+@click.option(
+    "--format",
+    "formats",
+    type=click.Choice(["png", "svg", "pdf"]),
+    multiple=True,
+    default=("png",),
+    show_default=True,
+    help="The plots' format; repeat for several (svg and pdf need matplotlib: pip install "
+    "'facecap[plots]').",
+)
 @click.pass_context
 @_friendly
 def report(
-    ctx: click.Context, targets: tuple[Path, ...], session_path: Path | None, video: bool
+    ctx: click.Context,
+    targets: tuple[Path, ...],
+    session_path: Path | None,
+    video: bool,
+    formats: tuple[str, ...],
 ) -> None:
-    """Plot processed takes: X.faps.png (FAP curves over the audio waveform), X.tracking.png
-    (tracked share per marker), X.head.png (head pose) and X.overlay.mp4 (the video with every
-    marker circled and named, lost ones crossed in orange), beside the take's outputs.
+    """Plot processed takes: X.faps.png (FAP curves over the audio waveform, in FAPU and mm),
+    X.tracking.png (tracked share per marker), X.head.png (head pose) and X.overlay.mp4 (the
+    video with every marker circled and named, lost ones crossed in orange), beside the take's
+    outputs.
 
     TARGETS are OUT/X.report.json files, take stems (OUT/X) or output folders (every take in
     them and their subfolders).
     """
+    from facecap.plot import PlotFormat
     from facecap.report import find_takes, write_report
 
     takes = [take for target in targets for take in find_takes(target)]
@@ -1011,7 +1027,13 @@ def report(
             f"names one session, but {len(takes)} takes were given", param_hint="--session"
         )
     for out_dir, stem in takes:
-        paths = write_report(out_dir, stem, session_path=session_path, video=video)
+        paths = write_report(
+            out_dir,
+            stem,
+            session_path=session_path,
+            video=video,
+            formats=[PlotFormat(f) for f in formats],
+        )
         _say(ctx, f"{out_dir / stem}: wrote {', '.join(p.name for p in paths)}")
 
 

@@ -4,14 +4,17 @@ Library API (what ``facecap report`` and ``facecap demo`` call)::
 
     from facecap.report import write_report
     paths = write_report(out_dir, stem, session_path=None, video=True)  # -> list[Path]
+    write_report(out_dir, stem, video=False, formats=(PlotFormat.PDF,))  # plots for a paper
 
-reads ``OUT/X.report.json``, ``X.fap``, ``X.wav``, ``X.head.csv`` and ``X.tracks.csv`` (and the
-session the report names, or `session_path`, for the video) and writes, each under a temporary
-name renamed when complete:
+reads ``OUT/X.report.json``, ``X.faps.csv`` (or, from older versions, ``X.fap``), ``X.wav``,
+``X.head.csv`` and ``X.tracks.csv`` (and the session the report names, or `session_path`, for
+the video) and writes, each under a temporary name renamed when complete:
 
-- ``OUT/X.faps.png`` — FAP curves over the audio waveform, a panel per face region;
+- ``OUT/X.faps.png`` — FAP curves over the audio waveform, a row per face region: in FAPU
+  (head rotation in AU) on the left, in mm (degrees) on the right; gaps where not measured;
 - ``OUT/X.tracking.png`` — tracked share per marker, and markers lost per frame;
 - ``OUT/X.head.png`` — head pose over time (when the take has ``X.head.csv``);
+- the same charts as ``.svg`` or ``.pdf`` with ``formats=`` (matplotlib: ``facecap[plots]``);
 - ``OUT/X.overlay.mp4`` — the session's video (every tracked frame, one video frame per
   tracked frame, shown at twice the size of frames narrower than 800 px) with a circle and the
   name of every marker; a lost marker is an orange circle with a cross at its last tracked
@@ -21,9 +24,12 @@ name renamed when complete:
 
 from __future__ import annotations
 
+import io
 import json
+import math
 import os
 import warnings
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,9 +38,20 @@ import cv2
 import numpy as np
 import soundfile
 
-from facecap.errors import FacecapError, FacecapWarning
-from facecap.fap import FAP_NAMES
-from facecap.plot import PALETTE, Band, Series, bar_chart, line_chart, save_png, stack
+from facecap.errors import FacecapError, FacecapWarning, ParameterError
+from facecap.fap import AU_RAD, FAP_NAMES, FAP_TABLE, HEAD_FAPS, FapuProfile
+from facecap.plot import (
+    PALETTE,
+    Band,
+    BarChart,
+    Figure,
+    LineChart,
+    PlotFormat,
+    Series,
+    draw,
+    require,
+    save_figure,
+)
 from facecap.process.export import read_tracks
 from facecap.process.fapfile import FapFile, read_fap
 from facecap.process.results import hold_last
@@ -42,10 +59,19 @@ from facecap.session import open_session
 
 __all__ = [
     "FAP_PANELS",
+    "FapCurves",
     "ReportError",
     "TakeOutputs",
+    "fap_charts",
+    "fap_figure",
+    "fap_physical",
     "find_takes",
+    "head_charts",
+    "head_figure",
     "load_outputs",
+    "read_faps_csv",
+    "tracking_charts",
+    "tracking_figure",
     "write_overlay_video",
     "write_report",
 ]
@@ -56,8 +82,11 @@ FAP_PANELS: tuple[tuple[str, tuple[int, ...]], ...] = (
     ("Lip corners", (6, 7, 12, 13)),
     ("Eyebrows", (31, 32, 33, 34, 35, 36)),
     ("Cheeks and nose", (39, 40, 41, 42, 63, 64)),
+    ("Head rotation", (48, 49, 50)),
 )
 CHART_WIDTH = 1400
+#: Each of the FAP figure's two columns (FAPU, mm), px.
+FAP_COLUMN_WIDTH = 1000
 #: Video overlay colours (BGR): tracked green, lost orange, as in results.mcap.
 TRACKED_BGR = (77, 230, 51)
 LOST_BGR = (0, 115, 255)
@@ -67,6 +96,32 @@ SMALL_FRAME_PX = 800  # frames narrower than this are shown at twice the size
 
 class ReportError(FacecapError):
     """A take's outputs are missing or unreadable; the message names the file."""
+
+
+@dataclass(frozen=True)
+class FapCurves:
+    """A take's FAPs over time, as plotted.
+
+    Attributes
+    ----------
+    path : Path
+        The file read: ``X.faps.csv``, or ``X.fap`` for outputs of versions without it.
+    numbers : (K,) int
+        FAP numbers, ascending.
+    time_s : (F,) float
+        Seconds since the first video frame: each tracked video frame's (``X.faps.csv``), or
+        frame k's k / fps (``X.fap``).
+    values : (F, K) float64
+        FAPU (48-50: AU); NaN where not measured (a marker lost or hidden, a dropped frame).
+    rounded : bool
+        The values are the ``.fap`` file's integers.
+    """
+
+    path: Path
+    numbers: np.ndarray
+    time_s: np.ndarray
+    values: np.ndarray
+    rounded: bool
 
 
 @dataclass(frozen=True)
@@ -92,6 +147,8 @@ class TakeOutputs:
     head : dict of (F,) float arrays or None
         ``X.head.csv``'s columns.
     wav_path : Path or None
+    faps : FapCurves or None
+        ``X.faps.csv``'s values, else ``X.fap``'s (held frames blanked); None without FAPs.
     """
 
     out_dir: Path
@@ -105,6 +162,101 @@ class TakeOutputs:
     fap: FapFile | None
     head: dict[str, np.ndarray] | None
     wav_path: Path | None
+    faps: FapCurves | None = None
+
+
+def read_faps_csv(path: str | Path) -> FapCurves:
+    """Read ``X.faps.csv``: header ``frame,time,<number>_<name>,...``, a row per tracked video
+    frame, unrounded FAPs, empty where not measured.
+
+    Where frames are missing between two rows (dropped, or not tracked), a row of NaN is put
+    between them so that a line is broken there rather than drawn across.
+
+    Raises
+    ------
+    ReportError : the file is unreadable or its header is not that.
+    """
+    p = Path(path)
+    try:
+        first, _, body = p.read_text(encoding="utf-8").partition("\n")
+        header = first.strip().split(",")
+        rows = (
+            np.genfromtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2)
+            if body.strip()
+            else np.empty((0, len(header)))
+        )
+    except (OSError, UnicodeDecodeError, ValueError) as e:
+        detail = " ".join(str(e).split())  # genfromtxt's message spans lines
+        raise ReportError(f"cannot read {p}: {detail}; run `facecap process` again") from None
+    if header[:2] != ["frame", "time"] or len(header) < 3:
+        raise ReportError(
+            f"{p}: the header must be frame,time,<FAP columns>, not {','.join(header[:3])}; "
+            "run `facecap process` again"
+        )
+    numbers = []
+    for name in header[2:]:
+        number, _, _ = name.partition("_")
+        if not number.isdigit():
+            raise ReportError(
+                f"{p}: column {name!r} is not <FAP number>_<name> (3_open_jaw); run `facecap "
+                "process` again"
+            )
+        numbers.append(int(number))
+    if rows.shape[1] != len(header) or not np.isfinite(rows[:, :2]).all():
+        raise ReportError(
+            f"{p}: every row must have {len(header)} fields, a frame and a time; run `facecap "
+            "process` again"
+        )
+    frame, time_s, values = rows[:, 0], rows[:, 1], rows[:, 2:]
+    after = np.flatnonzero(np.diff(frame) > 1) + 1  # rows after a jump in frame numbers
+    time_s = np.insert(time_s, after, (time_s[after - 1] + time_s[after]) / 2)
+    values = np.insert(values, after, np.nan, axis=0)
+    return FapCurves(p, np.array(numbers), time_s, values, rounded=False)
+
+
+def _curves_of_fap(fap: FapFile, path: Path, not_measured: dict[str, Any]) -> FapCurves:
+    """The ``.fap`` file's values, NaN in the runs the report's ``faps.not_measured`` lists
+    (the file holds the last measured value there)."""
+    values = fap.values.astype(np.float64)
+    numbers = fap.numbers.tolist()
+    for key, runs in not_measured.items():
+        if int(key) in numbers:
+            for first, last in runs:
+                values[first : last + 1, numbers.index(int(key))] = np.nan
+    return FapCurves(path, fap.numbers, np.arange(len(values)) / fap.fps, values, rounded=True)
+
+
+def fap_physical(
+    numbers: Sequence[int], values: np.ndarray, fapu_mm: dict[str, float]
+) -> tuple[np.ndarray, list[str]]:
+    """FAP values in physical units: a displacement FAP in mm (value × its FAPU, which is its
+    neutral-face distance in `fapu_mm` / 1024), a head rotation FAP (48-50, AU = 1e-5 rad) in
+    degrees.
+
+    Parameters
+    ----------
+    numbers : K FAP numbers.
+    values : (F, K) FAPU (AU for 48-50).
+    fapu_mm : the report's ``fapu_mm`` (``es0_mm``, ``ens0_mm``, ``mns0_mm``, ``mw0_mm``,
+        ``irisd0_mm``).
+
+    Returns
+    -------
+    (F, K) float64 values and the K units, ``"mm"`` or ``"degrees"``.
+
+    Raises
+    ------
+    ParameterError : `fapu_mm` is not a FAPU profile.
+    KeyError : a number is not a FAP facecap writes.
+    """
+    profile = FapuProfile.from_dict(fapu_mm)
+    units = {f.number: f.unit for f in FAP_TABLE}
+    head = {n for n, _ in HEAD_FAPS}
+    scale = np.array(
+        [math.degrees(AU_RAD) if n in head else profile.unit_mm(units[n]) for n in numbers]
+    )
+    out = np.asarray(values, dtype=np.float64) * scale
+    return out, ["degrees" if n in head else "mm" for n in numbers]
 
 
 def load_outputs(out_dir: str | Path, stem: str) -> TakeOutputs:
@@ -141,6 +293,13 @@ def load_outputs(out_dir: str | Path, stem: str) -> TakeOutputs:
     if head_path.exists():
         rows = np.genfromtxt(head_path, delimiter=",", names=True, ndmin=1)
         head = {k: np.asarray(rows[k], dtype=np.float64) for k in rows.dtype.names or ()}
+    fap = read_fap(fap_path) if fap_path.exists() else None
+    csv_path = out / f"{stem}.faps.csv"
+    faps = None
+    if csv_path.exists():
+        faps = read_faps_csv(csv_path)
+    elif fap is not None:
+        faps = _curves_of_fap(fap, fap_path, report.get("faps", {}).get("not_measured", {}))
     return TakeOutputs(
         out_dir=out,
         stem=stem,
@@ -150,9 +309,10 @@ def load_outputs(out_dir: str | Path, stem: str) -> TakeOutputs:
         time_s=t["time"].reshape(-1, n)[:, 0],
         xy_px=np.stack([t["x"], t["y"]], axis=1).reshape(-1, n, 2),
         found=(t["status"] == "tracked").reshape(-1, n),
-        fap=read_fap(fap_path) if fap_path.exists() else None,
+        fap=fap,
         head=head,
         wav_path=wav_path if wav_path.exists() else None,
+        faps=faps,
     )
 
 
@@ -175,64 +335,108 @@ def audio_envelope(wav_path: Path, columns: int, block: int = 1 << 18) -> Band |
         hi[first : last + 1] = np.maximum(hi[first : last + 1], np.maximum.reduceat(mono, edges))
         start += len(mono)
     x = (np.arange(columns) + 0.5) * total / columns / info.samplerate
-    return Band(x, lo, hi, "audio")
+    return Band(x, lo, hi, "audio", axis="audio (full scale)")
 
 
 def _over_time(
-    series: list[Series], title: str, ylabel: str, height: int = 260, **options: Any
-) -> np.ndarray:
+    series: list[Series],
+    title: str,
+    ylabel: str,
+    height: int = 260,
+    width: int = CHART_WIDTH,
+    **options: Any,
+) -> LineChart:
     """A line chart against the take's time, as wide as every chart of the report."""
-    return line_chart(
-        series,
+    return LineChart(
+        tuple(series),
         title=title,
         xlabel="time since the first video frame (s)",
         ylabel=ylabel,
-        size=(CHART_WIDTH, height),
+        size=(width, height),
         **options,
     )
 
 
-def fap_figure(t: TakeOutputs) -> np.ndarray | None:
-    """FAP curves (FAPU) over the audio waveform, one panel per face region; None if no FAPs."""
-    if t.fap is None or not len(t.fap.values):
+def _fap_chart(
+    stem: str,
+    title: str,
+    what: str,
+    ylabel: str,
+    time_s: np.ndarray,
+    values: np.ndarray,
+    names: list[str],
+    xlim: tuple[float, float],
+    band: Band | None,
+) -> LineChart:
+    """One panel of the FAP figure: `values` (F, k), a line per name."""
+    return _over_time(
+        [Series(time_s, v, n) for v, n in zip(values.T, names, strict=True)],
+        f"{stem}: {title}, {what}",
+        ylabel,
+        width=FAP_COLUMN_WIDTH,
+        xlim=xlim,
+        band=band,
+    )
+
+
+def fap_charts(t: TakeOutputs) -> Figure | None:
+    """FAP curves over the audio waveform, a row per face region (`FAP_PANELS`): FAPU (AU for
+    head rotation) on the left, mm (degrees) on the right (when the report has ``fapu_mm``);
+    gaps where not measured. None if the take has no FAPs."""
+    c = t.faps
+    if c is None or not len(c.values):
         return None
-    times = np.arange(len(t.fap.values)) / t.fap.fps
-    band = audio_envelope(t.wav_path, CHART_WIDTH) if t.wav_path is not None else None
-    xlim = (0.0, max(float(times[-1]), band.x[-1] if band is not None else 0.0, 1e-3))
-    numbers = t.fap.numbers.tolist()
-    panels = []
+    band = audio_envelope(t.wav_path, FAP_COLUMN_WIDTH) if t.wav_path is not None else None
+    end = np.nanmax(c.time_s) if np.isfinite(c.time_s).any() else 0.0
+    xlim = (0.0, max(float(end), band.x[-1] if band is not None else 0.0, 1e-3))
+    numbers = c.numbers.tolist()
+    fapu_mm = t.report.get("fapu_mm")
+    units = {f.number: f.unit.value for f in FAP_TABLE}
+    source = f"{c.path.name}, rounded: no {t.stem}.faps.csv" if c.rounded else c.path.name
+    rows = []
     for title, wanted in FAP_PANELS:
         cols = [numbers.index(n) for n in wanted if n in numbers]
         if not cols:
             continue
-        series = [
-            Series(times, t.fap.values[:, c].astype(np.float64), FAP_NAMES[numbers[c]])
-            for c in cols
+        names = [FAP_NAMES[numbers[k]] for k in cols]
+        kinds = sorted({units[numbers[k]] for k in cols if numbers[k] in units})
+        fapu = f"FAPU ({', '.join(kinds)})" if kinds else "AU (1e-5 rad)"
+        what = f"{fapu.split()[0]} ({source})"
+        row = [
+            _fap_chart(t.stem, title, what, fapu, c.time_s, c.values[:, cols], names, xlim, band)
         ]
-        panels.append(
-            _over_time(
-                series,
-                f"{t.stem}: {title} (FAPs over the audio waveform)",
-                "FAPU",
-                xlim=xlim,
-                band=band,
+        if fapu_mm:
+            try:
+                values, unit = fap_physical([numbers[k] for k in cols], c.values[:, cols], fapu_mm)
+            except (ParameterError, TypeError) as e:
+                raise ReportError(
+                    f"{t.out_dir / t.stem}.report.json: fapu_mm is not a FAPU profile ({e})"
+                ) from None
+            row.append(
+                _fap_chart(t.stem, title, unit[0], unit[0], c.time_s, values, names, xlim, band)
             )
-        )
-    return stack(panels) if panels else None
+        rows.append(tuple(row))
+    return Figure(tuple(rows)) if rows else None
 
 
-def tracking_figure(t: TakeOutputs) -> np.ndarray:
+def fap_figure(t: TakeOutputs) -> np.ndarray | None:
+    """`fap_charts` drawn (BGR image), as ``X.faps.png`` has it; None if no FAPs."""
+    charts = fap_charts(t)
+    return None if charts is None else draw(charts)
+
+
+def tracking_charts(t: TakeOutputs) -> Figure:
     """Tracked share per marker (bars) and markers lost per frame (a line)."""
     share = t.found.mean(axis=0)
     colors = [PALETTE[2] if s >= 0.99 else PALETTE[4] if s >= 0.9 else PALETTE[1] for s in share]
-    bars = bar_chart(
-        list(t.names),
+    bars = BarChart(
+        tuple(t.names),
         share,
         title=f"{t.stem}: share of frames each marker is tracked ({100 * share.mean():.2f} % "
         f"overall, {len(t.frame)} frames)",
         xlabel="tracked share (green: 99 % or more, orange: 90 % or more, red: less)",
         width=CHART_WIDTH,
-        colors=colors,
+        colors=tuple(colors),
     )
     lost = (~t.found).sum(axis=1).astype(np.float64)
     line = _over_time(
@@ -242,10 +446,15 @@ def tracking_figure(t: TakeOutputs) -> np.ndarray:
         220,
         ylim=(0.0, max(float(lost.max()), 1.0) * 1.1),
     )
-    return stack([bars, line])
+    return Figure(((bars,), (line,)))
 
 
-def head_figure(t: TakeOutputs) -> np.ndarray | None:
+def tracking_figure(t: TakeOutputs) -> np.ndarray:
+    """`tracking_charts` drawn (BGR image), as ``X.tracking.png`` has it."""
+    return draw(tracking_charts(t))
+
+
+def head_charts(t: TakeOutputs) -> Figure | None:
     """Head yaw, pitch, roll (deg) and translation (mm) over time; None without X.head.csv."""
     if t.head is None or "time" not in t.head:
         return None
@@ -261,7 +470,13 @@ def head_figure(t: TakeOutputs) -> np.ndarray | None:
     translation = _over_time(
         shifts, f"{t.stem}: head translation (camera axes: x right, y down, z away)", "mm"
     )
-    return stack([rotation, translation])
+    return Figure(((rotation,), (translation,)))
+
+
+def head_figure(t: TakeOutputs) -> np.ndarray | None:
+    """`head_charts` drawn (BGR image), as ``X.head.png`` has it; None without X.head.csv."""
+    charts = head_charts(t)
+    return None if charts is None else draw(charts)
 
 
 def _session_path(t: TakeOutputs, given: str | Path | None) -> Path:
@@ -406,7 +621,12 @@ def write_overlay_video(
 
 
 def write_report(
-    out_dir: str | Path, stem: str, *, session_path: str | Path | None = None, video: bool = True
+    out_dir: str | Path,
+    stem: str,
+    *,
+    session_path: str | Path | None = None,
+    video: bool = True,
+    formats: Sequence[PlotFormat] = (PlotFormat.PNG,),
 ) -> list[Path]:
     """Write the plots (and the overlay video) of take `stem` processed into `out_dir`.
 
@@ -416,26 +636,33 @@ def write_report(
     stem : the take's name (``X`` of ``X.report.json``).
     session_path : the session, for the video; default: the one the report names.
     video : also write the overlay video.
+    formats : the plots' formats, each plot written in each (SVG and PDF need matplotlib).
 
     Returns
     -------
     The files written: ``X.faps.png`` (when the take has FAPs), ``X.tracking.png``,
-    ``X.head.png`` (when it has ``X.head.csv``), ``X.overlay.mp4`` (or ``.avi``).
+    ``X.head.png`` (when it has ``X.head.csv``) — and ``.svg``, ``.pdf`` as `formats` asks,
+    a plot's formats together — then ``X.overlay.mp4`` (or ``.avi``).
 
     Raises
     ------
+    PlotError : SVG or PDF asked without matplotlib (before anything is written).
     ReportError : outputs missing or unreadable, the session not found (for the video).
     SessionError, FapFileError, ExportError : unreadable inputs, unwritable outputs.
     """
+    for fmt in formats:
+        require(fmt)
     t = load_outputs(out_dir, stem)
     written = []
     for suffix, figure in (
-        ("faps", fap_figure(t)),
-        ("tracking", tracking_figure(t)),
-        ("head", head_figure(t)),
+        ("faps", fap_charts(t)),
+        ("tracking", tracking_charts(t)),
+        ("head", head_charts(t)),
     ):
         if figure is not None:
-            written.append(save_png(t.out_dir / f"{stem}.{suffix}.png", figure))
+            for fmt in dict.fromkeys(formats):
+                path = t.out_dir / f"{stem}.{suffix}{fmt.suffix}"
+                written.append(save_figure(path, figure, fmt))
     if video:
         written.append(write_overlay_video(t, session_path))
     return written

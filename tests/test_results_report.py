@@ -173,9 +173,10 @@ def test_report_writes_plots_and_an_overlay_video_with_the_tracks_drawn(take):
         "turn.head.png",
         "turn.overlay.mp4",
     ]
-    for p in paths[:3]:
+    # The FAP figure has two columns (FAPU, mm) of 1000 px; the others one of 1400.
+    for p, width in zip(paths[:3], (2000, 1400, 1400), strict=True):
         image = cv2.imread(str(p))
-        assert image.shape[1] == 1400 and image.shape[0] >= 400, p.name
+        assert image.shape[1] == width and image.shape[0] >= 400, p.name
         ink = (image < 200).any(axis=2).mean()  # not blank, not a black square either
         assert 0.01 < ink < 0.5, (p.name, ink)
         assert len(np.unique(image.reshape(-1, 3), axis=0)) > 50, p.name  # lines in colours
@@ -249,3 +250,258 @@ def test_the_foxglove_layout_names_topics_and_fields_results_mcap_has(take):
     with open(session, "rb") as f:
         session_topics = {c.topic for c in make_reader(f).get_summary().channels.values()}
     assert panels["Audio!facecap"]["topic"] in session_topics
+
+
+# --- facecap report's FAP figure on outputs written by hand ------------------------------------
+
+#: One FAPU of each kind in mm, by hand from FAP.md: the neutral-face distance / 1024.
+FAPU_MM = {"es0_mm": 64.0, "ens0_mm": 45.0, "mns0_mm": 17.0, "mw0_mm": 55.0, "irisd0_mm": 12.0}
+#: The take's FAPs (FAP.md): open_jaw MNS, shift_jaw MW, raise_l_i_eyebrow ENS, puff_l_cheek ES,
+#: head_yaw AU; and each one's constant value in FAPU (AU).
+HAND_FAPS = {3: 100.0, 15: -50.0, 31: 0.4, 39: 25.0, 49: 17453.2925}
+#: The same in mm (degrees for 49), by hand: value × distance / 1024; 1 AU = 1e-5 rad.
+HAND_MM = {
+    3: 100.0 * 17.0 / 1024,
+    15: -50.0 * 55.0 / 1024,
+    31: 0.4 * 45.0 / 1024,
+    39: 25.0 * 64.0 / 1024,
+    49: 17453.2925e-5 * 180 / np.pi,  # 10 degrees
+}
+BROW_GAP = range(20, 30)  # FAP 31 not measured on these frames
+DROPPED = range(40, 45)  # frames the camera dropped: no rows at all
+
+
+@pytest.fixture
+def hand_take(tmp_path):
+    """A 2 s take's outputs (30 fps, 2 markers) written by hand: X.faps.csv, the .fap the
+    pipeline rounds from it, a WAV of a 0.5 full-scale tone, X.tracks.csv and X.report.json."""
+    import soundfile
+
+    from facecap.fap import FAP_NAMES
+    from facecap.process.export import write_tracks
+
+    out = tmp_path / "out"
+    out.mkdir()
+    frames = np.array([f for f in range(60) if f not in DROPPED])
+    numbers = sorted(HAND_FAPS)
+    values = np.tile([HAND_FAPS[n] for n in numbers], (len(frames), 1))
+    values[np.isin(frames, BROW_GAP), numbers.index(31)] = np.nan
+    lines = ["frame,time," + ",".join(f"{n}_{FAP_NAMES[n]}" for n in numbers)]
+    for f, row in zip(frames, values, strict=True):
+        cells = ["" if np.isnan(v) else f"{v:.4f}" for v in row]
+        lines.append(f"{f},{f / 30:.6f}," + ",".join(cells))
+    (out / "h.faps.csv").write_text("\n".join(lines) + "\n")
+    grid = np.tile([HAND_FAPS[n] for n in numbers], (60, 1))
+    grid[BROW_GAP.start : BROW_GAP.stop, numbers.index(31)] = np.nan
+    write_fap(out / "h.fap", "h", 30, numbers, grid)
+    tone = 0.5 * np.sin(2 * np.pi * 220 * np.arange(32000) / 16000)
+    soundfile.write(out / "h.wav", tone, 16000)
+    xy = np.tile([[[300.0, 200.0], [340.0, 200.0]]], (len(frames), 1, 1))
+    found = np.ones((len(frames), 2), bool)
+    write_tracks(out / "h.tracks.csv", ["a", "b"], frames, frames / 30, xy, xy, found)
+    report = {
+        "tracked_share": {"a": 1.0, "b": 1.0},
+        "fapu_mm": FAPU_MM,
+        "faps": {
+            "numbers": numbers,
+            "fps": 30,
+            "frames": 60,
+            "not_measured": {"31": [[BROW_GAP.start, BROW_GAP.stop - 1]]},
+        },
+    }
+    (out / "h.report.json").write_text(json.dumps(report))
+    return out
+
+
+def panel(figure, title):
+    """The row of the figure whose FAPU chart's title has `title`."""
+    (row,) = [r for r in figure.rows if f": {title}," in r[0].title]
+    return row
+
+
+def test_fap_panels_draw_the_unrounded_values_with_gaps_where_not_measured(hand_take):
+    from facecap.report import fap_charts, load_outputs
+
+    t = load_outputs(hand_take, "h")
+    assert t.faps.path.name == "h.faps.csv" and not t.faps.rounded
+    fig = fap_charts(t)
+    assert [r[0].title.split(": ")[1].split(",")[0] for r in fig.rows] == [
+        "Jaw and mid-lips",
+        "Eyebrows",
+        "Cheeks and nose",
+        "Head rotation",
+    ]
+    brow, _ = panel(fig, "Eyebrows")
+    (s,) = brow.series
+    assert s.label == "raise_l_i_eyebrow" and brow.ylabel == "FAPU (ENS)"
+    # 0.4 FAPU, not the .fap's 0; no value held over the frames not measured, and a break
+    # across the dropped frames rather than a line drawn over them.
+    time_of = dict(zip(np.round(s.x * 30, 3).tolist(), s.y.tolist(), strict=True))
+    for f in range(60):
+        if f in DROPPED:
+            assert np.isnan(time_of.get(f, np.nan))
+        elif f in BROW_GAP:
+            assert np.isnan(time_of[f])
+        else:
+            assert time_of[f] == 0.4
+    assert np.isnan(s.y[np.flatnonzero((s.x > 39 / 30) & (s.x < 45 / 30))]).all()
+    assert len(s.y[np.flatnonzero((s.x > 39 / 30) & (s.x < 45 / 30))]) == 1  # one break
+
+
+def test_the_fap_png_draws_the_brow_at_0_4_fapu_and_nothing_in_its_gap(hand_take):
+    from facecap.plot import AMPLITUDE, BOTTOM, LEFT, PALETTE, RIGHT, TOP, draw
+    from facecap.report import fap_charts, load_outputs
+
+    fig = fap_charts(load_outputs(hand_take, "h"))
+    image = draw(fig)
+    brow = panel(fig, "Eyebrows")[0]
+    k = next(i for i, r in enumerate(fig.rows) if r[0] is brow)
+    width, height = brow.size
+    top = sum(r[0].size[1] for r in fig.rows[:k])
+    (xmin, xmax), (ymin, ymax) = brow.limits()
+    assert ymin < 0 < 0.4 < ymax
+    x0, x1, y0, y1 = LEFT, width - RIGHT - AMPLITUDE, top + TOP, top + height - BOTTOM
+    want = y1 - (0.4 - ymin) / (ymax - ymin) * (y1 - y0)
+    zero = y1 - (0.0 - ymin) / (ymax - ymin) * (y1 - y0)
+    assert abs(want - zero) > 10
+    b, g, r = (image[y0:y1, :, c].astype(int) for c in range(3))
+    line = (abs(b - PALETTE[0][0]) < 40) & (abs(g - PALETTE[0][1]) < 40) & (r < 60)
+
+    def column(t):
+        return int(round(x0 + (t - xmin) / (xmax - xmin) * (x1 - x0)))
+
+    for t in (0.2, 0.5, 1.1, 1.8):  # measured
+        rows = np.flatnonzero(line[:, column(t)]) + y0
+        assert len(rows) and abs(np.median(rows) - want) <= 1.0, t
+    for t in (0.72, 0.8, 0.9, 1.38, 1.42):  # not measured, dropped
+        assert not line[:, column(t)].any(), t
+
+
+def test_the_mm_view_is_each_fap_times_its_fapu_and_head_rotation_in_degrees(hand_take):
+    from facecap.fap import FAP_NAMES
+    from facecap.report import fap_charts, fap_physical, load_outputs
+
+    numbers = sorted(HAND_FAPS)
+    values, units = fap_physical(numbers, np.array([[HAND_FAPS[n] for n in numbers]]), FAPU_MM)
+    np.testing.assert_allclose(values[0], [HAND_MM[n] for n in numbers], rtol=1e-12)
+    assert units == ["mm", "mm", "mm", "mm", "degrees"]
+    assert HAND_MM[49] == pytest.approx(10.0, abs=1e-6)
+
+    fig = fap_charts(load_outputs(hand_take, "h"))
+    for title, fap, unit in (
+        ("Jaw and mid-lips", 3, "mm"),
+        ("Jaw and mid-lips", 15, "mm"),
+        ("Eyebrows", 31, "mm"),
+        ("Cheeks and nose", 39, "mm"),
+        ("Head rotation", 49, "degrees"),
+    ):
+        fapu_chart, mm_chart = panel(fig, title)
+        assert mm_chart.ylabel == unit and mm_chart.title.endswith(f", {unit}")
+        assert [s.label for s in mm_chart.series] == [s.label for s in fapu_chart.series]
+        (y,) = [s.y for s in mm_chart.series if s.label == FAP_NAMES[fap]]
+        assert np.isfinite(y).sum() >= 45
+        np.testing.assert_allclose(y[np.isfinite(y)], HAND_MM[fap], rtol=1e-4)  # 4 decimals
+    assert panel(fig, "Head rotation")[0].ylabel == "AU (1e-5 rad)"
+    assert panel(fig, "Jaw and mid-lips")[0].ylabel == "FAPU (MNS, MW)"
+
+
+def test_without_faps_csv_the_fap_file_is_drawn_rounded_and_blank_where_held(hand_take):
+    from facecap.report import fap_charts, load_outputs
+
+    (hand_take / "h.faps.csv").unlink()
+    t = load_outputs(hand_take, "h")
+    assert t.faps.path.name == "h.fap" and t.faps.rounded
+    brow, _ = panel(fap_charts(t), "Eyebrows")
+    assert "h.fap, rounded: no h.faps.csv" in brow.title
+    (s,) = brow.series
+    np.testing.assert_allclose(s.x, np.arange(60) / 30)
+    assert np.isnan(s.y[BROW_GAP.start : BROW_GAP.stop]).all()  # the .fap holds 0 there
+    assert (np.delete(s.y, BROW_GAP) == 0).all()  # 0.4 rounded
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("frame,time,jaw\n0,0.0,1\n", r"h\.faps\.csv: column 'jaw' is not <FAP number>_<name>"),
+        ("frame,t,3_open_jaw\n0,0.0,1\n", r"h\.faps\.csv: the header must be frame,time,"),
+        ("frame,time,3_open_jaw\n0,0.0\n", r"h\.faps\.csv: every row must have 3 fields"),
+        ("frame,time,3_open_jaw\n0,0,1\n1,0.1\n", r"cannot read .*h\.faps\.csv: .*Line #2"),
+        ("frame,time,3_open_jaw\n0,,1\n", r"h\.faps\.csv: every row must have 3 fields"),
+    ],
+)
+def test_a_broken_faps_csv_is_refused_by_name_in_one_line(hand_take, text, message):
+    from facecap.report import ReportError, load_outputs
+
+    (hand_take / "h.faps.csv").write_text(text)
+    with pytest.raises(ReportError, match=message) as e:
+        load_outputs(hand_take, "h")
+    assert "\n" not in str(e.value) and str(e.value).endswith("run `facecap process` again")
+
+
+def test_a_faps_csv_of_no_frames_has_no_fap_figure(hand_take):
+    from facecap.report import fap_charts, load_outputs, write_report
+
+    (hand_take / "h.faps.csv").write_text("frame,time,3_open_jaw\n")
+    assert fap_charts(load_outputs(hand_take, "h")) is None
+    assert [p.name for p in write_report(hand_take, "h", video=False)] == ["h.tracking.png"]
+
+
+def svg_panels(path):
+    import xml.etree.ElementTree as ET
+
+    root = ET.parse(path).getroot()
+    assert root.tag == "{http://www.w3.org/2000/svg}svg"
+    ids = [g.get("id", "") for g in root.iter("{http://www.w3.org/2000/svg}g")]
+    return sorted(i for i in ids if i.startswith("panel")), [i for i in ids if "amplitude" in i]
+
+
+def test_report_writes_svg_and_pdf_with_a_panel_per_chart(hand_take):
+    pytest.importorskip("matplotlib")
+    from facecap.plot import PlotFormat
+    from facecap.report import write_report
+
+    paths = write_report(
+        hand_take, "h", video=False, formats=(PlotFormat.SVG, PlotFormat.PDF, PlotFormat.SVG)
+    )
+    assert [p.name for p in paths] == [
+        "h.faps.svg",
+        "h.faps.pdf",
+        "h.tracking.svg",
+        "h.tracking.pdf",
+    ]
+    panels, amplitude = svg_panels(hand_take / "h.faps.svg")
+    # Four regions with FAPs (no lip corners), each in FAPU and in mm, each over the audio.
+    assert panels == [f"panel{r}.{c}" for r in range(1, 5) for c in (1, 2)]
+    assert len(amplitude) == 8
+    assert svg_panels(hand_take / "h.tracking.svg")[0] == ["panel1.1", "panel2.1"]
+    assert (hand_take / "h.faps.pdf").read_bytes().startswith(b"%PDF-")
+    assert not (hand_take / "h.faps.png").exists()
+
+
+def test_cli_report_format_and_its_error_without_matplotlib(hand_take, monkeypatch):
+    import importlib.util
+    import sys
+
+    from click.testing import CliRunner
+
+    from facecap.cli import main
+
+    target = str(hand_take / "h.report.json")
+    if importlib.util.find_spec("matplotlib") is not None:
+        r = CliRunner().invoke(main, ["report", target, "--no-video", "--format", "svg"])
+        assert r.exit_code == 0, r.output
+        assert "wrote h.faps.svg, h.tracking.svg" in r.output
+        assert not (hand_take / "h.faps.png").exists()
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib fails
+    r = CliRunner().invoke(
+        main, ["report", target, "--no-video", "--format", "png", "--format", "pdf"]
+    )
+    assert r.exit_code == 1
+    assert r.output.strip() == (
+        "error: PDF charts need matplotlib: pip install 'facecap[plots]' (PNG works without it)"
+    )
+    assert not list(hand_take.glob("h.*.p[dn][fg]"))  # nothing written, not even the PNG
+    r = CliRunner().invoke(main, ["report", target, "--no-video"])
+    assert r.exit_code == 0 and "wrote h.faps.png, h.tracking.png" in r.output
+    r = CliRunner().invoke(main, ["report", target, "--no-video", "--format", "jpg"])
+    assert r.exit_code == 2 and "'jpg' is not one of 'png', 'svg', 'pdf'" in r.output
