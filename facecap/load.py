@@ -1,0 +1,808 @@
+"""Load a processed take into memory: ``facecap.load("out/X")`` returns a `Take`.
+
+The inverse of `facecap.outputs`' writers: it reads ``X.tracks.csv`` (points: image, neutral
+view, head and camera mm, uncertainty), ``X.faps.csv`` (unrounded FAPs; or, in takes written
+before it existed, the ``X.fap`` file's integers), ``X.head.csv`` (head pose),
+``X.report.json``, and ``X.wav`` when asked (`Take.audio`). File names come from the writers'
+registry. Every per-frame array has one row per tracked video frame (F), in frame order, and
+markers (n) in the file's order; NaN where unknown.
+
+CSV files are tokenized by one compiled loop (numba, as `facecap.process.kernels`), the text
+columns matched against their few words with NumPy: a 1-hour take's 2.5 M rows of tracks load
+in seconds, where the ``csv`` module takes minutes. A number is the correctly rounded value of
+its text (as ``float``); a file facecap did not write is read if it is plain CSV (no quotes).
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from enum import StrEnum
+from functools import cached_property
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numba import njit
+
+from facecap.errors import FacecapError, FacecapWarning, ParameterError
+
+if TYPE_CHECKING:
+    import pandas as pd
+
+__all__ = ["LoadError", "TableKind", "Take", "TakeAudio", "load"]
+
+#: The formats a take is loaded from (their names in `facecap.outputs`' registry).
+TRACKS, FAPS, FAP_FILE, HEAD, WAV = "tracks", "faps", "fap", "head", "wav"
+#: ``X.tracks.csv``'s columns: the first eight are in every version, the rest since 0.14.
+TRACKS_COLUMNS = "frame,time,point,x,y,rx,ry,status,hx,hy,hz,cx,cy,cz,sigma_px,sigma_mm".split(",")
+OLD_TRACKS_COLUMNS = TRACKS_COLUMNS[:8]
+STATUS_WORDS = ("lost", "tracked")
+HEAD_COLUMNS = "frame,time,yaw,pitch,roll,tx,ty,tz".split(",")
+HEAD_QUALITY_COLUMNS = "reproj_px,pose_se_deg,pose_se_mm,quality".split(",")
+POSE_WORDS = ("ok", "ambiguous", "uncertain", "none")
+
+
+class LoadError(FacecapError):
+    """A take's output files are missing, incomplete or malformed; the message names the file
+    (and line) and says what to do."""
+
+
+class TableKind(StrEnum):
+    """`Take.to_pandas`'s shapes: ``long``, one row per marker per frame (as ``tracks.csv``);
+    ``wide``, one row per frame (FAPs, head pose, then every marker's columns)."""
+
+    LONG = "long"
+    WIDE = "wide"
+
+
+@dataclass(frozen=True, eq=False)
+class TakeAudio:
+    """A take's ``X.wav``: `samples` (N, channels) float32 in [-1, 1), `sample_rate_hz`.
+
+    Sample 0 is at the first video frame (time 0 of `Take.time_s`)."""
+
+    samples: np.ndarray
+    sample_rate_hz: int
+
+    @property
+    def time_s(self) -> np.ndarray:
+        """(N,) each sample's time, s since the first video frame."""
+        return np.arange(len(self.samples)) / self.sample_rate_hz
+
+
+@dataclass(frozen=True, eq=False)
+class Take:
+    """A processed take, as `load` reads it from its files.
+
+    Attributes
+    ----------
+    stem : str
+        The outputs' file stem (``X`` of ``X.tracks.csv``).
+    folder : Path
+        The folder holding them.
+    names : tuple of str
+        Marker names (n), in the tracks file's order (the layout's).
+    frame : (F,) int64
+        Each tracked frame's 0-based index among the session's video frames.
+    time_s : (F,) float64
+        Seconds since the session's first video frame (``time`` in the files).
+    image_px : (F, n, 2)
+        x, y image pixels (pixel centres at integer coordinates); NaN where not tracked.
+    neutral_px : (F, n, 2)
+        rx, ry: the point with head motion removed, pixels of the neutral view.
+    head_mm : (F, n, 3)
+        hx, hy, hz: head axes, mm (x toward the subject's left, y up, z toward the camera;
+        head-on in the neutral frame; z is the marker's neutral depth). NaN in files written
+        before 0.14 and without a 3-D head pose.
+    camera_mm : (F, n, 3)
+        cx, cy, cz: camera axes, mm (x right, y down, z away).
+    tracked : (F, n) bool
+        Status ``tracked`` (else ``lost``: hidden, covered, facing away).
+    sigma_px, sigma_mm : (F, n)
+        Each point's uncertainty in px and in mm on the face (NaN where lost or not known).
+    fap_numbers : tuple of int
+        FAP numbers (K), ascending.
+    fap_names : tuple of str
+        Their MPEG-4 names (``open_jaw``).
+    faps : (F, K) float64
+        FAP values per frame (FAPU; 48-50 in AU); NaN where not measured.
+    faps_rounded : bool
+        True when `faps` are the ``.fap`` file's integers (no ``X.faps.csv``: a take
+        processed before it existed), taken at the ``.fap`` frame nearest each video frame,
+        NaN where the report lists them as held rather than measured.
+    ypr_deg : (F, 3)
+        Head yaw, pitch, roll relative to the neutral frame, degrees (MPEG-4 signs); NaN
+        without ``X.head.csv``.
+    shift_mm : (F, 3)
+        Head translation relative to the neutral frame, camera axes, mm.
+    pose_quality : (F,) str
+        ``ok``, ``ambiguous``, ``uncertain`` or ``none`` (no pose); ``""`` where not known.
+    pose_reproj_px, pose_se_deg, pose_se_mm : (F,)
+        The pose's RMS reprojection error and standard errors (NaN where not known).
+    report : dict
+        ``X.report.json`` (empty if there is none).
+    paths : dict of str to Path
+        The files read, by format name (``tracks``, ``faps`` or ``fap``, ``head``,
+        ``report``); ``wav`` when there is one.
+    """
+
+    stem: str
+    folder: Path
+    names: tuple[str, ...]
+    frame: np.ndarray
+    time_s: np.ndarray
+    image_px: np.ndarray
+    neutral_px: np.ndarray
+    head_mm: np.ndarray
+    camera_mm: np.ndarray
+    tracked: np.ndarray
+    sigma_px: np.ndarray
+    sigma_mm: np.ndarray
+    fap_numbers: tuple[int, ...]
+    fap_names: tuple[str, ...]
+    faps: np.ndarray
+    faps_rounded: bool
+    ypr_deg: np.ndarray
+    shift_mm: np.ndarray
+    pose_quality: np.ndarray
+    pose_reproj_px: np.ndarray
+    pose_se_deg: np.ndarray
+    pose_se_mm: np.ndarray
+    report: dict[str, Any] = field(default_factory=dict)
+    paths: dict[str, Path] = field(default_factory=dict)
+
+    @property
+    def time(self) -> np.ndarray:
+        """(F,) the same as `time_s` (the files' column name)."""
+        return self.time_s
+
+    def __len__(self) -> int:
+        return len(self.frame)
+
+    def index(self, name: str) -> int:
+        """The column of marker `name` in the (F, n, …) arrays.
+
+        Raises
+        ------
+        ParameterError : no such marker (the message lists them).
+        """
+        try:
+            return self.names.index(name)
+        except ValueError:
+            raise ParameterError(
+                f"marker {name!r} is not in take {self.stem}; it has {', '.join(self.names)}"
+            ) from None
+
+    def fap(self, key: int | str) -> np.ndarray:
+        """(F,) one FAP's values, by number (``3``), name (``"open_jaw"``) or column name
+        (``"3_open_jaw"``).
+
+        Raises
+        ------
+        ParameterError : the take has no such FAP (the message lists those it has).
+        """
+        numbers, names = self.fap_numbers, self.fap_names
+        if isinstance(key, int | np.integer) and int(key) in numbers:
+            return self.faps[:, numbers.index(int(key))]
+        if isinstance(key, str):
+            for j, (n, name) in enumerate(zip(numbers, names, strict=True)):
+                if key in (name, f"{n}_{name}", str(n)):
+                    return self.faps[:, j]
+        have = ", ".join(f"{n} {name}" for n, name in zip(numbers, names, strict=True))
+        raise ParameterError(f"FAP {key!r} is not in take {self.stem}; it has {have or 'no FAPs'}")
+
+    @cached_property
+    def audio(self) -> TakeAudio | None:
+        """``X.wav``, read (once) when first asked for; None if the take has no audio.
+
+        Raises
+        ------
+        LoadError : the WAV cannot be read.
+        """
+        import soundfile
+
+        path = self.paths.get(WAV)
+        if path is None:
+            return None
+        try:
+            samples, rate = soundfile.read(path, dtype="float32", always_2d=True)
+        except (OSError, soundfile.LibsndfileError) as e:
+            raise LoadError(f"cannot read {path} ({e}); process the take again") from None
+        return TakeAudio(samples, int(rate))
+
+    def to_pandas(self, kind: TableKind | str = TableKind.LONG) -> pd.DataFrame:
+        """The take as a pandas DataFrame (pandas is not a dependency of facecap).
+
+        ``long``: one row per marker per frame, columns ``frame, time, point`` then those of
+        ``tracks.csv`` (``tracked`` a bool for its ``status``). ``wide``: one row per frame,
+        columns ``frame, time``, each FAP (``3_open_jaw``), the head pose (``yaw, pitch, roll,
+        tx, ty, tz, pose_quality``) then every marker's (``chin_l_x`` … ``chin_l_sigma_mm``).
+
+        Raises
+        ------
+        ParameterError : an unknown `kind`.
+        ImportError : pandas is not installed (the message says how to install it).
+        """
+        try:
+            chosen = TableKind(kind)
+        except ValueError:
+            raise ParameterError(
+                f"to_pandas: kind = {kind!r} must be one of {', '.join(k.value for k in TableKind)}"
+            ) from None
+        try:
+            import pandas as pd
+        except ImportError:
+            raise ImportError("Take.to_pandas needs pandas: pip install pandas") from None
+        per_marker = self._marker_columns()
+        if chosen is TableKind.LONG:
+            f, n = self.tracked.shape
+            cols: dict[str, Any] = {
+                "frame": np.repeat(self.frame, n),
+                "time": np.repeat(self.time_s, n),
+                "point": pd.Categorical.from_codes(np.tile(np.arange(n), f), list(self.names)),
+            }
+            cols |= {key: v.reshape(-1) for key, v in per_marker.items()}
+            return pd.DataFrame(cols)
+        cols = {"frame": self.frame, "time": self.time_s}
+        cols |= {f"{n}_{name}": self.faps[:, j] for j, (n, name) in enumerate(self._fap_pairs())}
+        for j, key in enumerate(("yaw", "pitch", "roll")):
+            cols[key] = self.ypr_deg[:, j]
+        for j, key in enumerate(("tx", "ty", "tz")):
+            cols[key] = self.shift_mm[:, j]
+        cols["pose_quality"] = self.pose_quality
+        for i, name in enumerate(self.names):
+            cols |= {f"{name}_{key}": v[:, i] for key, v in per_marker.items()}
+        return pd.DataFrame(cols)
+
+    def _fap_pairs(self) -> list[tuple[int, str]]:
+        return list(zip(self.fap_numbers, self.fap_names, strict=True))
+
+    def _marker_columns(self) -> dict[str, np.ndarray]:
+        """Each (F, n) column of ``tracks.csv`` after ``point`` (``tracked`` for ``status``)."""
+        return {
+            "x": self.image_px[..., 0],
+            "y": self.image_px[..., 1],
+            "rx": self.neutral_px[..., 0],
+            "ry": self.neutral_px[..., 1],
+            "tracked": self.tracked,
+            **{k: self.head_mm[..., i] for i, k in enumerate(("hx", "hy", "hz"))},
+            **{k: self.camera_mm[..., i] for i, k in enumerate(("cx", "cy", "cz"))},
+            "sigma_px": self.sigma_px,
+            "sigma_mm": self.sigma_mm,
+        }
+
+
+# --- finding a take's files ---------------------------------------------------------------------
+
+
+def _take_files(path: str | Path) -> tuple[Path, str]:
+    """The folder and stem of the take `path` names: a stem (``out/X``), one of its files
+    (``out/X.tracks.csv``) or a folder holding one take."""
+    from facecap.outputs import REPORT_SUFFIX, all_suffixes, output_paths
+
+    p = Path(path)
+    suffixes = sorted(all_suffixes(), key=len, reverse=True)
+    if p.is_dir():
+        tracks_suffix = output_paths(p, "", [TRACKS])[TRACKS].name
+        stems = sorted(
+            {
+                f.name[: -len(s)]
+                for f in p.iterdir()
+                for s in (tracks_suffix, REPORT_SUFFIX)
+                if f.name.endswith(s) and len(f.name) > len(s)
+            }
+        )
+        if not stems:
+            raise LoadError(
+                f"no processed take in {p} (no *{tracks_suffix}); "
+                f"run facecap process SESSION -o {p}"
+            )
+        if len(stems) > 1:
+            shown = ", ".join(str(p / s) for s in stems[:5]) + (" …" if len(stems) > 5 else "")
+            raise LoadError(f"{p} holds {len(stems)} takes; load one by its stem: {shown}")
+        return p, stems[0]
+    for s in suffixes:
+        if p.name.endswith(s) and len(p.name) > len(s):
+            return p.parent, p.name[: -len(s)]
+    if p.suffix and p.exists():
+        raise LoadError(
+            f"{p} is not one of a processed take's files ({', '.join(suffixes)}); pass the "
+            f"output folder, a stem (OUT/X) or one of its files"
+        )
+    return p.parent, p.name
+
+
+def load(path: str | Path) -> Take:
+    """Load a processed take from the files ``facecap process`` wrote.
+
+    Parameters
+    ----------
+    path : str or Path
+        The take's stem (``out/X`` for ``out/X.tracks.csv`` …), the path of any of its files,
+        or a folder holding exactly one take.
+
+    Returns
+    -------
+    Take
+        ``X.tracks.csv`` is required; ``X.faps.csv`` (else ``X.fap``), ``X.head.csv`` and
+        ``X.wav`` are read when present; without ``X.report.json`` a `FacecapWarning` says
+        that the outputs may be incomplete.
+
+    Raises
+    ------
+    LoadError : no such take, several takes in the folder, or a file is malformed or does
+        not agree with the tracks (the message names the file and line).
+    """
+    from facecap.outputs import REPORT_SUFFIX, output_paths
+
+    folder, stem = _take_files(path)
+    files = output_paths(folder, stem, [TRACKS, FAPS, FAP_FILE, HEAD, WAV])
+    report_path = folder / f"{stem}{REPORT_SUFFIX}"
+    tracks_path = files[TRACKS]
+    if not tracks_path.is_file():
+        raise LoadError(
+            f"{tracks_path} not found: no processed take {folder / stem}; run facecap process "
+            f"(with the tracks format) or pass the output folder"
+        )
+    paths = {TRACKS: tracks_path}
+    report: dict[str, Any] = {}
+    if report_path.is_file():
+        report = _read_report(report_path)
+        paths["report"] = report_path
+    else:
+        warnings.warn(
+            f"{report_path} not found: the take's outputs may be incomplete (processing did "
+            f"not finish); run facecap process again",
+            FacecapWarning,
+            stacklevel=2,
+        )
+    points = _read_tracks(tracks_path)
+    f = len(points["frame"])
+    if files[FAPS].is_file():
+        numbers, fap_names, faps = _read_faps_csv(files[FAPS], points["frame"], tracks_path)
+        rounded = False
+        paths[FAPS] = files[FAPS]
+    elif files[FAP_FILE].is_file():
+        numbers, fap_names, faps = _faps_from_fap_file(files[FAP_FILE], points["time_s"], report)
+        rounded = True
+        paths[FAP_FILE] = files[FAP_FILE]
+    else:
+        numbers, fap_names, faps, rounded = (), (), np.empty((f, 0)), False
+    if files[HEAD].is_file():
+        pose = _read_head(files[HEAD], points["frame"], tracks_path)
+        paths[HEAD] = files[HEAD]
+    else:
+        pose = _no_pose(f)
+    if files[WAV].is_file():
+        paths[WAV] = files[WAV]
+    return Take(
+        stem=stem,
+        folder=folder,
+        names=points["names"],
+        frame=points["frame"],
+        time_s=points["time_s"],
+        image_px=points["image_px"],
+        neutral_px=points["neutral_px"],
+        head_mm=points["head_mm"],
+        camera_mm=points["camera_mm"],
+        tracked=points["tracked"],
+        sigma_px=points["sigma_px"],
+        sigma_mm=points["sigma_mm"],
+        fap_numbers=numbers,
+        fap_names=fap_names,
+        faps=faps,
+        faps_rounded=rounded,
+        report=report,
+        paths=paths,
+        **pose,
+    )
+
+
+def _read_report(path: Path) -> dict[str, Any]:
+    try:
+        report = json.loads(path.read_text(encoding="utf-8"))
+    except OSError as e:
+        raise LoadError(f"cannot read {path} ({e.strerror or e})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise LoadError(f"{path} is not valid JSON ({e}); process the take again") from None
+    if not isinstance(report, dict):
+        raise LoadError(f"{path} is not a facecap report (not a JSON object)")
+    return report
+
+
+# --- the files ----------------------------------------------------------------------------------
+
+
+def _read_tracks(path: Path) -> dict[str, Any]:
+    """``X.tracks.csv`` as (F, n, …) arrays: one row per marker per frame, in any order."""
+    table = _Csv.read(path, text=("point", "status"))
+    cols = table.columns
+    if cols not in (TRACKS_COLUMNS, OLD_TRACKS_COLUMNS):
+        raise LoadError(
+            f"{path}: header {','.join(cols)!r} is not a tracks file's "
+            f"({','.join(TRACKS_COLUMNS)}, or its first 8 columns)"
+        )
+    names = table.first_words("point", key="frame")
+    point = table.words("point", names)
+    status = table.words("status", STATUS_WORDS)
+    frame_rows = table.integers("frame")
+    step = np.diff(frame_rows)
+    if (step >= 0).all():  # facecap writes frames in order: no sort
+        first = np.concatenate([[True], step > 0])
+        frames, row = frame_rows[first], np.cumsum(first) - 1
+    else:
+        frames, row = np.unique(frame_rows, return_inverse=True)
+    f, n = len(frames), len(names)
+    cell = row * n + point
+    counts = np.bincount(cell, minlength=f * n)
+    if (counts != 1).any():
+        k = int(np.flatnonzero(counts != 1)[0])
+        what = "twice" if counts[k] > 1 else "not at all"
+        raise LoadError(
+            f"{path}: frame {frames[k // n]} has marker {names[k % n]} {what} (a tracks file "
+            f"has one row per marker per frame); process the take again"
+        )
+    # Rows in (frame, marker) order; facecap writes them so.
+    order = slice(None) if (np.diff(cell) > 0).all() else np.argsort(cell)
+
+    def grid(*keys: str) -> np.ndarray:
+        out = np.empty((f * n, len(keys)))
+        for j, key in enumerate(keys):
+            out[:, j] = table.numbers[key][order] if key in table.numbers else np.nan
+        return out.reshape(f, n, len(keys))
+
+    time_rows = table.numbers["time"]
+    if np.isnan(time_rows).any():
+        r = int(np.flatnonzero(np.isnan(time_rows))[0])
+        raise LoadError(f"{path}, line {r + 2}: time is empty; process the take again")
+    time_s = np.empty(f)
+    time_s[row] = time_rows
+    bad = np.flatnonzero(time_s[row] != time_rows)
+    if len(bad):
+        raise LoadError(
+            f"{path}, line {int(bad[0]) + 2}: frame {frame_rows[bad[0]]} has two times "
+            f"({time_s[row[bad[0]]]:.6f} and {time_rows[bad[0]]:.6f}); process the take again"
+        )
+    return {
+        "names": names,
+        "frame": frames,
+        "time_s": time_s,
+        "image_px": grid("x", "y"),
+        "neutral_px": grid("rx", "ry"),
+        "head_mm": grid("hx", "hy", "hz"),
+        "camera_mm": grid("cx", "cy", "cz"),
+        "tracked": (status[order] == STATUS_WORDS.index("tracked")).reshape(f, n),
+        "sigma_px": grid("sigma_px")[..., 0],
+        "sigma_mm": grid("sigma_mm")[..., 0],
+    }
+
+
+def _same_frames(path: Path, frame: np.ndarray, frames: np.ndarray, tracks: Path) -> None:
+    if not np.array_equal(frame, frames):
+        raise LoadError(
+            f"{path} has {len(frame)} frames ({frame[0] if len(frame) else '-'}…), {tracks.name} "
+            f"{len(frames)} ({frames[0] if len(frames) else '-'}…): they are not of one run; "
+            f"process the take again"
+        )
+
+
+def _read_faps_csv(
+    path: Path, frames: np.ndarray, tracks: Path
+) -> tuple[tuple[int, ...], tuple[str, ...], np.ndarray]:
+    """``X.faps.csv``: numbers and names from its ``<number>_<name>`` header, (F, K) values."""
+    table = _Csv.read(path)
+    cols = table.columns
+    if cols[:2] != ["frame", "time"]:
+        raise LoadError(f"{path}: header must start frame,time, not {','.join(cols[:2])}")
+    numbers, names = [], []
+    for c in cols[2:]:
+        number, _, name = c.partition("_")
+        if not (number.isdigit() and name):
+            raise LoadError(
+                f"{path}: column {c!r} is not <number>_<name> (3_open_jaw); process the take again"
+            )
+        numbers.append(int(number))
+        names.append(name)
+    _same_frames(path, table.integers("frame"), frames, tracks)
+    values = np.column_stack([table.numbers[c] for c in cols[2:]]) if cols[2:] else None
+    order = np.argsort(numbers, kind="stable")
+    return (
+        tuple(numbers[i] for i in order),
+        tuple(names[i] for i in order),
+        np.empty((len(frames), 0)) if values is None else values[:, order],
+    )
+
+
+def _faps_from_fap_file(
+    path: Path, time_s: np.ndarray, report: Mapping[str, Any]
+) -> tuple[tuple[int, ...], tuple[str, ...], np.ndarray]:
+    """The ``.fap`` file's integers at the file frame nearest each video frame (frame k is at
+    k / fps from the first video frame), NaN in the runs the report says were held."""
+    from facecap.fap import FAP_NAMES
+    from facecap.process.fapfile import FapFileError, read_fap
+
+    try:
+        fap = read_fap(path)
+    except FapFileError as e:
+        raise LoadError(f"{e}; process the take again") from None
+    held = fap.values.astype(np.float64)
+    not_measured = (report.get("faps") or {}).get("not_measured") or {}
+    numbers = [int(n) for n in fap.numbers]
+    for key, runs in not_measured.items():
+        if int(key) in numbers:
+            for first, last in runs:
+                held[first : last + 1, numbers.index(int(key))] = np.nan
+    at = np.clip(np.round(time_s * fap.fps).astype(np.int64), 0, len(held) - 1)
+    names = tuple(FAP_NAMES.get(n, f"fap{n}") for n in numbers)
+    return tuple(numbers), names, held[at]
+
+
+def _no_pose(f: int) -> dict[str, np.ndarray]:
+    nan = np.full(f, np.nan)
+    return {
+        "ypr_deg": np.full((f, 3), np.nan),
+        "shift_mm": np.full((f, 3), np.nan),
+        "pose_quality": np.full(f, "", dtype="<U9"),
+        "pose_reproj_px": nan,
+        "pose_se_deg": nan.copy(),
+        "pose_se_mm": nan.copy(),
+    }
+
+
+def _read_head(path: Path, frames: np.ndarray, tracks: Path) -> dict[str, np.ndarray]:
+    """``X.head.csv``: yaw, pitch, roll, tx, ty, tz, and the pose's quality when written."""
+    table = _Csv.read(path, text=("quality",))
+    cols = table.columns
+    if cols not in (HEAD_COLUMNS, HEAD_COLUMNS + HEAD_QUALITY_COLUMNS):
+        raise LoadError(
+            f"{path}: header {','.join(cols)!r} is not a head pose file's "
+            f"({','.join(HEAD_COLUMNS + HEAD_QUALITY_COLUMNS)}, the last four optional)"
+        )
+    _same_frames(path, table.integers("frame"), frames, tracks)
+    out = _no_pose(len(frames))
+    out["ypr_deg"] = np.column_stack([table.numbers[c] for c in ("yaw", "pitch", "roll")])
+    out["shift_mm"] = np.column_stack([table.numbers[c] for c in ("tx", "ty", "tz")])
+    if "quality" in cols:
+        out["pose_quality"] = np.array(POSE_WORDS)[table.words("quality", POSE_WORDS)]
+        out["pose_reproj_px"] = table.numbers["reproj_px"]
+        out["pose_se_deg"] = table.numbers["pose_se_deg"]
+        out["pose_se_mm"] = table.numbers["pose_se_mm"]
+    return out
+
+
+# --- plain CSV, fast ----------------------------------------------------------------------------
+
+#: Exact powers of ten (10**22 is the last a float64 holds exactly).
+_POW10 = 10.0 ** np.arange(23)
+
+
+@njit(cache=True, nogil=True)
+def _tokenize(
+    buf: np.ndarray, slots: np.ndarray, rows: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int]:
+    """Split `buf` (uint8: `rows` lines, each but the last ending with ``\\n``) into C =
+    len(slots) comma-separated fields; column j is text if slots[j] ≥ 0 (its index among the
+    T text columns), else a number.
+
+    Returns values (rows, C) float64 (NaN for empty and text fields), odd (rows, C) bool (a
+    number not of the form ``[-+]digits[.digits]`` with at most 15 digits: the caller parses
+    it), spans (rows, T, 2) int64, each text field's [start, end), line starts (rows + 1,),
+    and the first line with too few or too many fields (-1 if none).
+    """
+    ncols, n = len(slots), len(buf)
+    values = np.full((rows, ncols), np.nan)
+    odd = np.zeros((rows, ncols), np.bool_)
+    spans = np.zeros((rows, max(slots.max() + 1, 0), 2), np.int64)
+    starts = np.zeros(rows + 1, np.int64)
+    starts[rows] = n + 1
+    row, col, start = 0, 0, 0
+    for i in range(n + 1):
+        c = buf[i] if i < n else 10  # the buffer's end ends its last line
+        if c != 44 and c != 10:  # neither ',' nor '\n'
+            continue
+        end = i - 1 if c == 10 and i > start and buf[i - 1] == 13 else i  # '\r\n'
+        if col >= ncols:
+            return values, odd, spans, starts, row
+        if slots[col] >= 0:
+            spans[row, slots[col], 0] = start
+            spans[row, slots[col], 1] = end
+        elif end > start:
+            j, negative = start, False
+            if buf[j] == 45 or buf[j] == 43:  # '-', '+'
+                negative = buf[j] == 45
+                j += 1
+            mantissa, digits, decimals, dot, plain = 0, 0, 0, False, True
+            while j < end:
+                d = buf[j]
+                if 48 <= d <= 57:
+                    mantissa = mantissa * 10 + (d - 48)
+                    digits += 1
+                    if dot:
+                        decimals += 1
+                elif d == 46 and not dot:
+                    dot = True
+                else:
+                    plain = False
+                    break
+                j += 1
+            if plain and 0 < digits <= 15:
+                # An integer below 2**53 divided by an exact power of ten: correctly rounded.
+                v = mantissa / _POW10[decimals]
+                values[row, col] = -v if negative else v
+            else:
+                odd[row, col] = True
+        col += 1
+        start = i + 1
+        if c == 10:
+            if col != ncols:
+                return values, odd, spans, starts, row
+            row += 1
+            col = 0
+            if row < rows:
+                starts[row] = start
+    return values, odd, spans, starts, -1
+
+
+@njit(cache=True, nogil=True)
+def _match(
+    buf: np.ndarray, spans: np.ndarray, words: np.ndarray, lengths: np.ndarray
+) -> np.ndarray:
+    """(R,) the index in `words` ((V, W) uint8, zero-padded; `lengths` (V,)) of each text field
+    (`spans` (R, 2) into `buf`), -1 for none."""
+    out = np.full(len(spans), -1, np.int64)
+    for r in range(len(spans)):
+        a, length = spans[r, 0], spans[r, 1] - spans[r, 0]
+        for v in range(len(words)):
+            if lengths[v] != length:
+                continue
+            k = 0
+            while k < length and buf[a + k] == words[v, k]:
+                k += 1
+            if k == length:
+                out[r] = v
+                break
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class _Csv:
+    """A plain CSV file (a header line, comma-separated fields, no quotes) read column-wise.
+
+    Row r is data line r (line r + 2 of the file)."""
+
+    path: Path
+    columns: list[str]
+    numbers: dict[str, np.ndarray]  # each numeric column (R,), NaN where empty
+    body: np.ndarray  # uint8 view of the file after its header line
+    spans: dict[str, np.ndarray]  # each text column's (R, 2) [start, end) in body
+    starts: np.ndarray  # (R + 1,) each line's start in body
+
+    @classmethod
+    def read(cls, path: Path, *, text: Sequence[str] = ()) -> _Csv:
+        """Read `path`; columns named in `text` are kept as text, every other one a number.
+
+        Raises
+        ------
+        LoadError : unreadable, empty, quoted, a line with too few or too many fields, or a
+            field that is not a number.
+        """
+        try:
+            data = path.read_bytes()
+        except OSError as e:
+            raise LoadError(f"cannot read {path} ({e.strerror or e})") from None
+        newline = data.find(b"\n")
+        head = data if newline < 0 else data[:newline]
+        if not head.strip():
+            raise LoadError(f"{path} is empty (no header line); process the take again")
+        try:
+            columns = head.decode("utf-8").rstrip("\r").split(",")
+        except UnicodeDecodeError:
+            raise LoadError(f"{path} is not a text (CSV) file; process the take again") from None
+        offset = len(data) if newline < 0 else newline + 1
+        end = len(data)
+        while end > offset and data[end - 1] in (10, 13):  # blank lines at the end left out
+            end -= 1
+        quote = data.find(b'"', offset, end)
+        if quote >= 0:
+            line = data.count(b"\n", 0, quote) + 1
+            raise LoadError(
+                f"{path}, line {line}: quoted fields; facecap reads "
+                f"the plain CSV it writes (a file re-saved by another program may not be): "
+                f"process the take again"
+            )
+        rows = data.count(b"\n", offset, end) + 1 if end > offset else 0
+        body = np.frombuffer(data, np.uint8, count=end - offset, offset=offset)
+        text_columns = [c for c in columns if c in text]
+        slots = np.array([text_columns.index(c) if c in text else -1 for c in columns], np.int64)
+        values, odd, spans, starts, bad = _tokenize(body, slots, rows)
+        table = cls(path, columns, {}, body, {}, starts)
+        if bad >= 0:
+            fields = table.line(bad).count(",") + 1
+            raise LoadError(
+                f"{path}, line {bad + 2}: {fields} fields where the header has {len(columns)} "
+                f"(a truncated or edited file); process the take again"
+            )
+        for r, c in np.argwhere(odd):
+            values[r, c] = table._float(int(r), int(c))
+        for j, name in enumerate(columns):
+            if slots[j] >= 0:
+                table.spans[name] = spans[:, slots[j]]
+            else:
+                table.numbers[name] = values[:, j]
+        return table
+
+    def line(self, row: int) -> str:
+        """Data row `row`'s text."""
+        start = int(self.starts[row])
+        text = self.body[start : start + (1 << 16)].tobytes().partition(b"\n")[0]
+        return text.decode("utf-8", "replace").rstrip("\r")
+
+    def _float(self, row: int, col: int) -> float:
+        text = self.line(row).split(",")[col]
+        try:
+            return float(text)
+        except ValueError:
+            raise LoadError(
+                f"{self.path}, line {row + 2}: {self.columns[col]} = {text!r} is not a number; "
+                f"process the take again"
+            ) from None
+
+    def integers(self, name: str) -> np.ndarray:
+        """Column `name` as int64 (every value must be a whole number)."""
+        v = self.numbers[name]
+        bad = np.flatnonzero(~np.isfinite(v) | (v != np.round(v)))
+        if len(bad):
+            r = int(bad[0])
+            text = self.line(r).split(",")[self.columns.index(name)]
+            raise LoadError(
+                f"{self.path}, line {r + 2}: {name} = {text!r} is not a whole number; process "
+                f"the take again"
+            )
+        return v.astype(np.int64)
+
+    def words(self, name: str, vocabulary: Sequence[str]) -> np.ndarray:
+        """(R,) each row's index in `vocabulary` of its text in column `name`.
+
+        Raises
+        ------
+        LoadError : a row's text is not in `vocabulary` (names the line).
+        """
+        encoded = [w.encode("utf-8") for w in vocabulary]
+        words = np.zeros((len(encoded), max(map(len, encoded), default=0)), np.uint8)
+        for v, w in enumerate(encoded):
+            words[v, : len(w)] = np.frombuffer(w, np.uint8)
+        lengths = np.array([len(w) for w in encoded], np.int64)
+        index = _match(self.body, self.spans[name], words, lengths)
+        if (index < 0).any():
+            r = int(np.flatnonzero(index < 0)[0])
+            text = self.line(r).split(",")[self.columns.index(name)]
+            raise LoadError(
+                f"{self.path}, line {r + 2}: {name} {text!r} is not one of "
+                f"{', '.join(vocabulary)}; process the take again"
+            )
+        return index
+
+    def first_words(self, name: str, *, key: str) -> tuple[str, ...]:
+        """The texts of column `name` in the rows whose `key` is the first row's, in order
+        (a tracks file's marker names, from its first frame).
+
+        Raises
+        ------
+        LoadError : no rows, or a text repeated among them.
+        """
+        k = self.numbers[key]
+        if not len(k):
+            raise LoadError(f"{self.path} has no rows; process the take again")
+        rows = np.flatnonzero(k == k[0])
+        texts = tuple(
+            self.body[a:b].tobytes().decode("utf-8", "replace")
+            for a, b in self.spans[name][rows].tolist()
+        )
+        if len(set(texts)) < len(texts):
+            raise LoadError(
+                f"{self.path}: {key} {k[0]:g} names a {name} twice; process the take again"
+            )
+        return texts
