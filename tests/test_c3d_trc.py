@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 import soundfile
 
-import facecap.outputs.trc  # noqa: F401  registers "trc" (until facecap.outputs lists it)
 from facecap.errors import FacecapWarning
 from facecap.outputs import write_outputs
 from facecap.outputs.c3d import audio_for_c3d

@@ -71,8 +71,9 @@ class TakeResults:
         does not see motion along its axis; `z_source` says how that depth was obtained and
         `depth_se_mm` its standard error).
     camera_mm : (F, n, 3) the same points in the camera's axes (x right, y down, z away), mm.
-    z_source : str, ``"subject neutral depth"`` (the subject's geometry measured from this take
-        or given), ``"layout depth"`` or ``"none"`` (no 3-D: the head pose was not solved).
+    z_source : str, ``"subject neutral depth"`` (the depths measured from this take, the layout's
+        where not measured), ``"subject file"`` (the ``--subject`` file's) or ``"none"`` (no
+        3-D: the head pose was not solved).
     depth_se_mm : (n,) standard error of each marker's depth, mm (NaN where not measured).
     sigma_px : (F, n) each reported point's uncertainty, px (NaN where not reported).
     sigma_mm : (F, n) the same in mm on the face (NaN where not reported or no scale).
@@ -156,7 +157,7 @@ class Writer:
 
 _REGISTRY: dict[str, Writer] = {}
 #: The writer modules, in the order outputs are written (the WAV before the C3D, which reads it).
-_MODULES = ("tracks", "faps_csv", "head", "subject", "fap", "results", "wav")
+_MODULES = ("tracks", "faps_csv", "head", "subject", "fap", "results", "wav", "c3d", "trc")
 
 
 def register(writer: Writer) -> Writer:
