@@ -7,7 +7,8 @@ Facial Animation Parameters, point tracks, aligned audio and a report.
 The flat public API (imported on first use, so that ``import facecap`` stays light):
 ``facecap.process_session(session, out_dir)`` writes a take's outputs;
 ``facecap.compute_take(session)`` returns them in memory (`facecap.outputs.TakeResults`)
-without writing (``facecap.process`` is the processing stages' package).
+without writing (``facecap.process`` is the processing stages' package); ``facecap.load(stem)``
+reads a processed take's files back (`facecap.load.Take`).
 """
 
 from importlib import import_module
@@ -23,6 +24,9 @@ _API = {
     "process_session": ("facecap.process.pipeline", "process_session"),
     "compute_take": ("facecap.process.pipeline", "compute_take"),
     "ProcessParams": ("facecap.process.pipeline", "ProcessParams"),
+    "load": ("facecap.load", "load"),
+    "Take": ("facecap.load", "Take"),
+    "LoadError": ("facecap.load", "LoadError"),
 }
 
 __all__ = ["__version__", *_API]

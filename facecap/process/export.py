@@ -31,6 +31,11 @@ def _num(v: float) -> str:
     return "" if v != v else f"{v:.3f}"
 
 
+def _num4(v: float) -> str:
+    """A number with 4 decimals (uncertainties of hundredths), empty for NaN."""
+    return "" if v != v else f"{v:.4f}"
+
+
 def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
     """Numbers with 3 decimals (1/1000 px) or `digits`, empty strings for NaN."""
     out = np.char.mod(f"%.{digits}f", np.nan_to_num(v))
@@ -79,7 +84,7 @@ class TracksWriter:
             for name, (x, y), (rx, ry), ok, more in zip(
                 self._names, xy.tolist(), rxy.tolist(), found.tolist(), extra.tolist(), strict=True
             ):
-                tail = ",".join(_num(v) for v in more)
+                tail = ",".join([*map(_num, more[:6]), *(_num4(v) for v in more[6:])])
                 lines.append(
                     f"{head}{name},{_num(x)},{_num(y)},{_num(rx)},{_num(ry)},"
                     f"{'tracked' if ok else 'lost'},{tail}\n"
