@@ -438,6 +438,15 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
         },
         "points_3d": {
             "z_source": result.z_source,
+            # One camera measures in units of the reference plate: every mm figure scales with
+            # the plate's size as the geometry used gives it.
+            "scale_from": (
+                f"the reference plate of {'the subject file' if p.subject_path else 'the layout'}"
+                f" {layout.name!r}"
+            ),
+            "reference_plate_mm": _plate_mm(
+                rect.xyz_mm if rect.xyz_mm is not None else None, layout
+            ),
             "sigma_px_median": _median_or_none(result.sigma_px),
             "sigma_mm_median": _median_or_none(result.sigma_mm),
         },
@@ -467,6 +476,12 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
             "track_fps": len(take.frame) / max(timings.get("track", 0.0), 1e-9),
         },
     }
+
+
+def _plate_mm(xyz: np.ndarray | None, layout: Layout) -> list[float]:
+    """The reference plate's extent (x, y) in the geometry used, mm."""
+    pts = (layout.xyz_mm if xyz is None else xyz)[layout.rigid]
+    return [round(float(np.ptp(pts[:, 0])), 2), round(float(np.ptp(pts[:, 1])), 2)]
 
 
 def _median_or_none(v: np.ndarray) -> float | None:
