@@ -32,6 +32,8 @@ from facecap.errors import FacecapError, FacecapWarning, ParameterError
 if TYPE_CHECKING:
     import pandas as pd
 
+    from facecap.process.fapfile import FapFile
+
 __all__ = ["LoadError", "TableKind", "Take", "TakeAudio", "load"]
 
 #: The formats a take is loaded from (their names in `facecap.outputs`' registry).
@@ -212,6 +214,20 @@ class Take:
         except (OSError, soundfile.LibsndfileError) as e:
             raise LoadError(f"cannot read {path} ({e}); process the take again") from None
         return TakeAudio(samples, int(rate))
+
+    @cached_property
+    def fap_file(self) -> FapFile | None:
+        """``X.fap`` as written (its own frame rate, rounded integers, held values where not
+        measured), read (once) when first asked for; None if the take has none.
+
+        Raises
+        ------
+        LoadError : the file breaks a rule of the FAP format (names the line).
+        """
+        from facecap.outputs import output_paths
+
+        path = output_paths(self.folder, self.stem, [FAP_FILE])[FAP_FILE]
+        return _read_fap_file(path) if path.is_file() else None
 
     def to_pandas(self, kind: TableKind | str = TableKind.LONG) -> pd.DataFrame:
         """The take as a pandas DataFrame (pandas is not a dependency of facecap).
@@ -496,7 +512,10 @@ def _read_faps_csv(
     table = _Csv.read(path)
     cols = table.columns
     if cols[:2] != ["frame", "time"]:
-        raise LoadError(f"{path}: header must start frame,time, not {','.join(cols[:2])}")
+        raise LoadError(
+            f"{path}: header must start frame,time, not {','.join(cols[:2])}; process the take "
+            f"again"
+        )
     numbers, names = [], []
     for c in cols[2:]:
         number, _, name = c.partition("_")
@@ -522,12 +541,8 @@ def _faps_from_fap_file(
     """The ``.fap`` file's integers at the file frame nearest each video frame (frame k is at
     k / fps from the first video frame), NaN in the runs the report says were held."""
     from facecap.fap import FAP_NAMES
-    from facecap.process.fapfile import FapFileError, read_fap
 
-    try:
-        fap = read_fap(path)
-    except FapFileError as e:
-        raise LoadError(f"{e}; process the take again") from None
+    fap = _read_fap_file(path)
     held = fap.values.astype(np.float64)
     not_measured = (report.get("faps") or {}).get("not_measured") or {}
     numbers = [int(n) for n in fap.numbers]
@@ -538,6 +553,15 @@ def _faps_from_fap_file(
     at = np.clip(np.round(time_s * fap.fps).astype(np.int64), 0, len(held) - 1)
     names = tuple(FAP_NAMES.get(n, f"fap{n}") for n in numbers)
     return tuple(numbers), names, held[at]
+
+
+def _read_fap_file(path: Path) -> FapFile:
+    from facecap.process.fapfile import FapFileError, read_fap
+
+    try:
+        return read_fap(path)
+    except FapFileError as e:
+        raise LoadError(f"{e}; process the take again") from None
 
 
 def _no_pose(f: int) -> dict[str, np.ndarray]:

@@ -6,9 +6,9 @@ Library API (what ``facecap report`` and ``facecap demo`` call)::
     paths = write_report(out_dir, stem, session_path=None, video=True)  # -> list[Path]
     write_report(out_dir, stem, video=False, formats=(PlotFormat.PDF,))  # plots for a paper
 
-reads ``OUT/X.report.json``, ``X.faps.csv`` (or, from older versions, ``X.fap``), ``X.wav``,
-``X.head.csv`` and ``X.tracks.csv`` (and the session the report names, or `session_path`, for
-the video) and writes, each under a temporary name renamed when complete:
+reads the take with `facecap.load` (``OUT/X.report.json``, ``X.tracks.csv``, ``X.faps.csv`` or,
+from older versions, ``X.fap``, ``X.head.csv``, ``X.wav``) and, for the video, the session the
+report names (or `session_path`), and writes, each under a temporary name renamed when complete:
 
 - ``OUT/X.faps.png`` — FAP curves over the audio waveform, a row per face region: in FAPU
   (head rotation in AU) on the left, in mm (degrees) on the right; gaps where not measured;
@@ -24,8 +24,6 @@ the video) and writes, each under a temporary name renamed when complete:
 
 from __future__ import annotations
 
-import io
-import json
 import math
 import os
 import warnings
@@ -40,6 +38,8 @@ import soundfile
 
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
 from facecap.fap import AU_RAD, FAP_NAMES, FAP_TABLE, HEAD_FAPS, FapuProfile
+from facecap.load import FAP_FILE, FAPS, HEAD, TRACKS, WAV, LoadError, Take, load
+from facecap.outputs import REPORT_SUFFIX, output_paths
 from facecap.plot import (
     PALETTE,
     Band,
@@ -52,8 +52,7 @@ from facecap.plot import (
     require,
     save_figure,
 )
-from facecap.process.export import read_tracks
-from facecap.process.fapfile import FapFile, read_fap
+from facecap.process.fapfile import FapFile
 from facecap.process.results import hold_last
 from facecap.session import open_session
 
@@ -69,7 +68,6 @@ __all__ = [
     "head_charts",
     "head_figure",
     "load_outputs",
-    "read_faps_csv",
     "tracking_charts",
     "tracking_figure",
     "write_overlay_video",
@@ -108,13 +106,15 @@ class FapCurves:
         The file read: ``X.faps.csv``, or ``X.fap`` for outputs of versions without it.
     numbers : (K,) int
         FAP numbers, ascending.
-    time_s : (F,) float
-        Seconds since the first video frame: each tracked video frame's (``X.faps.csv``), or
-        frame k's k / fps (``X.fap``).
-    values : (F, K) float64
-        FAPU (48-50: AU); NaN where not measured (a marker lost or hidden, a dropped frame).
+    time_s : (R,) float
+        Seconds since the first video frame of each tracked video frame, and of a row put
+        between two tracked frames where frames are missing (dropped, or not tracked).
+    values : (R, K) float64
+        FAPU (48-50: AU); NaN where not measured (a marker lost or hidden) and in the rows
+        put where frames are missing, so that a line is broken there.
     rounded : bool
-        The values are the ``.fap`` file's integers.
+        The values are the ``.fap`` file's integers (at the ``.fap`` frame nearest each video
+        frame: `facecap.load.Take.faps_rounded`).
     """
 
     path: Path
@@ -144,11 +144,16 @@ class TakeOutputs:
         Image positions (pixel centres at integers), NaN where lost.
     found : (F, n) bool
     fap : FapFile or None
+        ``X.fap`` as written (`facecap.load.Take.fap_file`).
     head : dict of (F,) float arrays or None
-        ``X.head.csv``'s columns.
+        ``X.head.csv``'s numeric columns (``reproj_px``, ``pose_se_deg``, ``pose_se_mm`` NaN
+        where the file has none).
     wav_path : Path or None
     faps : FapCurves or None
         ``X.faps.csv``'s values, else ``X.fap``'s (held frames blanked); None without FAPs.
+
+    Read by `facecap.load.load`; `names` and the marker columns in the report's (the layout's)
+    order.
     """
 
     out_dir: Path
@@ -163,67 +168,6 @@ class TakeOutputs:
     head: dict[str, np.ndarray] | None
     wav_path: Path | None
     faps: FapCurves | None = None
-
-
-def read_faps_csv(path: str | Path) -> FapCurves:
-    """Read ``X.faps.csv``: header ``frame,time,<number>_<name>,...``, a row per tracked video
-    frame, unrounded FAPs, empty where not measured.
-
-    Where frames are missing between two rows (dropped, or not tracked), a row of NaN is put
-    between them so that a line is broken there rather than drawn across.
-
-    Raises
-    ------
-    ReportError : the file is unreadable or its header is not that.
-    """
-    p = Path(path)
-    try:
-        first, _, body = p.read_text(encoding="utf-8").partition("\n")
-        header = first.strip().split(",")
-        rows = (
-            np.genfromtxt(io.StringIO(body), delimiter=",", dtype=np.float64, ndmin=2)
-            if body.strip()
-            else np.empty((0, len(header)))
-        )
-    except (OSError, UnicodeDecodeError, ValueError) as e:
-        detail = " ".join(str(e).split())  # genfromtxt's message spans lines
-        raise ReportError(f"cannot read {p}: {detail}; run `facecap process` again") from None
-    if header[:2] != ["frame", "time"] or len(header) < 3:
-        raise ReportError(
-            f"{p}: the header must be frame,time,<FAP columns>, not {','.join(header[:3])}; "
-            "run `facecap process` again"
-        )
-    numbers = []
-    for name in header[2:]:
-        number, _, _ = name.partition("_")
-        if not number.isdigit():
-            raise ReportError(
-                f"{p}: column {name!r} is not <FAP number>_<name> (3_open_jaw); run `facecap "
-                "process` again"
-            )
-        numbers.append(int(number))
-    if rows.shape[1] != len(header) or not np.isfinite(rows[:, :2]).all():
-        raise ReportError(
-            f"{p}: every row must have {len(header)} fields, a frame and a time; run `facecap "
-            "process` again"
-        )
-    frame, time_s, values = rows[:, 0], rows[:, 1], rows[:, 2:]
-    after = np.flatnonzero(np.diff(frame) > 1) + 1  # rows after a jump in frame numbers
-    time_s = np.insert(time_s, after, (time_s[after - 1] + time_s[after]) / 2)
-    values = np.insert(values, after, np.nan, axis=0)
-    return FapCurves(p, np.array(numbers), time_s, values, rounded=False)
-
-
-def _curves_of_fap(fap: FapFile, path: Path, not_measured: dict[str, Any]) -> FapCurves:
-    """The ``.fap`` file's values, NaN in the runs the report's ``faps.not_measured`` lists
-    (the file holds the last measured value there)."""
-    values = fap.values.astype(np.float64)
-    numbers = fap.numbers.tolist()
-    for key, runs in not_measured.items():
-        if int(key) in numbers:
-            for first, last in runs:
-                values[first : last + 1, numbers.index(int(key))] = np.nan
-    return FapCurves(path, fap.numbers, np.arange(len(values)) / fap.fps, values, rounded=True)
 
 
 def fap_physical(
@@ -260,60 +204,68 @@ def fap_physical(
 
 
 def load_outputs(out_dir: str | Path, stem: str) -> TakeOutputs:
-    """Load take `stem`'s outputs from `out_dir`.
+    """Load take `stem`'s outputs from `out_dir` (read by `facecap.load`).
 
     Raises
     ------
-    ReportError : ``X.report.json`` or ``X.tracks.csv`` is missing or unreadable.
-    FapFileError : ``X.fap`` is broken.
+    ReportError : ``X.report.json`` or ``X.tracks.csv`` is missing, a file is unreadable or
+        malformed, or the tracks are not of the report's markers (one line naming the file).
     """
     out = Path(out_dir)
-    report_path = out / f"{stem}.report.json"
+    report_path = out / f"{stem}{REPORT_SUFFIX}"
+    if not report_path.is_file():  # load would only warn: a report needs it
+        raise ReportError(f"{report_path} not found; run `facecap process` on the take first")
     try:
-        report = json.loads(report_path.read_text("utf-8"))
-    except FileNotFoundError:
+        take = load(report_path)
+        fap = take.fap_file
+    except LoadError as e:
+        raise ReportError(str(e)) from None
+    names = tuple(take.report.get("tracked_share") or take.names)
+    if set(names) != set(take.names):
         raise ReportError(
-            f"{report_path} not found; run `facecap process` on the take first"
-        ) from None
-    except (OSError, json.JSONDecodeError) as e:
-        raise ReportError(f"cannot read {report_path}: {e}") from None
-    tracks_path = out / f"{stem}.tracks.csv"
-    try:
-        t = read_tracks(tracks_path)
-    except FileNotFoundError:
-        raise ReportError(f"{tracks_path} not found; run `facecap process` again") from None
-    except (OSError, KeyError, ValueError) as e:
-        raise ReportError(f"cannot read {tracks_path}: {e}") from None
-    names = tuple(report.get("tracked_share") or dict.fromkeys(t["point"]))
-    n = len(names)
-    if n == 0 or len(t["frame"]) % n or list(t["point"][:n]) != list(names):
-        raise ReportError(f"{tracks_path} does not list the report's {n} markers frame by frame")
-    fap_path, head_path, wav_path = (out / f"{stem}.{ext}" for ext in ("fap", "head.csv", "wav"))
+            f"{take.paths[TRACKS]} has markers {', '.join(take.names)}, the report "
+            f"{', '.join(names)}; run `facecap process` again"
+        )
+    order = [take.names.index(name) for name in names]  # the layout's, as the report has them
     head = None
-    if head_path.exists():
-        rows = np.genfromtxt(head_path, delimiter=",", names=True, ndmin=1)
-        head = {k: np.asarray(rows[k], dtype=np.float64) for k in rows.dtype.names or ()}
-    fap = read_fap(fap_path) if fap_path.exists() else None
-    csv_path = out / f"{stem}.faps.csv"
-    faps = None
-    if csv_path.exists():
-        faps = read_faps_csv(csv_path)
-    elif fap is not None:
-        faps = _curves_of_fap(fap, fap_path, report.get("faps", {}).get("not_measured", {}))
+    if HEAD in take.paths:
+        head = {"frame": take.frame.astype(np.float64), "time": take.time_s}
+        head |= {k: take.ypr_deg[:, j] for j, k in enumerate(("yaw", "pitch", "roll"))}
+        head |= {k: take.shift_mm[:, j] for j, k in enumerate(("tx", "ty", "tz"))}
+        head |= {
+            "reproj_px": take.pose_reproj_px,
+            "pose_se_deg": take.pose_se_deg,
+            "pose_se_mm": take.pose_se_mm,
+        }
     return TakeOutputs(
         out_dir=out,
         stem=stem,
-        report=report,
+        report=take.report,
         names=names,
-        frame=t["frame"].reshape(-1, n)[:, 0],
-        time_s=t["time"].reshape(-1, n)[:, 0],
-        xy_px=np.stack([t["x"], t["y"]], axis=1).reshape(-1, n, 2),
-        found=(t["status"] == "tracked").reshape(-1, n),
+        frame=take.frame,
+        time_s=take.time_s,
+        xy_px=take.image_px[:, order],
+        found=take.tracked[:, order],
         fap=fap,
         head=head,
-        wav_path=wav_path if wav_path.exists() else None,
-        faps=faps,
+        wav_path=take.paths.get(WAV),
+        faps=_fap_curves(take),
     )
+
+
+def _fap_curves(take: Take) -> FapCurves | None:
+    """The take's FAPs as plotted: a NaN row between two frames that have frames missing
+    between them (dropped, or not tracked), so that a line is broken there, not drawn across."""
+    if FAPS in take.paths:
+        path, rounded = take.paths[FAPS], False
+    elif FAP_FILE in take.paths:
+        path, rounded = take.paths[FAP_FILE], True
+    else:
+        return None
+    after = np.flatnonzero(np.diff(take.frame) > 1) + 1  # rows after a jump in frame numbers
+    time_s = np.insert(take.time_s, after, (take.time_s[after - 1] + take.time_s[after]) / 2)
+    values = np.insert(take.faps, after, np.nan, axis=0)
+    return FapCurves(path, np.array(take.fap_numbers, dtype=np.int64), time_s, values, rounded)
 
 
 def audio_envelope(wav_path: Path, columns: int, block: int = 1 << 18) -> Band | None:
@@ -392,7 +344,8 @@ def fap_charts(t: TakeOutputs) -> Figure | None:
     numbers = c.numbers.tolist()
     fapu_mm = t.report.get("fapu_mm")
     units = {f.number: f.unit.value for f in FAP_TABLE}
-    source = f"{c.path.name}, rounded: no {t.stem}.faps.csv" if c.rounded else c.path.name
+    faps_csv = output_paths(t.out_dir, t.stem, [FAPS])[FAPS].name
+    source = f"{c.path.name}, rounded: no {faps_csv}" if c.rounded else c.path.name
     rows = []
     for title, wanted in FAP_PANELS:
         cols = [numbers.index(n) for n in wanted if n in numbers]
@@ -410,7 +363,7 @@ def fap_charts(t: TakeOutputs) -> Figure | None:
                 values, unit = fap_physical([numbers[k] for k in cols], c.values[:, cols], fapu_mm)
             except (ParameterError, TypeError) as e:
                 raise ReportError(
-                    f"{t.out_dir / t.stem}.report.json: fapu_mm is not a FAPU profile ({e})"
+                    f"{t.out_dir / (t.stem + REPORT_SUFFIX)}: fapu_mm is not a FAPU profile ({e})"
                 ) from None
             row.append(
                 _fap_chart(t.stem, title, unit[0], unit[0], c.time_s, values, names, xlim, band)
@@ -487,7 +440,7 @@ def _session_path(t: TakeOutputs, given: str | Path | None) -> Path:
         if recorded.name and candidate.is_file():
             return candidate
     raise ReportError(
-        f"the session of {t.out_dir / t.stem}.report.json ({recorded}) is not found; pass "
+        f"the session of {t.out_dir / (t.stem + REPORT_SUFFIX)} ({recorded}) is not found; pass "
         "--session PATH (or video=False)"
     )
 
@@ -604,9 +557,10 @@ def write_overlay_video(
                 )
                 written += 1
             if writer is None or written != len(t.frame):
+                tracks = output_paths(t.out_dir, t.stem, [TRACKS])[TRACKS].name
                 raise ReportError(
-                    f"{path} has {written} of the {len(t.frame)} frames {t.stem}.tracks.csv "
-                    "lists; is it the session this take was processed from? (--session)"
+                    f"{path} has {written} of the {len(t.frame)} frames {tracks} lists; is it "
+                    "the session this take was processed from? (--session)"
                 )
             writer.release()
             assert tmp is not None and final is not None
@@ -678,17 +632,18 @@ def find_takes(target: str | Path) -> list[tuple[Path, str]]:
     """
     p = Path(target)
     if p.is_dir():
-        reports = sorted(p.rglob("*.report.json"))  # batch outputs mirror the input folders
-        takes = [(r.parent, r.name[: -len(".report.json")]) for r in reports]
+        reports = sorted(p.rglob(f"*{REPORT_SUFFIX}"))  # batch outputs mirror the input folders
+        takes = [(r.parent, r.name[: -len(REPORT_SUFFIX)]) for r in reports]
         if not takes:
-            raise ReportError(f"no *.report.json in {p}; run `facecap process -o {p}` first")
+            raise ReportError(f"no *{REPORT_SUFFIX} in {p}; run `facecap process -o {p}` first")
         return takes
-    if p.name.endswith(".report.json"):
+    if p.name.endswith(REPORT_SUFFIX):
         if not p.is_file():
             raise ReportError(f"{p} not found; run `facecap process` on the take first")
-        return [(p.parent, p.name[: -len(".report.json")])]
-    if (p.parent / f"{p.name}.report.json").is_file():
+        return [(p.parent, p.name[: -len(REPORT_SUFFIX)])]
+    if (p.parent / f"{p.name}{REPORT_SUFFIX}").is_file():
         return [(p.parent, p.name)]
     raise ReportError(
-        f"{p} is neither an output folder, a .report.json nor a take's stem in one (e.g. OUT/take1)"
+        f"{p} is neither an output folder, a {REPORT_SUFFIX} nor a take's stem in one (e.g. "
+        "OUT/take1)"
     )

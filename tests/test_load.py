@@ -3,6 +3,7 @@
 import csv
 import json
 import shutil
+import subprocess
 import sys
 
 import numpy as np
@@ -148,6 +149,8 @@ def test_without_faps_csv_the_fap_files_integers_are_used_and_flagged(processed,
     want[2:5, 0] = np.nan  # FAP 3 held, not measured, there
     assert_array_equal(take.faps, want)
     assert np.isnan(take.fap("open_jaw")[2:5]).all()
+    assert_array_equal(take.fap_file.values, fap.values)  # the file as written, on demand
+    assert take.fap_file.fps == fap.fps and take.fap_file is take.fap_file
 
 
 def test_a_take_without_pose_faps_or_audio_has_empty_and_nan_fields(copy):
@@ -156,7 +159,7 @@ def test_a_take_without_pose_faps_or_audio_has_empty_and_nan_fields(copy):
     take = load(copy)
     assert take.faps.shape == (len(take), 0) and take.fap_numbers == ()
     assert np.isnan(take.ypr_deg).all() and (take.pose_quality == "").all()
-    assert take.audio is None
+    assert take.audio is None and take.fap_file is None
     assert sorted(take.paths) == ["report", "tracks"]
     with pytest.raises(ParameterError, match="FAP 3 is not in take talk; it has no FAPs"):
         take.fap(3)
@@ -321,3 +324,22 @@ def test_a_take_is_a_frozen_record_with_documented_shapes(processed):
     assert take.time is take.time_s
     with pytest.raises(AttributeError):
         take.stem = "other"  # type: ignore[misc]
+
+
+def test_loading_imports_no_writers_dependencies(processed):
+    """Load asks the outputs' registry for file names, which imports every writer module; the
+    writers' own dependencies (mcap and protobuf, c3d, SciPy's signal and optimize) wait for
+    a write."""
+    heavy = ["c3d", "google.protobuf", "mcap", "scipy.optimize", "scipy.signal", "soundfile"]
+    code = (
+        "import sys; import facecap.load; from facecap.outputs import writers; "
+        "facecap.load.load(sys.argv[1]); assert len(writers()) == 9; "
+        f"print(','.join(m for m in {heavy!r} if m in sys.modules))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(processed[0] / "talk")],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert done.stdout.strip() == ""

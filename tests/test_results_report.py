@@ -411,22 +411,32 @@ def test_without_faps_csv_the_fap_file_is_drawn_rounded_and_blank_where_held(han
     (hand_take / "h.faps.csv").unlink()
     t = load_outputs(hand_take, "h")
     assert t.faps.path.name == "h.fap" and t.faps.rounded
+    assert t.fap.fps == 30 and len(t.fap.values) == 60  # the file as written
     brow, _ = panel(fap_charts(t), "Eyebrows")
     assert "h.fap, rounded: no h.faps.csv" in brow.title
     (s,) = brow.series
-    np.testing.assert_allclose(s.x, np.arange(60) / 30)
-    assert np.isnan(s.y[BROW_GAP.start : BROW_GAP.stop]).all()  # the .fap holds 0 there
-    assert (np.delete(s.y, BROW_GAP) == 0).all()  # 0.4 rounded
+    # At each tracked frame (.fap frame k is video frame k here), a break across the dropped.
+    time_of = dict(zip(np.round(s.x * 30, 3).tolist(), s.y.tolist(), strict=True))
+    for f in range(60):
+        if f in DROPPED:
+            assert np.isnan(time_of.get(f, np.nan))
+        elif f in BROW_GAP:
+            assert np.isnan(time_of[f])  # the .fap holds 0 there
+        else:
+            assert time_of[f] == 0  # 0.4 rounded
+    (gap,) = s.y[(s.x > 39 / 30) & (s.x < 45 / 30)]
+    assert np.isnan(gap)
 
 
 @pytest.mark.parametrize(
     ("text", "message"),
     [
-        ("frame,time,jaw\n0,0.0,1\n", r"h\.faps\.csv: column 'jaw' is not <FAP number>_<name>"),
-        ("frame,t,3_open_jaw\n0,0.0,1\n", r"h\.faps\.csv: the header must be frame,time,"),
-        ("frame,time,3_open_jaw\n0,0.0\n", r"h\.faps\.csv: every row must have 3 fields"),
-        ("frame,time,3_open_jaw\n0,0,1\n1,0.1\n", r"cannot read .*h\.faps\.csv: .*Line #2"),
-        ("frame,time,3_open_jaw\n0,,1\n", r"h\.faps\.csv: every row must have 3 fields"),
+        ("frame,time,jaw\n0,0.0,1\n", r"h\.faps\.csv: column 'jaw' is not <number>_<name>"),
+        ("frame,t,3_open_jaw\n0,0.0,1\n", r"h\.faps\.csv: header must start frame,time, not"),
+        ("frame,time,3_open_jaw\n0,0.0\n", r"h\.faps\.csv, line 2: 2 fields where the header"),
+        ("frame,time,3_open_jaw\n0,0,1\n1,0.1\n", r"h\.faps\.csv, line 3: 2 fields where"),
+        ("frame,time,3_open_jaw\n0,0,x\n", r"h\.faps\.csv, line 2: 3_open_jaw = 'x' is not a"),
+        ("frame,time,3_open_jaw\n0,0,1\n", r"h\.faps\.csv has 1 frames .* not of one run"),
     ],
 )
 def test_a_broken_faps_csv_is_refused_by_name_in_one_line(hand_take, text, message):
@@ -435,14 +445,33 @@ def test_a_broken_faps_csv_is_refused_by_name_in_one_line(hand_take, text, messa
     (hand_take / "h.faps.csv").write_text(text)
     with pytest.raises(ReportError, match=message) as e:
         load_outputs(hand_take, "h")
-    assert "\n" not in str(e.value) and str(e.value).endswith("run `facecap process` again")
+    assert "\n" not in str(e.value) and str(e.value).endswith("process the take again")
 
 
-def test_a_faps_csv_of_no_frames_has_no_fap_figure(hand_take):
+def test_missing_or_broken_outputs_are_refused_by_name_in_one_line(hand_take):
+    from facecap.report import ReportError, load_outputs
+
+    (hand_take / "h.fap").write_text("not a fap file\n")
+    with pytest.raises(ReportError, match=r"h\.fap") as e:
+        load_outputs(hand_take, "h")
+    assert "\n" not in str(e.value)
+    (hand_take / "h.tracks.csv").unlink()
+    with pytest.raises(ReportError, match=r"h\.tracks\.csv not found") as e:
+        load_outputs(hand_take, "h")
+    assert "\n" not in str(e.value)
+    (hand_take / "h.report.json").unlink()
+    with pytest.raises(ReportError, match=r"h\.report\.json not found; run `facecap process`"):
+        load_outputs(hand_take, "h")
+
+
+def test_a_faps_csv_of_no_faps_has_no_fap_figure(hand_take):
     from facecap.report import fap_charts, load_outputs, write_report
 
-    (hand_take / "h.faps.csv").write_text("frame,time,3_open_jaw\n")
-    assert fap_charts(load_outputs(hand_take, "h")) is None
+    rows = (hand_take / "h.faps.csv").read_text().splitlines()
+    (hand_take / "h.faps.csv").write_text("".join(",".join(r.split(",")[:2]) + "\n" for r in rows))
+    t = load_outputs(hand_take, "h")
+    assert t.faps.values.shape == (len(t.frame) + 1, 0)  # a break row at the dropped frames
+    assert fap_charts(t) is None
     assert [p.name for p in write_report(hand_take, "h", video=False)] == ["h.tracking.png"]
 
 

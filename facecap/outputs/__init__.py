@@ -5,7 +5,9 @@ Each output format is one writer module of this package that registers itself wi
 and a function ``write(result, path)`` that writes the whole file to `path` (a temporary name:
 `write_outputs` renames it when complete). `process`, batch skipping, `report` and the
 synthetic scorer all take the file names from here. Adding a format is adding one module and
-naming it in `_MODULES`.
+naming it in `_MODULES`. Asking for names and suffixes imports every writer module, so a writer
+imports its heavy dependencies (SciPy, mcap, c3d, audio) inside ``write``: `facecap.load` and
+batch skipping do not pay for them.
 """
 
 from __future__ import annotations

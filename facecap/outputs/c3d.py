@@ -22,14 +22,10 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-import c3d as pyc3d
 import numpy as np
-import soundfile
-from scipy.signal import resample_poly
 
 from facecap import __version__
 from facecap.outputs import TakeResults, Writer, register
-from facecap.process.audio import export_wav
 
 __all__ = ["audio_for_c3d", "frame_slots", "write"]
 
@@ -76,6 +72,8 @@ def audio_for_c3d(
     per_frame : analog samples per C3D frame (the analog rate is per_frame · point_rate).
     resampled : whether `rate_hz` was not a multiple of `point_rate`.
     """
+    from scipy.signal import resample_poly
+
     per_frame = max(round(rate_hz / point_rate), 1)
     resampled = abs(per_frame * point_rate - rate_hz) > 1e-9 * rate_hz
     x = samples.T.astype(np.float32) / np.float32(32768.0)  # exact: a power of two
@@ -90,6 +88,10 @@ def audio_for_c3d(
 
 def _read_wav(result: TakeResults, tmp_dir: str) -> tuple[np.ndarray, int] | None:
     """The take's WAV as (S, C) int16 and its rate: the wav writer's, else exported here."""
+    import soundfile
+
+    from facecap.process.audio import export_wav
+
     wav = result.written.get("wav")
     if wav is None:
         export = export_wav(
@@ -231,6 +233,8 @@ def write(result: TakeResults, path: Path) -> None:
     SessionError
         The take has no WAV written and its session's audio cannot be read.
     """
+    import c3d as pyc3d
+
     slot, rows, count = frame_slots(result)
     points = _points(result, rows, slot[rows], count)
     scale = _scale(points)

@@ -7,10 +7,11 @@ from pathlib import Path
 
 from facecap.fap import FAP_NAMES
 from facecap.outputs import TakeResults, Writer, register
-from facecap.process.results import write_results
 
 
 def write(result: TakeResults, path: Path) -> None:
+    from facecap.process.results import write_results
+
     pose = result.pose3d
     write_results(
         path,

@@ -5,12 +5,13 @@ from __future__ import annotations
 from pathlib import Path
 
 from facecap.outputs import TakeResults, Writer, register
-from facecap.process.subject import SUBJECT_SUFFIX, write_subject
 
 
 def write(result: TakeResults, path: Path) -> None:
+    from facecap.process.subject import write_subject
+
     if result.subject is not None:
         write_subject(path, result.subject)
 
 
-register(Writer("subject", SUBJECT_SUFFIX, write, pose3d_only=True, doc="subject geometry"))
+register(Writer("subject", ".subject.toml", write, pose3d_only=True, doc="subject geometry"))

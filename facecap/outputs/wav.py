@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 from facecap.outputs import TakeResults, Writer, register
-from facecap.process.audio import export_wav
 
 
 def write(result: TakeResults, path: Path) -> None:
+    from facecap.process.audio import export_wav
+
     result.audio = export_wav(result.session_path, path, first_frame_ns=result.first_ns)
 
 

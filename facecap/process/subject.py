@@ -50,7 +50,6 @@ FROM_MOTION_SHARE = 0.5
 FROM_MOTION = "from head motion"
 FROM_PRIOR = "prior (head hardly moved)"
 FROM_LAYOUT = "the neutral frame's plate at the layout's depths (the take fits it within noise)"
-SUBJECT_SUFFIX = ".subject.toml"
 
 
 @dataclass(frozen=True)
