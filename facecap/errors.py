@@ -53,6 +53,11 @@ class RecordError(FacecapError):
         self.result = result
 
 
+class LoadError(FacecapError):
+    """A take's output files are missing, incomplete or malformed; the message names the file
+    (and line) and says what to do."""
+
+
 class FacecapWarning(UserWarning):
     """Something was recovered from, but the user should know (e.g. a truncated file)."""
 

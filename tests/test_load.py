@@ -11,8 +11,9 @@ import pytest
 import soundfile
 from numpy.testing import assert_array_equal
 
+from facecap.csvtable import Csv
 from facecap.errors import FacecapWarning, ParameterError
-from facecap.load import LoadError, Take, _Csv, load
+from facecap.load import LoadError, Take, load
 from facecap.process.fapfile import read_fap
 from facecap.process.pipeline import process_session
 from facecap.synth import GroundTruth, SynthParams, synthesize
@@ -306,7 +307,7 @@ def test_numbers_are_read_as_float_reads_them(tmp_path):
     texts += [*odd.split(), ""]
     path = tmp_path / "numbers.csv"
     path.write_text("a,b\n" + "".join(f"{t},x\n" for t in texts))
-    got = _Csv.read(path, text=("b",)).numbers["a"]
+    got = Csv.read(path, text=("b",)).numbers["a"]
     want = np.array([num(t) for t in texts])
     assert_array_equal(got, want)
     assert np.signbit(got[texts.index("-0.000")])
