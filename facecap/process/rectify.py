@@ -435,13 +435,21 @@ def _rectify_pose3d(
     face_axes = r0.T @ HEAD_ON
     face_z = face_axes[:, 2]
 
-    def to_plane(z: np.ndarray, frames: slice = slice(None)) -> np.ndarray:
-        """(f, n, 3) head coordinates where each frame's ray to each marker meets the face
-        plane at depth z (face axes)."""
+    def rays(frames: slice) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Each frame's camera centre and rays to the markers, head coordinates, and their
+        components along the face's depth axis (what `to_plane` needs for any z)."""
         f_xy, f_r, f_c = xy[frames], rots[frames], c_head[frames]
         d_cam = np.concatenate([f_xy, np.ones((*f_xy.shape[:2], 1))], axis=2) @ k_inv.T
         d_head = np.einsum("fji,fnj->fni", f_r, d_cam)  # Rᵀ·d
-        s = (z[None, :] - (f_c @ face_z)[:, None]) / (d_head @ face_z)
+        return f_c, d_head, f_c @ face_z, d_head @ face_z
+
+    def to_plane(
+        z: np.ndarray, frames: slice = slice(None), ray: tuple[np.ndarray, ...] | None = None
+    ) -> np.ndarray:
+        """(f, n, 3) head coordinates where each frame's ray to each marker meets the face
+        plane at depth z (face axes); `ray`: `rays(frames)`, when already computed."""
+        f_c, d_head, c_z, d_z = rays(frames) if ray is None else ray
+        s = (z[None, :] - c_z[:, None]) / d_z
         return f_c[:, None, :] + s[..., None] * d_head
 
     def project0(x_head: np.ndarray) -> np.ndarray:
@@ -456,9 +464,10 @@ def _rectify_pose3d(
     if params.refine_depth and params.depth_search_mm > 0:
         # The first few minutes of head motion are plenty, and keep memory bounded.
         span = slice(0, min(f_n, int(REFINE_SECONDS * fps)))
+        span_rays = rays(span)  # the same for every depth tried
 
         def plane_span(z: np.ndarray) -> np.ndarray:
-            return to_plane(z, span)
+            return to_plane(z, span, span_rays)
 
         depth, depth_se = _refine_depths(depth, soft, plane_span, project0, params, fps)
     else:
