@@ -69,7 +69,7 @@ def main() -> None:
             ("report: X.overlay.mp4", cpu(lambda: write_overlay_video(outputs, session))),
         ]
         print(f"turn30, {args.seconds:g} s, {frames} frames, 640x480 (CPU time)\n")
-        print(f"| {'step':<28} | {'CPU s':>7} | {'µs/frame':>9} | {'× tracking':>10} |")
+        print(f"| {'step':<28} | {'CPU s':>7} | {'µs/frame':>9} | {'× compute':>10} |")
         print(f"|{'-' * 30}|{'-' * 9}|{'-' * 11}|{'-' * 12}|")
         for name, s in rows:
             print(f"| {name:<28} | {s:7.2f} | {1e6 * s / frames:9.0f} | {s / t_track:10.3f} |")
