@@ -57,7 +57,7 @@ from mcap.writer import Writer
 from facecap.record import RecordParams, SourceParams, record
 from facecap.record.recorder import FLUSH_INTERVAL_NS
 from facecap.record.storage import MCAP_ZSTD_LEVEL, ZSTD_LEVEL, apply_floor, mcap_writer
-from facecap.session import Compression, SessionMeta, SessionWriter, open_session
+from facecap.session import Compression, McapWriter, SessionMeta, SessionWriter, open_session
 from facecap.synth import SynthParams, SynthTake
 from facecap.synth.audio import AudioTrack
 
@@ -182,7 +182,7 @@ def write_frames(
     path: Path,
     floor: int,
     compression: Compression,
-    make_writer: Callable[..., Writer],
+    make_writer: Callable[..., McapWriter],
 ) -> tuple[float, int]:
     """Write the frames and blocks as the writer thread does; (CPU s, file bytes)."""
     meta = SessionMeta(
@@ -235,7 +235,7 @@ def writer_path(folder: Path, runs: int, n: int = 150) -> tuple[list[dict], list
     """CPU per frame of the whole writer path per compression, and of its stages."""
     data = WriterInput(n)
     path = folder / "writer.mcap"
-    configs: list[tuple[str, Compression, Callable[..., Writer], str]] = [
+    configs: list[tuple[str, Compression, Callable[..., McapWriter], str]] = [
         (f"zstd {MCAP_ZSTD_LEVEL}", Compression.ZSTD, Writer, "mcap's Writer: the recorder before"),
         (
             f"zstd {MCAP_ZSTD_LEVEL}",

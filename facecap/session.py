@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from types import SimpleNamespace, TracebackType
-from typing import IO, Any, NamedTuple, Self, cast
+from typing import IO, Any, NamedTuple, Protocol, Self, cast
 
 import cv2
 import numpy as np
@@ -53,7 +53,7 @@ from mcap.records import (
 from mcap.stream_reader import MAGIC_SIZE, StreamReader
 from mcap.writer import LIBRARY_IDENTIFIER, MCAP0_MAGIC, CompressionType, Writer
 from mcap_protobuf.decoder import DecoderFactory
-from mcap_protobuf.schema import register_schema
+from mcap_protobuf.schema import build_file_descriptor_set
 
 from facecap import __version__
 from facecap.errors import FacecapWarning, ParameterError, SessionError, StorageError
@@ -64,6 +64,29 @@ except ImportError:  # mcap reads zstd chunks only with it
     ZstdError = McapError  # type: ignore[misc,assignment]
 #: MCAP record opcodes `SessionReader._chunk_messages` parses.
 _CHUNK_OPCODE, _MESSAGE_OPCODE = 0x06, 0x05
+
+
+class McapWriter(Protocol):
+    """What :class:`SessionWriter` calls on its MCAP writer: :class:`mcap.writer.Writer`'s
+    methods (also :class:`facecap.record.chunked.ZstdChunkWriter`'s)."""
+
+    def start(self, profile: str = ..., library: str = ...) -> Any: ...
+    def register_schema(self, name: str, encoding: str, data: bytes) -> int: ...
+    def register_channel(self, topic: str, message_encoding: str, schema_id: int) -> int: ...
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = ...
+    ) -> Any: ...
+    def add_metadata(self, name: str, data: dict[str, str]) -> Any: ...
+    def flush(self) -> Any: ...
+    def finish(self) -> Any: ...
+
+
+def _protobuf_schema(writer: McapWriter, message_class: Any) -> int:
+    """Register ``message_class``'s protobuf schema, as ``mcap_protobuf.schema.register_schema``."""
+    descriptor = build_file_descriptor_set(message_class=message_class)
+    return writer.register_schema(
+        message_class.DESCRIPTOR.full_name, "protobuf", descriptor.SerializeToString()
+    )
 
 
 def _zstd_decompressor() -> Any:
@@ -90,6 +113,7 @@ __all__ = [
     "AudioBlock",
     "Compression",
     "Frame",
+    "McapWriter",
     "RepairResult",
     "SessionMeta",
     "SessionReader",
@@ -330,9 +354,10 @@ class SessionWriter:
         created (refusing an existing one unless ``overwrite``). A seam for tests that need a
         disk that fills up.
     mcap_writer : callable
-        Makes the ``mcap.writer.Writer``, called as ``mcap_writer(stream, chunk_size=...,
-        compression=...)``: a seam for a Writer that compresses chunks at another zstd level
-        (the recorder's, :func:`facecap.record.storage.mcap_writer`).
+        Makes the MCAP writer (``mcap.writer.Writer`` or one with its methods), called as
+        ``mcap_writer(stream, chunk_size=..., compression=...)``: a seam for a writer that
+        compresses chunks at another zstd level (the recorder's,
+        :func:`facecap.record.storage.mcap_writer`).
 
     Attributes
     ----------
@@ -371,7 +396,7 @@ class SessionWriter:
         fsync: bool = False,
         overwrite: bool = False,
         opener: Callable[[Path, bool], IO[bytes]] | None = None,
-        mcap_writer: Callable[..., Writer] = Writer,
+        mcap_writer: Callable[..., McapWriter] = Writer,
     ) -> None:
         if chunk_size_bytes <= 0:
             raise ParameterError(f"chunk_size_bytes must be > 0, got {chunk_size_bytes}")
@@ -397,11 +422,11 @@ class SessionWriter:
                 )
                 self._mcap.start(library=f"facecap/{__version__}; {LIBRARY_IDENTIFIER}")
                 self._image_channel = self._mcap.register_channel(
-                    IMAGE_TOPIC, "protobuf", register_schema(self._mcap, RawImage)
+                    IMAGE_TOPIC, "protobuf", _protobuf_schema(self._mcap, RawImage)
                 )
                 self._audio_channel = (
                     self._mcap.register_channel(
-                        AUDIO_TOPIC, "protobuf", register_schema(self._mcap, RawAudio)
+                        AUDIO_TOPIC, "protobuf", _protobuf_schema(self._mcap, RawAudio)
                     )
                     if self.meta.audio_channels
                     else None

@@ -1,15 +1,17 @@
-"""The recorder's chunk compression: zstd at its own level, in standard MCAP files."""
+"""The recorder's chunk compression: zstd at its own level, in standard MCAP files.
+
+Its writer (facecap.record.chunked) is checked against mcap's own reader and Writer."""
 
 import numpy as np
 import pytest
 import zstandard
-from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.reader import SeekingReader, make_reader
+from mcap.records import Chunk, Footer, Message
 from mcap.stream_reader import StreamReader
 
 from facecap.errors import ParameterError
-from facecap.record.storage import chunk_zstd_level, mcap_writer
-from facecap.session import SessionMeta, SessionWriter, open_session
+from facecap.record.storage import mcap_writer
+from facecap.session import Compression, SessionMeta, SessionWriter, open_session
 
 META = SessionMeta(
     width=64,
@@ -40,7 +42,6 @@ def _chunks(path):
 
 
 def test_zstd_chunks_at_the_recorders_level_in_a_standard_file(tmp_path):
-    assert chunk_zstd_level() == 1
     frames = _frames(60)
     path = tmp_path / "level1.mcap"
     _write(path, frames, mcap_writer=mcap_writer(1))
@@ -60,9 +61,9 @@ def test_zstd_chunks_at_the_recorders_level_in_a_standard_file(tmp_path):
         assert all(np.array_equal(f.image, frames[f.index]) for f in session.frames())
 
 
-def test_the_leveled_writer_at_mcaps_level_writes_mcaps_own_bytes(tmp_path):
-    # The guard on running mcap's private chunk method with another compressor: at mcap's
-    # level, nothing else in the file may change.
+def test_at_mcaps_level_the_file_is_byte_for_byte_mcaps_own(tmp_path):
+    # The layout (records, indexes, summary, statistics, CRCs) is mcap's Writer's: at mcap's
+    # zstd level only the compressor could differ, and it does not.
     frames = _frames(30)
     _write(tmp_path / "mcap.mcap", frames)
     _write(tmp_path / "ours.mcap", frames, mcap_writer=mcap_writer(3))
@@ -72,3 +73,36 @@ def test_the_leveled_writer_at_mcaps_level_writes_mcaps_own_bytes(tmp_path):
 def test_a_zstd_level_out_of_range():
     with pytest.raises(ParameterError, match="zstd_level 0: must be 1 to 22"):
         mcap_writer(0)
+
+
+def test_every_reading_route_of_mcap_accepts_the_file(tmp_path):
+    frames = _frames(60)
+    path = tmp_path / "level1.mcap"
+    _write(path, frames, mcap_writer=mcap_writer(1))
+    with open(path, "rb") as f:
+        records = list(StreamReader(f, validate_crcs=True).records)  # chunk CRCs checked
+    assert sum(isinstance(r, Message) for r in records) == 120
+    assert isinstance(records[-1], Footer) and records[-1].summary_crc != 0
+    with open(path, "rb") as f:
+        reader = SeekingReader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        assert summary is not None
+        stats = summary.statistics
+        assert stats is not None and stats.chunk_count == len(summary.chunk_indexes) > 5
+        assert stats.message_count == 120 and stats.channel_count == 3
+        assert (stats.message_start_time, stats.message_end_time) == (0, 59 * 33_333_333)
+        images = list(reader.iter_messages(topics=["/camera/image"]))
+        assert [m.log_time for _, _, m in images] == [k * 33_333_333 for k in range(60)]
+        later = list(reader.iter_messages(starting_at=30 * 33_333_333, log_time_order=False))
+        assert len(later) == 60  # 30 frames and 30 audio blocks, found through the indexes
+        assert [m.name for m in reader.iter_metadata()] == ["facecap.session"]
+
+
+def test_lz4_and_none_stay_with_mcaps_writer(tmp_path):
+    frames = _frames(10)
+    for compression in (Compression.LZ4, Compression.NONE):
+        ours = tmp_path / f"ours-{compression.value}.mcap"
+        theirs = tmp_path / f"mcap-{compression.value}.mcap"
+        _write(ours, frames, compression=compression, mcap_writer=mcap_writer(1))
+        _write(theirs, frames, compression=compression)
+        assert ours.read_bytes() == theirs.read_bytes()

@@ -73,7 +73,6 @@ from facecap.record.storage import (
     ZSTD_LEVEL,
     Roi,
     apply_floor,
-    chunk_zstd_level,
     find_bright_spots,
     mcap_writer,
     write_preview,
@@ -528,7 +527,7 @@ class _Recording:
             "recorder": "facecap record",
         }
         if p.compression is Compression.ZSTD:
-            extra["compression_level"] = str(chunk_zstd_level(p.zstd_level))
+            extra["compression_level"] = str(p.zstd_level)
         if p.roi is not None:
             extra |= {
                 "roi": str(p.roi),

@@ -8,20 +8,18 @@ real time. Feedback counts the bright markers in a frame and writes a preview im
 
 from __future__ import annotations
 
-import functools
 import os
-import types
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO
 
 import cv2
 import numpy as np
-import zstandard
-from mcap.writer import Writer
+from mcap.writer import CompressionType, Writer
 
 from facecap.errors import ParameterError
+from facecap.record.chunked import ZstdChunkWriter
 
 __all__ = [
     "MARKER_THRESHOLD",
@@ -30,7 +28,6 @@ __all__ = [
     "ZSTD_LEVEL",
     "Roi",
     "apply_floor",
-    "chunk_zstd_level",
     "find_bright_spots",
     "mcap_writer",
     "write_preview",
@@ -46,17 +43,6 @@ PREVIEW_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp")
 ZSTD_LEVEL = 1
 #: The level mcap's own Writer compresses at (``zstandard.compress``'s default).
 MCAP_ZSTD_LEVEL = 3
-
-# mcap's Writer (1.2 to 1.6 at least) compresses a chunk with ``zstandard.compress(data)`` in
-# its private chunk method and has no level option. A Writer from mcap_writer() runs that same
-# method with only the name ``zstandard`` bound to a compressor at another level; if a later
-# mcap no longer looks like that, mcap's own Writer is used (level 3: same files, more CPU).
-_FINALIZE_CHUNK = getattr(Writer, "_Writer__finalize_chunk", None)
-_CAN_SET_LEVEL = (
-    isinstance(_FINALIZE_CHUNK, types.FunctionType)
-    and _FINALIZE_CHUNK.__closure__ is None
-    and "zstandard" in _FINALIZE_CHUNK.__code__.co_names
-)
 
 
 @dataclass(frozen=True)
@@ -140,42 +126,14 @@ def apply_floor(image: np.ndarray, floor: int) -> np.ndarray:
     return out
 
 
-class _ZstdAt:
-    """The ``zstandard`` module as mcap's chunk method sees it: ``compress`` at one level."""
+def mcap_writer(zstd_level: int = ZSTD_LEVEL) -> Callable[..., Writer | ZstdChunkWriter]:
+    """A maker of MCAP writers whose zstd chunks are compressed at ``zstd_level``.
 
-    def __init__(self, level: int) -> None:
-        self._compressor = zstandard.ZstdCompressor(level=level)
-
-    def compress(self, data: bytes) -> bytes:
-        return self._compressor.compress(data)
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(zstandard, name)
-
-
-class _LeveledWriter(Writer):
-    """mcap's Writer, its zstd chunks compressed at ``zstd_level``."""
-
-    def __init__(self, output: Any, *, zstd_level: int, **options: Any) -> None:
-        super().__init__(output, **options)
-        assert isinstance(_FINALIZE_CHUNK, types.FunctionType)
-        scope = {**_FINALIZE_CHUNK.__globals__, "zstandard": _ZstdAt(zstd_level)}
-        finalize = types.FunctionType(_FINALIZE_CHUNK.__code__, scope, _FINALIZE_CHUNK.__name__)
-        self._Writer__finalize_chunk = types.MethodType(finalize, self)
-
-
-def chunk_zstd_level(zstd_level: int = ZSTD_LEVEL) -> int:
-    """The level :func:`mcap_writer` really compresses zstd chunks at (``MCAP_ZSTD_LEVEL`` if
-    the installed mcap cannot be given one)."""
-    return zstd_level if _CAN_SET_LEVEL else MCAP_ZSTD_LEVEL
-
-
-def mcap_writer(zstd_level: int = ZSTD_LEVEL) -> Callable[..., Writer]:
-    """A maker of mcap Writers whose zstd chunks are compressed at ``zstd_level``.
-
-    For :class:`facecap.session.SessionWriter`'s ``mcap_writer``. The files are standard MCAP
-    (a zstd frame is read alike at any level); only the CPU and the size change. Each Writer
-    also keeps one zstd context for all its chunks, where mcap makes one per chunk.
+    For :class:`facecap.session.SessionWriter`'s ``mcap_writer``, called as
+    ``maker(stream, chunk_size=..., compression=...)``: zstd chunks are written by
+    :class:`~facecap.record.chunked.ZstdChunkWriter` (mcap's Writer has no level option), lz4
+    and uncompressed ones by mcap's own Writer. The files are standard MCAP (a zstd frame is
+    read alike at any level); only the CPU and the size change.
 
     Parameters
     ----------
@@ -189,9 +147,15 @@ def mcap_writer(zstd_level: int = ZSTD_LEVEL) -> Callable[..., Writer]:
     """
     if not 1 <= zstd_level <= 22:
         raise ParameterError(f"zstd_level {zstd_level}: must be 1 to 22 (1 is the fastest)")
-    if not _CAN_SET_LEVEL:
-        return Writer
-    return functools.partial(_LeveledWriter, zstd_level=zstd_level)
+
+    def make(
+        output: IO[bytes], *, chunk_size: int, compression: CompressionType
+    ) -> Writer | ZstdChunkWriter:
+        if compression is CompressionType.ZSTD:
+            return ZstdChunkWriter(output, chunk_size=chunk_size, zstd_level=zstd_level)
+        return Writer(output, chunk_size=chunk_size, compression=compression)
+
+    return make
 
 
 def find_bright_spots(image: np.ndarray) -> np.ndarray:
