@@ -25,8 +25,6 @@ from typing import TYPE_CHECKING, Any
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.sparse import lil_matrix
 from scipy.spatial.transform import Rotation
 
 from facecap.errors import LayoutError
@@ -193,60 +191,30 @@ def fit_rigid_model(
         ]
     )
     rv0 = Rotation.from_matrix(r0).as_rotvec()
-    # Jacobian structure: a reprojection depends on its frame's pose and its marker's position.
     n_obs = (n_f + 1) * m * 2
-    # (Through the scale, every residual depends on the whole model.)
-    sp = lil_matrix((n_obs + 2 * m + 1, 3 * m + 6 * n_f), dtype=np.int8)
-    sp[:, : 3 * m] = 1
-    for f in range(1, n_f + 1):
-        sp[f * 2 * m : (f + 1) * 2 * m, 3 * m + 6 * (f - 1) : 3 * m + 6 * f] = 1
     # Lateral positions are what the images tell best; a weak prior only keeps them bounded.
     lateral_sigma_mm = 20.0
+    adjust = _Adjustment(
+        obs, seen, k_mat, np.r_[rv0, t0], start, d, c0, target, prior_sigma_mm, lateral_sigma_mm
+    )
 
     def scaled(x: np.ndarray) -> np.ndarray:
-        """The model of parameters `x`, scaled about the neutral camera to the layout's spread
-        (a scale the images cannot tell; held exactly, not by a stiff residual)."""
-        pts = x[: 3 * m].reshape(m, 3)
-        return c0 + (pts - c0) * (target / _spread(pts))
-
-    def residuals(x: np.ndarray, noise: float) -> np.ndarray:
-        pts = scaled(x)
-        pose = np.concatenate([np.r_[rv0, t0][None], x[3 * m :].reshape(n_f, 6)])
-        r = Rotation.from_rotvec(pose[:, :3]).as_matrix()
-        cam = np.einsum("fij,mj->fmi", r, pts) + pose[:, None, 3:]
-        p = cam @ k_mat.T
-        res = (p[..., :2] / p[..., 2:3] - obs) / noise
-        res[~seen] = 0.0
-        off = pts - start
-        along = np.sum(off * d, axis=1)
-        across = np.linalg.norm(off - along[:, None] * d, axis=1)
-        prior = np.stack([along / prior_sigma_mm, across / lateral_sigma_mm], axis=1)
-        raw = _spread(x[: 3 * m].reshape(m, 3)) - target  # pins what `scaled` ignores
-        return np.concatenate([res.ravel(), prior.ravel(), [raw / 0.01]])
+        return adjust.scaled(x[: 3 * m].reshape(m, 3))
 
     noise = noise_px
     x = x0
     for attempt in range(3):
         # Again while the noise estimate moves: the first pass's residuals measure the tracking
         # noise without the layout's model error, which the starting estimate still contained.
-        sol = least_squares(
-            residuals,
-            x,
-            jac_sparsity=sp.tocsr(),
-            method="trf",
-            x_scale="jac",
-            ftol=1e-5,
-            xtol=1e-6,
-            args=(noise,),
-        )
-        x = sol.x
-        res = sol.fun[:n_obs].reshape(n_f + 1, m, 2)[seen] * noise
+        x = adjust.solve(x, noise)
+        fun = adjust.residuals(x, noise)
+        res = fun[:n_obs].reshape(n_f + 1, m, 2)[seen] * noise
         dof = max(int(seen.sum()) * 2 - 6 * n_f - 3 * m + 1, 1)
         new = max(float(np.sqrt(np.sum(res**2) / dof)), MIN_NOISE_PX)
         if abs(new - noise) < 0.1 * noise or attempt == 2:
             break
         noise = new
-    cov_x = _model_covariance(sol.jac, 3 * m, n_f)
+    cov_x = _model_covariance(adjust.full_jacobian(x, noise), 3 * m, n_f)
     # Through `scaled` (numerically): the scale direction the parameters leave free drops out.
     js = np.empty((3 * m, 3 * m))
     for c in range(3 * m):
@@ -258,7 +226,7 @@ def fit_rigid_model(
     se = np.sqrt(
         np.maximum([d[i] @ cov[3 * i : 3 * i + 3, 3 * i : 3 * i + 3] @ d[i] for i in range(m)], 0)
     )
-    res = sol.fun[:n_obs].reshape(n_f + 1, m, 2)[seen] * noise
+    res = fun[:n_obs].reshape(n_f + 1, m, 2)[seen] * noise
     # Keep the measured model only where it fits clearly better than the layout's: a model
     # that is right already gains only noise (about 3m in χ²), and its refit would add noise
     # to every pose.
@@ -266,7 +234,7 @@ def fit_rigid_model(
         [Rotation.from_matrix(rot[frames]).as_rotvec(), trans_mm[frames]], axis=1
     )
     gain = _layout_chi2(prior_mm, obs, seen, k_mat, layout_poses, rl0, tl0, noise) - float(
-        np.sum(sol.fun[:n_obs] ** 2)
+        np.sum(fun[:n_obs] ** 2)
     )
     accept = 3.0 * m + 5.0 * np.sqrt(6.0 * m)
     source = tuple(
@@ -290,6 +258,176 @@ def fit_rigid_model(
         noise_px=noise,
         frames=n_f,
     )
+
+
+def _left_jacobian(rv: np.ndarray) -> np.ndarray:
+    """(n, 3, 3) left Jacobians of rotation vectors `rv` (n, 3): d(R(ω)·X)/dω = −[R X]× J(ω)."""
+    theta = np.linalg.norm(rv, axis=1)
+    w = np.zeros((len(rv), 3, 3))
+    w[:, 0, 1], w[:, 0, 2], w[:, 1, 2] = -rv[:, 2], rv[:, 1], -rv[:, 0]
+    w -= w.transpose(0, 2, 1)
+    small = theta < 1e-6
+    th = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5, (1.0 - np.cos(th)) / th**2)
+    b = np.where(small, 1.0 / 6.0, (th - np.sin(th)) / th**3)
+    return np.eye(3) + a[:, None, None] * w + b[:, None, None] * (w @ w)
+
+
+def _cross_matrix(v: np.ndarray) -> np.ndarray:
+    """(..., 3, 3) [v]×, the matrix of v × ·."""
+    c = np.zeros((*v.shape[:-1], 3, 3))
+    c[..., 0, 1], c[..., 0, 2], c[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    return c - np.swapaxes(c, -1, -2)
+
+
+class _Adjustment:
+    """The rigid model's bundle adjustment: residuals, their analytic Jacobian and a
+    Levenberg–Marquardt solver that uses its block-arrow structure.
+
+    Parameters x: the raw model (m, 3; the images see it through `scaled`), then each adjusted
+    frame's head pose (rotation vector, translation; 6 per frame). Residuals: every
+    observation's reprojection error (the neutral frame first, at its fixed pose), px / noise;
+    each marker's offset from its neutral-ray start along and across the ray over the priors'
+    σ; the raw model's spread off the layout's over 0.01 mm (which `scaled` ignores).
+    """
+
+    def __init__(
+        self,
+        obs: np.ndarray,
+        seen: np.ndarray,
+        k_mat: np.ndarray,
+        pose0: np.ndarray,
+        start: np.ndarray,
+        rays: np.ndarray,
+        c0: np.ndarray,
+        target: float,
+        along_sigma_mm: float,
+        across_sigma_mm: float,
+    ) -> None:
+        self.obs, self.seen, self.k_mat, self.pose0 = obs, seen, k_mat, pose0
+        self.start, self.rays, self.c0, self.target = start, rays, c0, target
+        self.along_sigma_mm, self.across_sigma_mm = along_sigma_mm, across_sigma_mm
+        self.m = obs.shape[1]
+        self.n_f = len(obs) - 1
+
+    def scaled(self, pts: np.ndarray) -> np.ndarray:
+        """The model of raw points `pts` (m, 3), scaled about the neutral camera to the layout's
+        spread (a scale the images cannot tell; held exactly, not by a stiff residual)."""
+        return self.c0 + (pts - self.c0) * (self.target / _spread(pts))
+
+    def _poses(self, x: np.ndarray) -> np.ndarray:
+        return np.concatenate([self.pose0[None], x[3 * self.m :].reshape(self.n_f, 6)])
+
+    def residuals(self, x: np.ndarray, noise: float) -> np.ndarray:
+        """The residual vector at `x` (see the class notes for its order)."""
+        m = self.m
+        raw = x[: 3 * m].reshape(m, 3)
+        pts = self.scaled(raw)
+        pose = self._poses(x)
+        r = Rotation.from_rotvec(pose[:, :3]).as_matrix()
+        cam = np.einsum("fij,mj->fmi", r, pts) + pose[:, None, 3:]
+        p = cam @ self.k_mat.T
+        res = (p[..., :2] / p[..., 2:3] - self.obs) / noise
+        res[~self.seen] = 0.0
+        off = pts - self.start
+        along = np.sum(off * self.rays, axis=1)
+        across = np.linalg.norm(off - along[:, None] * self.rays, axis=1)
+        prior = np.stack([along / self.along_sigma_mm, across / self.across_sigma_mm], axis=1)
+        spread = (_spread(raw) - self.target) / 0.01
+        return np.concatenate([res.ravel(), prior.ravel(), [spread]])
+
+    def jacobian(self, x: np.ndarray, noise: float) -> tuple[np.ndarray, np.ndarray]:
+        """The Jacobian at `x` in blocks: (R, 3m) with respect to the model (every residual),
+        and (S, 2m, 6) of each adjusted frame's reprojections with respect to its pose."""
+        m, n_f, k_mat = self.m, self.n_f, self.k_mat
+        raw = x[: 3 * m].reshape(m, 3)
+        spread = _spread(raw)
+        s = self.target / spread
+        pts = self.c0 + (raw - self.c0) * s
+        centred = raw - raw.mean(axis=0)
+        # d pts / d raw: the scale's own change (ds/draw = −s·(raw − mean)/(m·spread²)) too.
+        ds = -s * centred / (m * spread**2)
+        j_scale = s * np.eye(3 * m) + np.outer((raw - self.c0).ravel(), ds.ravel())
+        pose = self._poses(x)
+        r = Rotation.from_rotvec(pose[:, :3]).as_matrix()
+        turned = np.einsum("fij,mj->fmi", r, pts)  # (S + 1, m, 3)
+        p = (turned + pose[:, None, 3:]) @ k_mat.T
+        proj = p[..., :2] / p[..., 2:3]
+        # d proj / d camera point: (K[:2] − proj ⊗ K[2]) / z.
+        a = (k_mat[None, None, :2, :] - proj[..., :, None] * k_mat[2]) / p[..., 2:3, None]
+        a = np.where(self.seen[..., None, None], a / noise, 0.0)  # (S + 1, m, 2, 3)
+        d_pts = np.einsum("fmab,fbc->fmac", a, r)  # wrt the marker's scaled position
+        n_obs = (n_f + 1) * m * 2
+        jm = np.zeros((n_obs + 2 * m + 1, 3 * m))
+        j_rows = j_scale.reshape(m, 3, 3 * m)
+        jm[:n_obs] = np.einsum("fmac,mck->fmak", d_pts, j_rows).reshape(n_obs, 3 * m)
+        off = pts - self.start
+        along = np.sum(off * self.rays, axis=1)
+        perp = off - along[:, None] * self.rays
+        across = np.linalg.norm(perp, axis=1)
+        unit = perp / np.where(across > 0, across, 1.0)[:, None]
+        prior = np.stack([self.rays / self.along_sigma_mm, unit / self.across_sigma_mm], axis=1)
+        jm[n_obs : n_obs + 2 * m] = np.einsum("mac,mck->mak", prior, j_rows).reshape(2 * m, -1)
+        jm[-1] = centred.ravel() / (m * spread) / 0.01
+        d_rot = -np.einsum(
+            "fmab,fmbc,fcd->fmad", a[1:], _cross_matrix(turned[1:]), _left_jacobian(pose[1:, :3])
+        )
+        jp = np.concatenate([d_rot, a[1:]], axis=3).reshape(n_f, 2 * m, 6)
+        return jm, jp
+
+    def full_jacobian(self, x: np.ndarray, noise: float) -> np.ndarray:
+        """The whole Jacobian at `x`, (R, 3m + 6S), dense (`_model_covariance` takes it)."""
+        m, n_f = self.m, self.n_f
+        jm, jp = self.jacobian(x, noise)
+        full = np.zeros((len(jm), 3 * m + 6 * n_f))
+        full[:, : 3 * m] = jm
+        for f in range(n_f):
+            rows = slice((f + 1) * 2 * m, (f + 2) * 2 * m)
+            full[rows, 3 * m + 6 * f : 3 * m + 6 * f + 6] = jp[f]
+        return full
+
+    def solve(self, x: np.ndarray, noise: float, max_iter: int = 200) -> np.ndarray:
+        """Minimise the residuals' squares from `x`: Levenberg–Marquardt, each step's normal
+        equations solved for the model through the Schur complement of the block-diagonal
+        pose part (12 + 6S unknowns cost a 12×12 solve and S 6×6 ones)."""
+        m, n_f = self.m, self.n_f
+        rows = np.arange(2 * m, (n_f + 1) * 2 * m).reshape(n_f, 2 * m)
+        fun = self.residuals(x, noise)
+        cost = float(fun @ fun)
+        lam = 1e-3
+        for _ in range(max_iter):
+            jm, jp = self.jacobian(x, noise)
+            h_mm = jm.T @ jm
+            g_m = jm.T @ fun
+            h_pp = np.einsum("fra,frb->fab", jp, jp)
+            g_p = np.einsum("fra,fr->fa", jp, fun[rows])
+            h_mp = np.einsum("frk,fra->fka", jm[rows], jp)  # (S, 3m, 6)
+            scale_m = np.maximum(np.diag(h_mm), 1e-12)
+            scale_p = np.maximum(np.einsum("faa->fa", h_pp), 1e-12)
+            while True:
+                hp = h_pp + lam * scale_p[:, :, None] * np.eye(6)
+                inv_mp = np.linalg.solve(hp, h_mp.transpose(0, 2, 1))  # (S, 6, 3m)
+                inv_g = np.linalg.solve(hp, g_p[..., None])[..., 0]
+                schur = h_mm + lam * np.diag(scale_m) - np.einsum("fka,fal->kl", h_mp, inv_mp)
+                rhs = -g_m + np.einsum("fka,fa->k", h_mp, inv_g)
+                step_m = np.linalg.solve(schur, rhs)
+                step_p = -inv_g - np.einsum("fak,k->fa", inv_mp, step_m)
+                step = np.concatenate([step_m, step_p.ravel()])
+                trial = x + step
+                fun_t = self.residuals(trial, noise)
+                cost_t = float(fun_t @ fun_t)
+                if cost_t <= cost:
+                    break
+                lam *= 10.0
+                if lam > 1e12:
+                    return x
+            small = np.linalg.norm(step) <= 1e-10 * (1e-10 + np.linalg.norm(x))
+            converged = cost - cost_t <= 1e-12 * cost or small
+            x, fun, cost = trial, fun_t, cost_t
+            lam = max(lam / 10.0, 1e-12)
+            if converged:
+                break
+        return x
 
 
 def _model_covariance(jac: Any, k: int, n_f: int) -> np.ndarray:
