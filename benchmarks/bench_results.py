@@ -55,7 +55,13 @@ def main() -> None:
         frames = len(result.frame)
 
         def one(w: object) -> Callable[[], None]:
-            return lambda: w.write(result, root / f"bench{w.suffix}")  # type: ignore[attr-defined]
+            def run() -> None:
+                path = root / f"bench{w.suffix}"  # type: ignore[attr-defined]
+                w.write(result, path)  # type: ignore[attr-defined]
+                # As in `write_outputs`: the C3D reads the WAV written before it.
+                result.written[w.name] = path  # type: ignore[attr-defined, union-attr]
+
+            return run
 
         written = [(f"write X{w.suffix}", cpu(one(w))) for w in writers()]
         outputs = load_outputs(out, "take")
