@@ -93,6 +93,21 @@ def test_formats_choose_the_outputs(speech, tmp_path):
     assert "trc" not in parse_formats(None) and "tracks" in parse_formats("all")
 
 
+def test_without_a_3d_pose_the_3d_columns_are_empty_and_the_report_strict_json(speech, tmp_path):
+    res, _ = speech
+    session = res.report["input"]["path"]
+    r = CliRunner().invoke(main, ["process", session, "-o", str(tmp_path), "--rectify", "multi"])
+    assert r.exit_code == 0, r.output
+    stem = res.tracks_path.name.split(".")[0]
+    text = (tmp_path / f"{stem}.report.json").read_text()
+    report = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in report.json"))
+    assert report["points_3d"]["z_source"] == "none"
+    assert report["points_3d"]["reference_plate_mm"] == [30.0, 30.0]
+    assert not (tmp_path / f"{stem}.c3d").exists()
+    _, (hx, sx) = columns(tmp_path / f"{stem}.tracks.csv", "hx", "sigma_px")
+    assert np.isnan(hx).all() and np.isfinite(sx).any()
+
+
 def test_faps_csv_holds_the_unrounded_faps(speech):
     res, truth = speech
     path = res.tracks_path.with_name(res.tracks_path.name.replace(".tracks.csv", ".faps.csv"))

@@ -480,7 +480,7 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
 
 def _plate_mm(xyz: np.ndarray | None, layout: Layout) -> list[float]:
     """The reference plate's extent (x, y) in the geometry used, mm."""
-    pts = (layout.xyz_mm if xyz is None else xyz)[layout.rigid]
+    pts = (layout.xyz_mm if xyz is None or np.isnan(xyz).any() else xyz)[layout.rigid]
     return [round(float(np.ptp(pts[:, 0])), 2), round(float(np.ptp(pts[:, 1])), 2)]
 
 
