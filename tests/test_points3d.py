@@ -104,6 +104,11 @@ def test_without_a_3d_pose_the_3d_columns_are_empty_and_the_report_strict_json(s
     assert report["points_3d"]["z_source"] == "none"
     assert report["points_3d"]["reference_plate_mm"] == [30.0, 30.0]
     assert not (tmp_path / f"{stem}.c3d").exists()
+    # Asked for by name, a format it cannot write is said so.
+    out2 = tmp_path / "asked"
+    args = ["process", session, "-o", str(out2), "--rectify", "multi", "--formats", "tracks,c3d"]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 0 and "c3d not written (a 3-D head pose is needed" in r.output
     _, (hx, sx) = columns(tmp_path / f"{stem}.tracks.csv", "hx", "sigma_px")
     assert np.isnan(hx).all() and np.isfinite(sx).any()
 

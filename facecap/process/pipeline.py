@@ -340,7 +340,7 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.outputs import REPORT_SUFFIX, parse_formats, write_outputs
+    from facecap.outputs import REPORT_SUFFIX, parse_formats, write_outputs, writers
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -356,6 +356,14 @@ def process_session(
     report_path = out / f"{path.stem}{REPORT_SUFFIX}"
     report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
     written = write_outputs(result, out, formats)
+    skipped = [w.name for w in writers() if w.name in formats and w.pose3d_only]
+    if p.formats is not None and skipped and not result.pose3d:
+        warnings.warn(
+            f"--formats {', '.join(skipped)} not written (a 3-D head pose is needed: "
+            f"--rectify pose3d, not {p.rectify.method.value})",
+            FacecapWarning,
+            stacklevel=2,
+        )
     seconds = time.perf_counter() - started
     result.timings["export"] = seconds - (t2 - started)
     result.timings["total"] = seconds
