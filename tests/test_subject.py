@@ -181,3 +181,66 @@ def test_the_default_layout_on_another_plate_measures_it(tmp_path):
     z = np.array([geometry["xyz_mm"][n][2] for n in load_layout().names[:4]])
     true = face.xyz_mm[:4, 2] * 30.0 / 32.5
     np.testing.assert_allclose(z - z.mean(), true - true.mean(), atol=0.3)
+
+
+def test_the_bundle_adjustment_reaches_the_least_squares_minimum(monkeypatch):
+    """The rigid model's own solver (`_Adjustment`, Levenberg–Marquardt on the block-arrow
+    normal equations with an analytic Jacobian) against finite differences and against SciPy's
+    trust-region solver run to tight tolerances on the same residuals."""
+    from scipy.optimize import least_squares
+
+    import facecap.process.subject as subject
+
+    cam = Camera()
+    f = 60
+    t = np.linspace(0.0, 1.0, f)
+    ypr = np.stack([20 * np.sin(2 * np.pi * t), 5 * np.sin(4 * np.pi * t), 2 * t], axis=1)
+    r, tr = cam.head_to_camera(ypr, np.zeros((f, 3)))
+    xy = cam.project(np.einsum("fij,mj->fmi", r, FACE.xyz_mm[:4]) + tr[:, None])
+    xy = xy + np.random.default_rng(3).normal(0, 0.02, xy.shape)
+    runs = []
+    solve = subject._Adjustment.solve
+
+    def recorded(self, x, noise, **kw):
+        out = solve(self, x, noise, **kw)
+        runs.append((self, x, noise, out))
+        return out
+
+    monkeypatch.setattr(subject._Adjustment, "solve", recorded)
+    square = load_layout().xyz_mm[:4]
+    fit = fit_rigid_model(xy, 0, cam.matrix, r, tr, square, 0.02)
+    assert fit.frames > 0 and runs
+    adjust, x0, noise, x = runs[-1]
+    # The analytic Jacobian is the residuals' derivative.
+    j = adjust.full_jacobian(x0, noise)
+    num = np.empty_like(j)
+    for c in range(j.shape[1]):
+        step = np.zeros_like(x0)
+        step[c] = 1e-6
+        num[:, c] = (adjust.residuals(x0 + step, noise) - adjust.residuals(x0 - step, noise)) / 2e-6
+    assert np.abs(j - num).max() < 1e-4 * max(np.abs(j).max(), 1.0)
+    # Its solution is SciPy's, run to tight tolerances on the same problem.
+    ref = least_squares(
+        adjust.residuals,
+        x0,
+        jac=adjust.full_jacobian,
+        method="trf",
+        tr_solver="exact",
+        x_scale="jac",
+        ftol=1e-14,
+        xtol=1e-14,
+        gtol=1e-14,
+        args=(noise,),
+    )
+    cost = float(np.sum(adjust.residuals(x, noise) ** 2))
+    assert cost <= 2 * ref.cost * (1 + 1e-8)  # scipy's cost is half the sum of squares
+    m = adjust.m
+    np.testing.assert_allclose(
+        adjust.scaled(x[: 3 * m].reshape(m, 3)),
+        adjust.scaled(ref.x[: 3 * m].reshape(m, 3)),
+        atol=1e-4,
+    )
+    # And the plate measured is the true one's shape (its size is the prior's: one camera does
+    # not tell it): sloping 10° back.
+    slope = np.degrees(np.arctan2(np.ptp(fit.xyz_mm[:, 2]), np.ptp(fit.xyz_mm[:, 1])))
+    assert slope == pytest.approx(10.0, abs=0.5)
