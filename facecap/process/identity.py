@@ -194,8 +194,11 @@ class IdentityCheck:
     def _costs(self, cam: np.ndarray, points: np.ndarray, owners: np.ndarray) -> np.ndarray:
         """(k, m) squared distance (mm²) of each point of `points` (k, 2), taken as each of the
         markers `owners` (indices), from where that marker was last seen on the face."""
-        off = self.offsets(cam, points)[:, owners]
-        return np.asarray(((off - self.last[owners][None]) ** 2).sum(axis=-1))
+        return self._misfit(self.offsets(cam, points), owners)
+
+    def _misfit(self, off: np.ndarray, owners: np.ndarray) -> np.ndarray:
+        """(k, m) `_costs` of points already as `offsets` (k, n, 2)."""
+        return np.asarray(((off[:, owners] - self.last[owners][None]) ** 2).sum(axis=-1))
 
     def _own(self, cam: np.ndarray, xy: np.ndarray, which: np.ndarray) -> np.ndarray:
         """(k, 2) the markers `which` (indices) as offsets from their own layout positions."""
@@ -225,7 +228,7 @@ class IdentityCheck:
         owners = np.flatnonzero(self.soft)
         k = np.arange(len(which))
         off = self.offsets(cam, xy[which])  # (k, n, 2): each point as each marker
-        cost = ((off[:, owners] - self.last[owners][None]) ** 2).sum(axis=-1)
+        cost = self._misfit(off, owners)
         own = np.searchsorted(owners, which)
         mine = cost[k, own].copy()
         cost[k, own] = np.inf
@@ -290,9 +293,8 @@ class IdentityCheck:
                         # ... where the face agrees: nearer its own last place than its holder's.
                         holder = d[taken].argmin(axis=1)
                         off = self.offsets(cam, at[taken])
-                        k = np.arange(len(taken))
-                        mine = ((off[k, taken] - self.last[taken]) ** 2).sum(axis=-1)
-                        theirs = ((off[k, holder] - self.last[holder]) ** 2).sum(axis=-1)
+                        mine = np.diag(self._misfit(off, taken))
+                        theirs = np.diag(self._misfit(off, holder))
                         taken = taken[mine <= SWAP_SHARE * theirs]
                     hint[taken] = at[taken]
                     return Checked(xy, found & ~wrong, how, hint, confirmed=True)

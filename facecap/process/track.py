@@ -396,13 +396,7 @@ class Tracker:
         newly_lost = self.found & ~found
         if newly_lost.any():
             # Remember where it was relative to the face, to look for it there again.
-            inv = np.linalg.inv(self._head_pose())
-            self.disp_neutral[newly_lost] = (
-                _apply_h(inv, self.xy[newly_lost]) - self.neutral_xy[newly_lost]
-            )
-            cam = self._camera(self.xy, self.found)
-            if cam is not None:
-                self.disp_camera[newly_lost] = self.xy[newly_lost] - self._image(cam, newly_lost)
+            self._remember_offsets(newly_lost, self.xy[newly_lost])
         self.xy = np.where(found[:, None], xy, pred)
         # Markers the whole frame identified where the tracker had none or another: looked
         # for there next frame.
@@ -412,11 +406,7 @@ class Tracker:
         self.found = found
         if known.any():
             # A lost marker is predicted from its offset on the face: the hint's, now.
-            inv = np.linalg.inv(self._head_pose())
-            self.disp_neutral[known] = _apply_h(inv, hint[known]) - self.neutral_xy[known]
-            cam = self._camera(self.xy, found)
-            if cam is not None:
-                self.disp_camera[known] = hint[known] - self._image(cam, known)
+            self._remember_offsets(known, hint[known])
         self.peak[found] = peak[found]
         # Averaged over frames: a share's count on the coarse grid varies with the spot's
         # sub-pixel phase.
@@ -431,6 +421,16 @@ class Tracker:
         # off), and dropping it from the tracker's state would send it looking elsewhere.
         reported = found & (how != FIT_FAILED)
         return np.where(reported[:, None], xy - bias, np.nan), reported
+
+    def _remember_offsets(self, which: np.ndarray, at: np.ndarray) -> None:
+        """Keep the lost markers `which` (mask) at `at` (k, 2) as offsets on the face, from
+        which `predict` places them: from their neutral positions through the head pose, and
+        from where the affine camera images them, both of the tracker's present state."""
+        inv = np.linalg.inv(self._head_pose())
+        self.disp_neutral[which] = _apply_h(inv, at) - self.neutral_xy[which]
+        cam = self._camera(self.xy, self.found)
+        if cam is not None:
+            self.disp_camera[which] = at - self._image(cam, which)
 
     def _plausible(self, count: np.ndarray, peak: np.ndarray, growth: float) -> np.ndarray:
         """(n,) bool: each marker's share-out (`count` coarse pixels, `peak`) is a spot of its
