@@ -91,6 +91,9 @@ def test_formats_choose_the_outputs(speech, tmp_path):
     r = CliRunner().invoke(main, ["process", session, "-o", str(tmp_path), "--formats", "tracks,x"])
     assert r.exit_code != 0 and "unknown format 'x'" in r.output
     assert "trc" not in parse_formats(None) and "tracks" in parse_formats("all")
+    # The option's help names every format (it is written out, to keep the CLI's start light).
+    usage = " ".join(CliRunner().invoke(main, ["process", "--help"]).output.split())
+    assert all(f" {name}," in usage or f" {name} " in usage for name in parse_formats("all"))
 
 
 def test_without_a_3d_pose_the_3d_columns_are_empty_and_the_report_strict_json(speech, tmp_path):

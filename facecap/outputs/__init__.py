@@ -145,8 +145,8 @@ class Writer:
     """One output format: ``name`` (for ``--formats``), ``suffix`` and ``write(result, path)``.
 
     `default`: written unless ``--formats`` says otherwise; `pose3d_only`: only for takes with
-    a 3-D head pose (skipped silently otherwise); `own_temp`: the writer writes `path` itself
-    atomically (given the final path)."""
+    a 3-D head pose (skipped otherwise: `process_session` says so when it was asked for by
+    name); `own_temp`: the writer writes `path` itself atomically (given the final path)."""
 
     name: str
     suffix: str
@@ -154,7 +154,6 @@ class Writer:
     default: bool = True
     pose3d_only: bool = False
     own_temp: bool = False
-    doc: str = ""
 
 
 _REGISTRY: dict[str, Writer] = {}

@@ -260,4 +260,4 @@ def write(result: TakeResults, path: Path) -> None:
         w.write(f)
 
 
-register(Writer("c3d", ".c3d", write, pose3d_only=True, doc="3-D points, audio, events (C3D)"))
+register(Writer("c3d", ".c3d", write, pose3d_only=True))

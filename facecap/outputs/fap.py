@@ -12,4 +12,4 @@ def write(result: TakeResults, path: Path) -> None:
     write_fap(path, result.stem, result.fap_fps, result.fap_numbers, result.fap_grid)
 
 
-register(Writer("fap", ".fap", write, own_temp=True, doc="MPEG-4 FAP file"))
+register(Writer("fap", ".fap", write, own_temp=True))

@@ -31,4 +31,4 @@ def write(result: TakeResults, path: Path) -> None:
         fh.write(header + "\n" + "\n".join(lines.tolist()) + "\n")
 
 
-register(Writer("faps", ".faps.csv", write, doc="unrounded FAPs per video frame"))
+register(Writer("faps", ".faps.csv", write))

@@ -14,4 +14,4 @@ def write(result: TakeResults, path: Path) -> None:
     )
 
 
-register(Writer("head", ".head.csv", write, pose3d_only=True, doc="head pose"))
+register(Writer("head", ".head.csv", write, pose3d_only=True))

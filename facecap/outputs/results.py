@@ -34,4 +34,4 @@ def write(result: TakeResults, path: Path) -> None:
     )
 
 
-register(Writer("results", ".results.mcap", write, own_temp=True, doc="Foxglove overlays"))
+register(Writer("results", ".results.mcap", write, own_temp=True))

@@ -14,4 +14,4 @@ def write(result: TakeResults, path: Path) -> None:
         write_subject(path, result.subject)
 
 
-register(Writer("subject", ".subject.toml", write, pose3d_only=True, doc="subject geometry"))
+register(Writer("subject", ".subject.toml", write, pose3d_only=True))

@@ -27,4 +27,4 @@ def write(result: TakeResults, path: Path) -> None:
     )
 
 
-register(Writer("tracks", ".tracks.csv", write, doc="points: px and mm"))
+register(Writer("tracks", ".tracks.csv", write))

@@ -70,4 +70,4 @@ def write(result: TakeResults, path: Path) -> None:
                 f.write(f"{number}\t{time_s:.6f}\t" + "\t".join(row) + "\t\n")
 
 
-register(Writer("trc", ".trc", write, default=False, pose3d_only=True, doc="3-D points (OpenSim)"))
+register(Writer("trc", ".trc", write, default=False, pose3d_only=True))

@@ -13,4 +13,4 @@ def write(result: TakeResults, path: Path) -> None:
     result.audio = export_wav(result.session_path, path, first_frame_ns=result.first_ns)
 
 
-register(Writer("wav", ".wav", write, own_temp=True, doc="aligned audio"))
+register(Writer("wav", ".wav", write, own_temp=True))

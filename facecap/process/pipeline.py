@@ -263,11 +263,10 @@ def compute_take(
     fap_grid, _ = resample_faps(grid_values, grid_times, fps_out)
     pose3d = p.rectify.method is RectifyMethod.POSE3D
     f_n, n = take.found.shape
+    # NaN where lost already: rectify's rays through a lost marker's (NaN) point.
     none3 = np.full((f_n, n, 3), np.nan)
     head_mm = rect.head_mm if rect.head_mm is not None else none3
     camera_mm = rect.camera_mm if rect.camera_mm is not None else none3
-    reported = take.found[..., None]
-    head_mm, camera_mm = np.where(reported, head_mm, np.nan), np.where(reported, camera_mm, np.nan)
     sigma_px = point_sigma_px(take.xy, take.found, take.frame)
     quality = None
     if pose3d and rect.pose is not None:
@@ -340,7 +339,7 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.outputs import REPORT_SUFFIX, parse_formats, write_outputs, writers
+    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, write_outputs, writers
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -367,12 +366,12 @@ def process_session(
     seconds = time.perf_counter() - started
     result.timings["export"] = seconds - (t2 - started)
     result.timings["total"] = seconds
-    result.report = take_report(result, [w.name for w in written])
+    result.report = take_report(result, [file.name for file in written])
     with atomic_output(report_path) as tmp:
         tmp.write_text(json.dumps(result.report, indent=2), encoding="utf-8")
     take = result.take
     return ProcessResult(
-        result.written.get("tracks", out / f"{path.stem}.tracks.csv"),
+        result.written.get("tracks", output_paths(out, path.stem, ["tracks"])["tracks"]),
         report_path,
         int(len(take.frame)),
         int(take.neutral.frame.index),
@@ -452,9 +451,7 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
                 f"the reference plate of {'the subject file' if p.subject_path else 'the layout'}"
                 f" {layout.name!r}"
             ),
-            "reference_plate_mm": _plate_mm(
-                rect.xyz_mm if rect.xyz_mm is not None else None, layout
-            ),
+            "reference_plate_mm": _plate_mm(rect.xyz_mm, layout),
             "sigma_px_median": _median_or_none(result.sigma_px),
             "sigma_mm_median": _median_or_none(result.sigma_mm),
         },
