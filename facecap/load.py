@@ -94,7 +94,7 @@ class Take:
     head_mm : (F, n, 3)
         hx, hy, hz: head axes, mm (x toward the subject's left, y up, z toward the camera;
         head-on in the neutral frame; z is the marker's neutral depth). NaN in files written
-        before 0.14 and without a 3-D head pose.
+        before these columns existed and without a 3-D head pose.
     camera_mm : (F, n, 3)
         cx, cy, cz: camera axes, mm (x right, y down, z away).
     tracked : (F, n) bool

@@ -10,7 +10,7 @@ away, or out of the window; its x, y are empty). Then, in mm: ``hx,hy,hz`` the p
 head's axes (x toward the subject's left, y up, z toward the camera, head-on in the neutral
 frame; z is the marker's neutral depth), ``cx,cy,cz`` in the camera's (x right, y down, z away)
 — empty without a 3-D head pose — and last ``sigma_px,sigma_mm``, the point's uncertainty
-(`quality`). Files of facecap before 0.14 end at ``status``.
+(`quality`). Files written before these columns existed end at ``status``.
 """
 
 from __future__ import annotations
@@ -26,14 +26,10 @@ TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status,hx,hy,hz,cx,cy,cz,sigma_px,si
 EXTRA_COLUMNS = 8
 
 
-def _num(v: float) -> str:
-    """A number with 3 decimals (1/1000 px), empty for NaN."""
-    return "" if v != v else f"{v:.3f}"
-
-
-def _num4(v: float) -> str:
-    """A number with 4 decimals (uncertainties of hundredths), empty for NaN."""
-    return "" if v != v else f"{v:.4f}"
+def _num(v: float, digits: int = 3) -> str:
+    """A number with 3 decimals (1/1000 px) or `digits` (uncertainties of hundredths: 4), empty
+    for NaN."""
+    return "" if v != v else f"{v:.{digits}f}"
 
 
 def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
@@ -84,7 +80,7 @@ class TracksWriter:
             for name, (x, y), (rx, ry), ok, more in zip(
                 self._names, xy.tolist(), rxy.tolist(), found.tolist(), extra.tolist(), strict=True
             ):
-                tail = ",".join([*map(_num, more[:6]), *(_num4(v) for v in more[6:])])
+                tail = ",".join([*map(_num, more[:6]), *(_num(v, 4) for v in more[6:])])
                 lines.append(
                     f"{head}{name},{_num(x)},{_num(y)},{_num(rx)},{_num(ry)},"
                     f"{'tracked' if ok else 'lost'},{tail}\n"
