@@ -263,9 +263,7 @@ def fit_rigid_model(
 def _left_jacobian(rv: np.ndarray) -> np.ndarray:
     """(n, 3, 3) left Jacobians of rotation vectors `rv` (n, 3): d(R(ω)·X)/dω = −[R X]× J(ω)."""
     theta = np.linalg.norm(rv, axis=1)
-    w = np.zeros((len(rv), 3, 3))
-    w[:, 0, 1], w[:, 0, 2], w[:, 1, 2] = -rv[:, 2], rv[:, 1], -rv[:, 0]
-    w -= w.transpose(0, 2, 1)
+    w = _cross_matrix(rv)
     small = theta < 1e-6
     th = np.where(small, 1.0, theta)
     a = np.where(small, 0.5, (1.0 - np.cos(th)) / th**2)
