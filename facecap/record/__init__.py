@@ -7,7 +7,14 @@ video's frames as images.
 """
 
 from facecap.record.clock import Clock, Pacer, Tick
-from facecap.record.recorder import RecordParams, RecordResult, RecordStatus, StopReason, record
+from facecap.record.recorder import (
+    RecordObserver,
+    RecordParams,
+    RecordResult,
+    RecordStatus,
+    StopReason,
+    record,
+)
 from facecap.record.sources import (
     AudioChunk,
     AudioSource,
@@ -24,6 +31,7 @@ __all__ = [
     "AudioSource",
     "Clock",
     "Pacer",
+    "RecordObserver",
     "RecordParams",
     "RecordResult",
     "RecordStatus",

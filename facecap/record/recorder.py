@@ -43,7 +43,7 @@ import signal
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
@@ -79,7 +79,14 @@ from facecap.record.storage import (
 )
 from facecap.session import Compression, SessionMeta, SessionWriter, create_file, open_session
 
-__all__ = ["END_METADATA_NAME", "RecordParams", "RecordResult", "RecordStatus", "StopReason"]
+__all__ = [
+    "END_METADATA_NAME",
+    "RecordObserver",
+    "RecordParams",
+    "RecordResult",
+    "RecordStatus",
+    "StopReason",
+]
 
 END_METADATA_NAME = "facecap.session.end"
 #: The audio start is estimated over this much audio before the first block is stamped.
@@ -352,6 +359,35 @@ class RecordResult:
         )
 
 
+class RecordObserver:
+    """Watches a take as it is written: a live view, a Lab Streaming Layer outlet, ...
+
+    The recorder calls :meth:`start` once, before the output file is begun (so an observer
+    that cannot start, e.g. a port in use, stops the take before anything is written); then,
+    from its writer thread, :meth:`frame` for every frame written, :meth:`audio` for every
+    block written and :meth:`status` once a second; and :meth:`close` once at the end, also
+    after a fault or when :meth:`start` was never reached. Those run in the writer's thread:
+    they must return within a fraction of a frame period (hand heavy work to a thread of
+    your own) and must not raise. The methods here do nothing; override those you need.
+    """
+
+    def start(self, meta: SessionMeta) -> None:
+        """The take's format (size, rate, ``clock_origin_ns``); may raise a FacecapError."""
+
+    def frame(self, sequence: int, time_ns: int, image: np.ndarray) -> None:
+        """A frame as stored (floor applied, region cropped); ``time_ns`` on the recorder's
+        monotonic clock (``+ meta.clock_origin_ns`` is Unix time). Do not modify ``image``."""
+
+    def audio(self, time_ns: int, samples: np.ndarray) -> None:
+        """An audio block as stored, (n, channels) int16, its first sample at ``time_ns``."""
+
+    def status(self, status: RecordStatus) -> None:
+        """The once-a-second :class:`RecordStatus` (also written as ``/facecap/stats``)."""
+
+    def close(self) -> None:
+        """The take has ended; release what :meth:`start` opened."""
+
+
 def record(
     params: RecordParams,
     *,
@@ -360,6 +396,7 @@ def record(
     on_event: Callable[[str], None] | None = None,
     stop: threading.Event | None = None,
     opener: Callable[[Path, bool], IO[bytes]] | None = None,
+    observers: Sequence[RecordObserver] = (),
 ) -> RecordResult:
     """Record until the duration, a stop signal, the end of a source or a fault.
 
@@ -378,6 +415,8 @@ def record(
     opener : callable, optional
         ``opener(path, overwrite)`` returns the stream to write (default
         :func:`facecap.session.create_file`); a seam for tests of a full disk.
+    observers : sequence of RecordObserver
+        Watch every frame, audio block and status as written (see :class:`RecordObserver`).
 
     Returns
     -------
@@ -417,12 +456,16 @@ def record(
         raise
     try:
         try:
-            recording = _Recording(params, sources, stream, on_event or (lambda line: None))
+            recording = _Recording(
+                params, sources, stream, on_event or (lambda line: None), tuple(observers)
+            )
         except BaseException:
             _discard(stream, params.output)
             raise
         result = recording.run(on_status, stop, main_cpu_start)
     finally:
+        for observer in observers:
+            observer.close()
         sources.video.close()
         if sources.audio is not None:
             sources.audio.close()
@@ -463,8 +506,10 @@ class _Recording:
         sources: Sources,
         stream: IO[bytes],
         on_event: Callable[[str], None],
+        observers: tuple[RecordObserver, ...] = (),
     ) -> None:
         self.params = params
+        self.observers = observers
         self.video: VideoSource = sources.video
         self.audio: AudioSource | None = sources.audio
         self.on_event = on_event
@@ -484,9 +529,12 @@ class _Recording:
         problem = self._free_space_problem()
         if problem is not None:
             raise StorageError(f"{problem}; free space, record to another disk or lower it")
+        meta = self._meta()
+        for observer in observers:
+            observer.start(meta)
         self.writer = SessionWriter(
             params.output,
-            self._meta(),
+            meta,
             chunk_size_bytes=params.chunk_size_bytes,
             compression=params.compression,
             flush_interval_ns=FLUSH_INTERVAL_NS,
@@ -861,17 +909,23 @@ class _Recording:
             first = self.video_span[0] if self.video_span else time_ns
             self.video_span = (first, time_ns)
             monitor.frame(sequence, time_ns, stored)
+            for observer in self.observers:
+                observer.frame(sequence, time_ns, stored)
         else:
             _, time_ns, block = item
             self.writer.write_audio(block, time_ns)
             self.audio_written += len(block)
             monitor.audio(block)
+            for observer in self.observers:
+                observer.audio(time_ns, block)
 
     def _once_a_second(self, monitor: _Monitor) -> None:
         """Stats (whose message also triggers the writer's flush), preview, free space."""
         now = self.clock.now_ns()
         self.status = monitor.status(now)
         self.writer.write_stats(now, self.status.to_stats())
+        for observer in self.observers:
+            observer.status(self.status)
         if self.preview is not None and monitor.last_image is not None:
             try:
                 write_preview(self.preview, monitor.last_image, monitor.spots)
