@@ -47,7 +47,8 @@ def test_an_observer_sees_every_frame_and_block_the_file_holds(tmp_path):
     assert (tally.meta.width, tally.meta.height, tally.meta.fps) == (64, 48, 50)
     assert tally.meta.clock_origin_ns == meta.clock_origin_ns
     assert [(s, t) for s, t, _ in tally.frames] == [(f.sequence, f.time_ns) for f in frames]
-    assert all(np.array_equal(img, f.image) for (_, _, img), f in zip(tally.frames, frames, strict=True))
+    pairs = zip(tally.frames, frames, strict=True)
+    assert all(np.array_equal(img, f.image) for (_, _, img), f in pairs)
     assert [t for t, _ in tally.audio_blocks] == [b.time_ns for b in blocks]
     assert sum(len(s) for _, s in tally.audio_blocks) == result.audio_samples
     assert tally.statuses and tally.statuses[-1].frames == result.frames
