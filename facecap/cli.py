@@ -667,6 +667,20 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Rewrite this PNG (or .jpg, .bmp) every second with the latest frame.",
 )
 @click.option(
+    "--live",
+    is_flag=True,
+    help="Serve the take to Foxglove as it records (the live extra); see docs/live.md.",
+)
+@click.option(
+    "--live-port", type=int, default=8765, show_default=True, help="Port of the live view."
+)
+@click.option(
+    "--live-host",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address of the live view (0.0.0.0: visible to the network).",
+)
+@click.option(
     "--min-free",
     "min_free_mb",
     type=click.FloatRange(min=0),
@@ -695,6 +709,9 @@ def record(
     subject: str,
     notes: str,
     preview: Path | None,
+    live: bool,
+    live_port: int,
+    live_host: str,
     min_free_mb: float,
     seed: int,
     overwrite: bool,
@@ -706,6 +723,7 @@ def record(
     synthetic:speech, and --audio file:WAV or synthetic, stand in.
     """
     from facecap.record import RecordParams, SourceParams, record
+    from facecap.record.live import LiveParams
     from facecap.session import Compression
 
     width, height = size if size else (None, None)
@@ -731,6 +749,7 @@ def record(
         overwrite=overwrite,
         preview=preview,
         min_free_mb=min_free_mb,
+        live=LiveParams(host=live_host, port=live_port) if live else None,
     )
     line = _StatusLine(ctx.obj.get("quiet", False))
     try:

@@ -47,7 +47,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import IO, TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -78,6 +78,9 @@ from facecap.record.storage import (
     write_preview,
 )
 from facecap.session import Compression, SessionMeta, SessionWriter, create_file, open_session
+
+if TYPE_CHECKING:
+    from facecap.record.live import LiveParams
 
 __all__ = [
     "END_METADATA_NAME",
@@ -158,6 +161,9 @@ class RecordParams:
     zstd_level : int
         Level of zstd chunk compression, 1 to 22: 1 (the default, zstd's fastest) keeps 99 % of
         the default level 3's ratio on noisy frames for about half its CPU.
+    live : LiveParams, optional
+        Serve the take to Foxglove as it is recorded (:mod:`facecap.record.live`, the ``live``
+        extra).
 
     Raises
     ------
@@ -181,6 +187,7 @@ class RecordParams:
     stall_timeout_s: float = 2.0
     fsync: bool = True
     zstd_level: int = ZSTD_LEVEL
+    live: LiveParams | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "output", Path(self.output))
@@ -368,7 +375,9 @@ class RecordObserver:
     block written and :meth:`status` once a second; and :meth:`close` once at the end, also
     after a fault or when :meth:`start` was never reached. Those run in the writer's thread:
     they must return within a fraction of a frame period (hand heavy work to a thread of
-    your own) and must not raise. The methods here do nothing; override those you need.
+    your own) and must not raise. The methods here do nothing; override those you need. Lines
+    in an optional ``notes`` attribute after :meth:`start` are shown to the user, as sources'
+    are.
     """
 
     def start(self, meta: SessionMeta) -> None:
@@ -443,6 +452,10 @@ def record(
     from the main thread; elsewhere, use ``stop``.
     """
     main_cpu_start = time.thread_time()
+    if params.live is not None:
+        from facecap.record.live import LiveView  # it imports this module
+
+        observers = (*observers, LiveView(params.live))
     # The output first: a bad path fails before a camera is opened.
     stream = (opener or create_file)(params.output, params.overwrite)
     try:
@@ -532,6 +545,7 @@ class _Recording:
         meta = self._meta()
         for observer in observers:
             observer.start(meta)
+            self.notes += tuple(getattr(observer, "notes", ()))  # e.g. where to watch it
         self.writer = SessionWriter(
             params.output,
             meta,
