@@ -759,6 +759,19 @@ def record(
     _say(ctx, result.summary())
 
 
+@main.command()
+@click.pass_context
+@_friendly
+def devices(ctx: click.Context) -> None:
+    """List the cameras (with the formats, sizes and rates each offers) and audio inputs.
+
+    The names it prints (camera:N, mic:N) are what record --source and --audio take.
+    """
+    from facecap.record.devices import list_devices
+
+    _say(ctx, "\n".join(list_devices().lines()))
+
+
 @main.command("import")
 @click.argument("video", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("-o", "--output", type=_OUTPUT, required=True, help="Session file to write.")

@@ -87,7 +87,7 @@ class LiveParams:
 
     host: str = "127.0.0.1"
     port: int = 8765
-    max_fps: float = 15.0
+    max_fps: float = 10.0
     max_width: int = 640
     jpeg_quality: int = 75
 
