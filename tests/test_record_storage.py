@@ -10,7 +10,7 @@ from mcap.records import Chunk, Footer, Message
 from mcap.stream_reader import StreamReader
 
 from facecap.errors import ParameterError
-from facecap.record.storage import mcap_writer
+from facecap.record.storage import find_bright_spots, mcap_writer
 from facecap.session import Compression, SessionMeta, SessionWriter, open_session
 
 META = SessionMeta(
@@ -106,3 +106,16 @@ def test_lz4_and_none_stay_with_mcaps_writer(tmp_path):
         _write(ours, frames, compression=compression, mcap_writer=mcap_writer(1))
         _write(theirs, frames, compression=compression)
         assert ours.read_bytes() == theirs.read_bytes()
+
+
+def test_bright_spots_are_the_centres_of_blobs_big_enough():
+    image = np.full((120, 160), 30, np.uint8)
+    image[10:14, 20:26] = 250  # 4 x 6: centre (22.5, 11.5)
+    image[100:103, 150:153] = 200  # 3 x 3: centre (151, 101)
+    image[50, 80] = 255  # one pixel: noise, not a marker
+    wide = image.astype(np.uint16) * 257
+    for frame in (image, wide):
+        spots = find_bright_spots(frame)
+        order = np.argsort(spots[:, 1])
+        np.testing.assert_allclose(spots[order], [[22.5, 11.5], [151.0, 101.0]], atol=1e-9)
+    assert find_bright_spots(np.zeros((48, 64), np.uint8)).shape == (0, 2)
