@@ -650,6 +650,17 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Frame rate to ask of the camera (30, 60, 120), render, or pace a file at.",
 )
 @click.option(
+    "--fourcc",
+    type=click.Choice(["MJPG", "YUYV", "GREY"], case_sensitive=False),
+    help="Pixel format to ask of the camera (facecap devices lists what it offers).",
+)
+@click.option(
+    "--exposure",
+    type=click.FloatRange(min=0),
+    help="Fixed camera exposure, in its driver's units (V4L2: 100 µs steps); auto off.",
+)
+@click.option("--gain", type=click.FloatRange(min=0), help="Camera gain, in its driver's units.")
+@click.option(
     "--audio-rate",
     type=click.IntRange(8000, 48000),
     help="Audio Hz [default: 48000, or a WAV's own].",
@@ -700,6 +711,9 @@ def record(
     duration: float | None,
     size: tuple[int, int] | None,
     fps: float | None,
+    fourcc: str | None,
+    exposure: float | None,
+    gain: float | None,
     audio_rate: int | None,
     audio_channels: int | None,
     loop: bool,
@@ -739,6 +753,9 @@ def record(
             audio_channels=audio_channels,
             loop=loop,
             seed=seed,
+            fourcc=fourcc,
+            exposure=exposure,
+            gain=gain,
         ),
         duration_s=duration,
         pixel_floor=pixel_floor,

@@ -242,3 +242,71 @@ def write_wav(path: Path, seconds: float, rate: int = 16000, channels: int = 1) 
     data = np.stack([0.5 * tone, 0.25 * tone][:channels], axis=1)
     soundfile.write(path, data, rate, subtype="PCM_16")
     return path
+
+
+class FakeCapture:
+    """A ``cv2.VideoCapture`` of a camera that grants what ``grants`` says ({property: value})
+    and the rest of what it is asked; it delivers frames of the granted size at the granted
+    rate (on a schedule from its first grab). ``asked`` lists every ``set`` in order."""
+
+    def __init__(self, grants: dict[int, float] | None = None, backend: str = "V4L2") -> None:
+        import cv2
+
+        self.grants = dict(grants or {})
+        self.backend = backend
+        self.asked: list[tuple[int, float]] = []
+        self.defaults = {
+            cv2.CAP_PROP_FRAME_WIDTH: 640.0,
+            cv2.CAP_PROP_FRAME_HEIGHT: 480.0,
+            cv2.CAP_PROP_FPS: 30.0,
+            cv2.CAP_PROP_FOURCC: float(cv2.VideoWriter.fourcc(*"YUYV")),
+            cv2.CAP_PROP_EXPOSURE: 156.0,
+            cv2.CAP_PROP_AUTO_EXPOSURE: 3.0,
+            cv2.CAP_PROP_GAIN: 0.0,
+        }
+        self._start: float | None = None
+        self._grabbed = 0
+
+    def isOpened(self) -> bool:  # OpenCV's names
+        return True
+
+    def getBackendName(self) -> str:
+        return self.backend
+
+    def set(self, prop: int, value: float) -> bool:
+        self.asked.append((prop, float(value)))
+        return True
+
+    def get(self, prop: int) -> float:
+        if prop in self.grants:
+            return self.grants[prop]
+        asked = [value for p, value in self.asked if p == prop]
+        return asked[-1] if asked else self.defaults.get(prop, 0.0)
+
+    def grab(self) -> bool:
+        import cv2
+
+        now = time.monotonic()
+        self._start = now if self._start is None else self._start
+        due = self._start + self._grabbed / self.get(cv2.CAP_PROP_FPS)
+        time.sleep(max(0.0, due - now))
+        self._grabbed += 1
+        return True
+
+    def retrieve(self) -> tuple[bool, np.ndarray]:
+        import cv2
+
+        width, height = (
+            int(self.get(cv2.CAP_PROP_FRAME_WIDTH)),
+            int(self.get(cv2.CAP_PROP_FRAME_HEIGHT)),
+        )
+        image = np.full((height, width, 3), 20, np.uint8)
+        image[10:14, 10:14] = 220
+        return True, image
+
+    def read(self) -> tuple[bool, np.ndarray]:
+        self.grab()
+        return self.retrieve()
+
+    def release(self) -> None:
+        pass

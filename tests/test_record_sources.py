@@ -12,12 +12,12 @@ from record_fakes import fake_sounddevice, numbered_frames, write_video, write_w
 from scipy.signal import resample_poly
 
 from facecap.errors import ParameterError, SourceError
+from facecap.record.camera import Camera
 from facecap.record.clock import Clock
 from facecap.record.resample import Resampler
 from facecap.record.sources import (
     AudioKind,
     AudioSpec,
-    Camera,
     LoopPeriod,
     Microphone,
     SourceParams,

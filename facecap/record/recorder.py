@@ -327,6 +327,10 @@ class RecordResult:
         Of those, what the sources spent emulating hardware (rendering, decoding).
     notes : tuple[str, ...]
         Things the user should know (a format the camera did not grant, ...).
+    measured_fps : float or None
+        Frames the source delivered a second over the take, as stamped, drops in the camera
+        and the recorder included (None with under two frames); a camera's nominal rate is
+        ``fps`` in the session's metadata.
     """
 
     path: Path
@@ -345,6 +349,7 @@ class RecordResult:
     cpu_s: dict[str, float]
     emulation_cpu_s: float
     notes: tuple[str, ...] = ()
+    measured_fps: float | None = None
 
     @property
     def recorder_cpu_s(self) -> float:
@@ -576,6 +581,7 @@ class _Recording:
         self.cpu_s: dict[str, float] = {}
         self.frames_written = self.audio_written = 0
         self.video_span: tuple[int, int] | None = None  # first, last frame time
+        self.delivered = _Delivered()  # frames the source gave during the take
 
     # --- set-up ------------------------------------------------------------------------------
 
@@ -686,6 +692,7 @@ class _Recording:
             cpu_s=dict(self.cpu_s),
             emulation_cpu_s=emulation,
             notes=self.notes,
+            measured_fps=self.delivered.fps(),
         )
 
     def _watch(
@@ -781,6 +788,7 @@ class _Recording:
                 if self.end_ns is not None and frame.time_ns >= self.end_ns:
                     break
                 self.last_frame_ns = self.clock.now_ns()
+                self.delivered = self.delivered.add(frame.time_ns)
                 if self.first_index is None:
                     self.first_index = frame.index
                 elif last_index is not None:
@@ -964,6 +972,7 @@ class _Recording:
             "audio_start_ns": str(self.audio_start_ns or 0),
             "audio_drift_ppm": f"{drift:.3f}" if drift is not None else "",
             "audio_ended_early": str(self.audio_ended).lower(),
+            "video_measured_fps": f"{fps:.3f}" if (fps := self.delivered.fps()) else "",
             "stop_reason": self.reason.value if self.reason else "",
             "stop_detail": self.detail,
             "ended": datetime.now(UTC).isoformat(timespec="milliseconds"),
@@ -971,6 +980,21 @@ class _Recording:
 
 
 _VIDEO, _AUDIO, _FINAL = object(), object(), object()
+
+
+class _Delivered(NamedTuple):
+    """Frames a source delivered, and the span of their stamps."""
+
+    frames: int = 0
+    first_ns: int = 0
+    last_ns: int = 0
+
+    def add(self, time_ns: int) -> _Delivered:
+        return _Delivered(self.frames + 1, self.first_ns if self.frames else time_ns, time_ns)
+
+    def fps(self) -> float | None:
+        span_ns = self.last_ns - self.first_ns
+        return (self.frames - 1) * 1e9 / span_ns if self.frames >= 2 and span_ns > 0 else None
 
 
 def _is_disk_full(error: StorageError) -> bool:

@@ -7,7 +7,8 @@ synthetic face alike, and tests can add their own fakes.
 Specs (what ``--source`` and ``--audio`` take):
 
 ========================  =====================================================================
-``camera:N``              OpenCV camera N; ``--size`` and ``--fps`` are requested from it
+``camera:N``              OpenCV camera N (:mod:`facecap.record.camera`); ``--size``,
+                          ``--fps``, ``--fourcc``, ``--exposure`` and ``--gain`` are asked of it
 ``/dev/video0``, URL      the same, by device path or stream URL (``rtsp://...``)
 ``file:PATH``             any video OpenCV reads, paced at its own frame rate (``--fps`` to
                           override), restarted at its end with ``loop``
@@ -32,10 +33,8 @@ arrival; the recorder turns those into stamps that follow the sample count (see
 from __future__ import annotations
 
 import enum
-import glob
 import math
 import queue
-import sys
 import time
 from collections.abc import Iterator, Mapping
 from contextlib import contextmanager
@@ -58,6 +57,7 @@ __all__ = [
     "AudioKind",
     "AudioSource",
     "AudioSpec",
+    "FourCC",
     "SourceParams",
     "Sources",
     "SyncFlash",
@@ -198,6 +198,14 @@ class VideoKind(enum.Enum):
     SYNTHETIC = "synthetic"
 
 
+class FourCC(enum.Enum):
+    """Pixel formats to ask of a camera (``--fourcc``)."""
+
+    MJPG = "MJPG"  #: JPEG-compressed by the camera: the high rates and sizes over USB 2
+    YUYV = "YUYV"  #: uncompressed 4:2:2: no compression artefacts; USB limits size × rate
+    GREY = "GREY"  #: 8-bit monochrome, as many IR cameras send
+
+
 class AudioKind(enum.Enum):
     """Kinds of audio source."""
 
@@ -312,6 +320,11 @@ class SourceParams:
         The synthetic face's seed.
     take_s : float, optional
         Length of the synthetic take (the recording's duration; default 4 h).
+    fourcc : FourCC or str, optional
+        Pixel format to ask of a camera (MJPG, YUYV, GREY).
+    exposure, gain : float, optional
+        To set on a camera, in its driver's units (V4L2 exposure: 100 µs steps); an exposure
+        turns automatic exposure off (:mod:`facecap.record.camera`).
 
     Raises
     ------
@@ -329,6 +342,9 @@ class SourceParams:
     loop: bool = False
     seed: int = 0
     take_s: float | None = None
+    fourcc: FourCC | str | None = None
+    exposure: float | None = None
+    gain: float | None = None
 
     def __post_init__(self) -> None:
         if isinstance(self.video, str):
@@ -355,6 +371,32 @@ class SourceParams:
             raise ParameterError(f"--audio-channels {self.audio_channels}: must be 1 or 2")
         if self.take_s is not None and not (math.isfinite(self.take_s) and self.take_s > 0):
             raise ParameterError(f"take_s must be > 0 seconds, got {self.take_s}")
+        self._check_camera_settings()
+
+    def _check_camera_settings(self) -> None:
+        if isinstance(self.fourcc, str):
+            try:
+                object.__setattr__(self, "fourcc", FourCC(self.fourcc.upper()))
+            except ValueError:
+                raise ParameterError(
+                    f"--fourcc {self.fourcc}: choose one of {', '.join(f.value for f in FourCC)}"
+                ) from None
+        for option, value in (("--exposure", self.exposure), ("--gain", self.gain)):
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ParameterError(f"{option} {value}: must be >= 0 (the camera's units)")
+        asked = [
+            option
+            for option, value in (
+                ("--fourcc", self.fourcc),
+                ("--exposure", self.exposure),
+                ("--gain", self.gain),
+            )
+            if value is not None
+        ]
+        if asked and self.video_spec.kind not in (VideoKind.CAMERA, VideoKind.DEVICE):
+            raise ParameterError(
+                f"{asked[0]}: only a camera takes it, not {self.video_spec}; leave it out"
+            )
 
     @property
     def video_spec(self) -> VideoSpec:
@@ -398,8 +440,18 @@ def open_sources(params: SourceParams) -> Sources:
     elif vspec.kind is VideoKind.FILE:
         video = VideoFile(vspec.target, fps=params.fps, loop=params.loop)
     else:
+        from facecap.record.camera import Camera, CameraRequest  # it imports this module
+
         target: int | str = int(vspec.target) if vspec.kind is VideoKind.CAMERA else vspec.target
-        video = Camera(target, width=params.width, height=params.height, fps=params.fps)
+        request = CameraRequest(
+            width=params.width,
+            height=params.height,
+            fps=params.fps,
+            fourcc=FourCC(params.fourcc) if params.fourcc is not None else None,
+            exposure=params.exposure,
+            gain=params.gain,
+        )
+        video = Camera(target, request)
     try:
         audio = _open_audio(aspec, params, take, flash, getattr(video, "loop_period", None))
     except BaseException:
@@ -658,7 +710,7 @@ class VideoFileInfo:
 
 
 @contextmanager
-def _quiet_opencv() -> Iterator[None]:
+def quiet_opencv() -> Iterator[None]:
     """Keep OpenCV's own warnings (a camera that does not open, ...) off the terminal."""
     level = cv2.utils.logging.getLogLevel()
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
@@ -691,7 +743,7 @@ def open_video_file(path: str | Path) -> VideoFileInfo:
         raise SourceError(f"{path} does not exist; check the name and folder")
     if path.is_dir():
         raise SourceError(f"{path} is a folder; pass a video file (AVI, MP4, ...)")
-    with _quiet_opencv():
+    with quiet_opencv():
         capture = cv2.VideoCapture(str(path))
         if not capture.isOpened():
             raise SourceError(
@@ -755,7 +807,7 @@ class LoopPeriod:
 
 def count_frames(path: Path) -> int:
     """Frames in a video file, counted by reading through it (for containers that do not say)."""
-    with _quiet_opencv():
+    with quiet_opencv():
         capture = cv2.VideoCapture(str(path))
         count = 0
         while capture.grab():
@@ -1001,117 +1053,7 @@ def to_channels(samples: np.ndarray, channels: int) -> np.ndarray:
     return np.repeat(samples[:, :1], channels, axis=1)
 
 
-# --- hardware --------------------------------------------------------------------------------
-
-
-def openable_cameras() -> list[str]:
-    """The camera specs that open on this machine (``camera:N``), probing quickly."""
-    devices = sorted(glob.glob("/dev/video*"))
-    if sys.platform.startswith("linux"):
-        indexes = sorted(int(d[len("/dev/video") :]) for d in devices if d[10:].isdigit())
-    else:
-        indexes = list(range(5))
-    found = []
-    with _quiet_opencv():
-        for index in indexes:
-            capture = cv2.VideoCapture(index)
-            if capture.isOpened():
-                found.append(f"camera:{index}")
-            capture.release()
-    return found
-
-
-class Camera:
-    """An OpenCV camera (index, device path or stream URL), converted to gray.
-
-    The requested size and rate are asked for; what the camera grants is what is recorded
-    (a note says when it differs). A frame is stamped when ``grab()`` returns; a gap of more
-    than half a period beyond the nominal one counts as frames lost in the camera or driver
-    (a sequence gap). After ``CAMERA_GIVE_UP_S`` of failed grabs the camera has stopped.
-    """
-
-    def __init__(
-        self,
-        target: int | str,
-        *,
-        width: int | None = None,
-        height: int | None = None,
-        fps: float | None = None,
-    ) -> None:
-        self.spec = f"camera:{target}" if isinstance(target, int) else str(target)
-        with _quiet_opencv():
-            capture = cv2.VideoCapture(target)
-            if not capture.isOpened():
-                capture.release()
-                raise SourceError(self._not_found())
-            if width is not None and height is not None:
-                capture.set(cv2.CAP_PROP_FRAME_WIDTH, width)
-                capture.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
-            if fps is not None:
-                capture.set(cv2.CAP_PROP_FPS, fps)
-            ok, first = capture.read()
-        if not ok or first is None:
-            capture.release()
-            raise SourceError(
-                f"{self.spec} opens but gives no frames; is another program using it?"
-            )
-        self._capture = capture
-        gray = to_gray(first)
-        self.height, self.width = gray.shape
-        granted = capture.get(cv2.CAP_PROP_FPS)
-        self.fps = float(granted) if math.isfinite(granted) and granted > 0 else (fps or 30.0)
-        self.notes: list[str] = []
-        if (width, height) != (None, None) and (width, height) != (self.width, self.height):
-            self.notes.append(
-                f"{self.spec} gives {self.width}x{self.height}, not the {width}x{height} asked"
-            )
-        if fps is not None and abs(self.fps - fps) > 0.01 * fps:
-            self.notes.append(f"{self.spec} runs at {self.fps:g} fps, not the {fps:g} asked")
-        self.info = {"video.backend": capture.getBackendName()}
-        self._clock: Clock | None = None
-        self._last: tuple[int, int] | None = None  # (index, time_ns) of the last frame
-
-    def _not_found(self) -> str:
-        others = [c for c in openable_cameras() if c != self.spec]
-        if others:
-            return (
-                f"{self.spec} does not open; cameras that open: {', '.join(others)}: pass one "
-                "of those to --source"
-            )
-        return (
-            f"{self.spec} does not open, and no camera opens on this machine; pass --source "
-            "file:VIDEO or synthetic:speech to record without one"
-        )
-
-    def start(self, clock: Clock, t0_ns: int) -> None:
-        self._clock = clock
-
-    def read(self) -> VideoFrame | None:
-        if self._clock is None:
-            raise SourceError(f"{self.spec} was read before start()")
-        failing_since = None
-        while not self._capture.grab():
-            now = self._clock.now_ns()
-            failing_since = failing_since or now
-            if now - failing_since > CAMERA_GIVE_UP_S * 1e9:
-                raise SourceError(f"{self.spec} stopped delivering frames (unplugged?)")
-            time.sleep(0.01)
-        time_ns = self._clock.now_ns()
-        try:
-            ok, image = self._capture.retrieve()
-        except cv2.error:
-            ok, image = False, None
-        if not ok or image is None:
-            raise SourceError(f"{self.spec} delivered a frame that cannot be decoded")
-        index = 0
-        if self._last is not None:
-            last_index, last_ns = self._last
-            index = last_index + max(1, round((time_ns - last_ns) * self.fps / 1e9))
-        self._last = (index, time_ns)
-        return VideoFrame(index, time_ns, to_gray(image))
-
-    def close(self) -> None:
-        self._capture.release()
+# --- the microphone (the camera is in camera.py) ----------------------------------------
 
 
 def _import_sounddevice() -> Any:
