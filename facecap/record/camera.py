@@ -11,6 +11,7 @@ gain in the camera's own steps; ``facecap devices`` and ``v4l2-ctl --list-ctrls`
 
 from __future__ import annotations
 
+import enum
 import glob
 import math
 import sys
@@ -23,7 +24,7 @@ import cv2
 
 from facecap.errors import SourceError
 from facecap.record.clock import Clock
-from facecap.record.sources import CAMERA_GIVE_UP_S, FourCC, VideoFrame, quiet_opencv, to_gray
+from facecap.record.media import CAMERA_GIVE_UP_S, VideoFrame, quiet_opencv, to_gray
 
 __all__ = ["Camera", "CameraRequest", "FourCC", "openable_cameras"]
 
@@ -31,6 +32,14 @@ __all__ = ["Camera", "CameraRequest", "FourCC", "openable_cameras"]
 #: (V4L2_EXPOSURE_MANUAL = 1); OpenCV's other backends take 0.25.
 MANUAL_EXPOSURE = {"V4L2": 1.0}
 MANUAL_EXPOSURE_OTHER = 0.25
+
+
+class FourCC(enum.Enum):
+    """Pixel formats to ask of a camera (``--fourcc``)."""
+
+    MJPG = "MJPG"  #: JPEG-compressed by the camera: the high rates and sizes over USB 2
+    YUYV = "YUYV"  #: uncompressed 4:2:2: no compression artefacts; USB limits size × rate
+    GREY = "GREY"  #: 8-bit monochrome, as many IR cameras send
 
 
 @dataclass(frozen=True)

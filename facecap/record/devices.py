@@ -91,7 +91,7 @@ def _video_nodes() -> list[str]:
 def list_cameras() -> tuple[tuple[CameraModes, ...], tuple[str, ...]]:
     """The video capture devices, and notes on those that could not be asked."""
     if not sys.platform.startswith("linux"):
-        from facecap.record.sources import openable_cameras
+        from facecap.record.camera import openable_cameras
 
         found = [CameraModes(spec, "", "OpenCV", "", True) for spec in openable_cameras()]
         return tuple(found), ()
