@@ -141,8 +141,18 @@ def test_the_listing_names_what_record_takes(monkeypatch):
         "camera:0  HD USB Camera (uvcvideo, usb-0000:00:14.0-1)",
         "    MJPG (Motion-JPEG): 1280x720 @ 30 fps, 640x480 @ 120, 60, 30 fps",
         "    YUYV (YUYV 4:2:2): 160x120 @ 30-5 fps ... 640x480 @ 30-5 fps",
-        "mic:0  USB mic  (2 ch, 0 Hz)",
-        "mic:1  Built-in  (2 ch, 0 Hz)",
+        "mic:0  USB mic  (2 ch)",
+        "mic:1  Built-in  (2 ch)",
+    ]
+
+
+def test_where_modes_cannot_be_listed_it_says_so():
+    opencv_only = v4l2.CameraModes("camera:1", "", "OpenCV", "", True)
+    mic = devices.AudioInput(3, "Line in", 2, 44100.0)
+    assert Devices((opencv_only,), (mic,)).lines() == [
+        "camera:1 (OpenCV)",
+        "    modes: not listed on this system",
+        "mic:3  Line in  (2 ch, 44100 Hz)",
     ]
 
 

@@ -69,12 +69,12 @@ def test_what_the_camera_delivers_is_recorded_with_a_warning(tmp_path):
     }
     assert (meta.width, meta.height, meta.fps) == (640, 480, 30)
     assert first.image.shape == (480, 640)
-    warnings = [n for n in result.notes if n.startswith("warning:")]
+    warnings = [n for n in result.notes if "asked" in n]
     assert [w.split(",")[0] for w in warnings] == [
-        "warning: camera:0 delivers fourcc YUYV",
-        "warning: camera:0 delivers size 640x480",
-        "warning: camera:0 delivers fps 30",
-        "warning: camera:0 delivers gain 4",
+        "camera:0 delivers fourcc YUYV",
+        "camera:0 delivers size 640x480",
+        "camera:0 delivers fps 30",
+        "camera:0 delivers gain 4",
     ]
     assert "not the MJPG asked" in warnings[0]
     # The rate it delivered, measured from the frames' stamps: the fake's 30 (±10 %, load).

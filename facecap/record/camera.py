@@ -152,7 +152,7 @@ class Camera:
         self.info |= {f"video.requested.{key}": value for key, value in asked.items()}
         self.info |= {f"video.delivered.{key}": value for key, value in delivered.items()}
         self.notes = [
-            f"warning: {self.spec} delivers {key} {delivered[key]}, not the {want} asked "
+            f"{self.spec} delivers {key} {delivered[key]}, not the {want} asked "
             "(`facecap devices` lists what it offers)"
             for key, want in asked.items()
             if not _granted(key, want, delivered[key])

@@ -55,8 +55,9 @@ class Devices:
         if not self.cameras:
             out.append("no cameras found")
         for camera in self.cameras:
-            spec = _spec(camera.path)
-            out.append(f"{spec}  {camera.card} ({camera.driver}, {camera.bus_info})".rstrip())
+            where = ", ".join(part for part in (camera.driver, camera.bus_info) if part)
+            out.append("  ".join(part for part in (_spec(camera.path), camera.card) if part))
+            out[-1] += f" ({where})" if where else ""
             if not camera.formats:
                 out.append("    modes: not listed on this system")
             for fmt in camera.formats:
@@ -69,9 +70,8 @@ class Devices:
         elif not self.audio_inputs:
             out.append("no audio inputs found")
         for mic in self.audio_inputs or ():
-            out.append(
-                f"mic:{mic.index}  {mic.name}  ({mic.channels} ch, {mic.default_rate_hz:g} Hz)"
-            )
+            rate = f", {mic.default_rate_hz:g} Hz" if mic.default_rate_hz > 0 else ""
+            out.append(f"mic:{mic.index}  {mic.name}  ({mic.channels} ch{rate})")
         return out
 
 
