@@ -10,14 +10,17 @@ import json
 import math
 import socket
 import struct
+import sys
 import threading
 import time
 
 import cv2
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from record_fakes import FakeCamera, FakeSoundCard
 
+from facecap.cli import main
 from facecap.errors import ParameterError
 from facecap.record import RecordParams, Sources, record
 
@@ -165,3 +168,25 @@ def test_live_options_are_checked():
         LiveParams(port=70000)
     with pytest.raises(ParameterError, match="--live-fps 0"):
         LiveParams(max_fps=0)
+
+
+def test_without_the_sdk_it_says_what_to_install(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "foxglove", None)  # import fails, as when not installed
+    with pytest.raises(ParameterError, match=r"pip install 'facecap\[live\]'"):
+        record(
+            RecordParams(tmp_path / "take.mcap", duration_s=1.0, live=LiveParams()),
+            sources=Sources(FakeCamera(fps=30, frames=5), None),
+        )
+    assert not (tmp_path / "take.mcap").exists()
+
+
+def test_record_live_on_the_command_line(tmp_path):
+    out = tmp_path / "take.mcap"
+    args = ["record", "-o", str(out), "--source", "synthetic:speech", "--size", "160x120"]
+    args += ["--audio", "none", "--duration", "1", "--live", "--live-port", "0"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    assert "note: live view at ws://127.0.0.1:" in result.output
+    assert out.exists()
+    bad = CliRunner().invoke(main, [*args[:-1], "70000"])
+    assert bad.exit_code == 1 and "--live-port 70000: must be 0 to 65535" in bad.output
