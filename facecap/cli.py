@@ -683,7 +683,11 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Serve the take to Foxglove as it records (the live extra); see docs/live.md.",
 )
 @click.option(
-    "--live-port", type=int, default=8765, show_default=True, help="Port of the live view."
+    "--live-port",
+    type=click.IntRange(0, 65535),
+    default=8765,
+    show_default=True,
+    help="Port of the live view.",
 )
 @click.option(
     "--live-host",

@@ -189,4 +189,4 @@ def test_record_live_on_the_command_line(tmp_path):
     assert "note: live view at ws://127.0.0.1:" in result.output
     assert out.exists()
     bad = CliRunner().invoke(main, [*args[:-1], "70000"])
-    assert bad.exit_code == 1 and "--live-port 70000: must be 0 to 65535" in bad.output
+    assert bad.exit_code == 2 and "--live-port" in bad.output  # a usage error
