@@ -247,12 +247,20 @@ def write_wav(path: Path, seconds: float, rate: int = 16000, channels: int = 1) 
 class FakeCapture:
     """A ``cv2.VideoCapture`` of a camera that grants what ``grants`` says ({property: value})
     and the rest of what it is asked; it delivers frames of the granted size at the granted
-    rate (on a schedule from its first grab). ``asked`` lists every ``set`` in order."""
+    rate, or at ``deliver_fps`` (on a schedule from its first grab). ``asked`` lists every
+    ``set`` in order."""
 
-    def __init__(self, grants: dict[int, float] | None = None, backend: str = "V4L2") -> None:
+    def __init__(
+        self,
+        grants: dict[int, float] | None = None,
+        backend: str = "V4L2",
+        *,
+        deliver_fps: float | None = None,
+    ) -> None:
         import cv2
 
         self.grants = dict(grants or {})
+        self.deliver_fps = deliver_fps  # a camera slower than the rate it states
         self.backend = backend
         self.asked: list[tuple[int, float]] = []
         self.defaults = {
@@ -288,7 +296,7 @@ class FakeCapture:
 
         now = time.monotonic()
         self._start = now if self._start is None else self._start
-        due = self._start + self._grabbed / self.get(cv2.CAP_PROP_FPS)
+        due = self._start + self._grabbed / (self.deliver_fps or self.get(cv2.CAP_PROP_FPS))
         time.sleep(max(0.0, due - now))
         self._grabbed += 1
         return True

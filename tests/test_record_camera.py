@@ -1,6 +1,8 @@
 """A camera's settings: asked through VideoCapture.set, read back with get, and what it
 delivered kept in the session's metadata (with a warning for what it did not grant)."""
 
+import re
+
 import cv2
 import pytest
 from record_fakes import FakeCapture
@@ -80,6 +82,24 @@ def test_what_the_camera_delivers_is_recorded_with_a_warning(tmp_path):
     # The rate it delivered, measured from the frames' stamps: the fake's 30 (±10 %, load).
     assert float(end["video_measured_fps"]) == pytest.approx(30, rel=0.1)
     assert result.measured_fps == pytest.approx(float(end["video_measured_fps"]), abs=1e-3)
+
+
+def test_a_camera_slower_than_it_states_is_measured_and_said(tmp_path):
+    capture = FakeCapture(deliver_fps=20)  # states 30
+    camera = Camera(0, open_capture=lambda target: capture)
+    events: list[str] = []
+    out = tmp_path / "take.mcap"
+    result = record(
+        RecordParams(out, duration_s=1.5), sources=Sources(camera, None), on_event=events.append
+    )
+    with open_session(out) as session:
+        meta, end = session.meta, session.metadata[END_METADATA_NAME]
+    assert meta.fps == 30 and meta.extra["video.delivered.fps"] == "30"
+    assert float(end["video_measured_fps"]) == pytest.approx(20, rel=0.1)
+    said = re.match(r"camera:0 delivered ([\d.]+) frames a second over the take, not the 30 it "
+                    r"states", result.notes[-1])  # fmt: skip
+    assert said and float(said.group(1)) == pytest.approx(20, rel=0.1)
+    assert f"note: {result.notes[-1]}" in events
 
 
 def test_a_camera_that_grants_everything_has_no_warning():

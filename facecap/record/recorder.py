@@ -670,6 +670,15 @@ class _Recording:
             self._put_final(writer)
             writer.join()
         self.cpu_s["main"] = time.thread_time() - main_cpu_start
+        measured = self.delivered.fps()
+        if measured is not None and abs(measured - self.video.fps) > 0.05 * self.video.fps:
+            note = (
+                f"{self.video.spec} delivered {measured:.1f} frames a second over the take, not "
+                f"the {self.video.fps:g} it states (an exposure longer than the frame period, or "
+                "a busy USB bus, slows a camera)"
+            )
+            self.on_event(f"note: {note}")
+            self.notes += (note,)
         emulation = getattr(self.video, "emulation_cpu_s", 0.0) + getattr(
             self.audio, "emulation_cpu_s", 0.0
         )
