@@ -5,15 +5,14 @@ over the Foxglove WebSocket protocol with the ``foxglove-sdk`` package (the ``li
 Open Foxglove, "Open connection", ``ws://HOST:PORT`` (8765 by default), and add an Image panel
 on ``/live/image`` with ``/live/markers`` ticked. Channels (:data:`TOPICS`):
 
-=================  ==========================  ===============================================
-``/live/image``    ``foxglove.CompressedImage``  the latest frame as JPEG, at most ``max_fps``
-                                                 a second, scaled down to ``max_width``
-``/live/markers``  ``foxglove.ImageAnnotations`` the bright spots of that frame (the finder of
-                                                 the PNG preview), circled, and their count
-``/live/audio``    JSON                          ``rms_dbfs``, ``peak_dbfs`` ten times a second
-``/live/stats``    JSON                          the recorder's status once a second (``fps``,
-                                                 ``dropped``, ``missed``, ``markers``, ...)
-=================  ==========================  ===============================================
+- ``/live/image`` (``foxglove.CompressedImage``): the latest frame as JPEG, at most
+  ``max_fps`` a second, scaled down to ``max_width``;
+- ``/live/markers`` (``foxglove.ImageAnnotations``): the bright spots of that frame (the
+  finder of the PNG preview), circled, and their count;
+- ``/live/audio`` (JSON): ``rms_dbfs`` and ``peak_dbfs`` over all channels, and ``samples``
+  (per channel), ten times a second;
+- ``/live/stats`` (JSON): the recorder's status once a second (``fps``, ``dropped``,
+  ``missed``, ``markers``, ...).
 
 Cost. The writer thread only keeps a reference to a frame at most ``max_fps`` times a second;
 the JPEG, the spot finder and the sending run in a thread of their own, and only while a
@@ -144,6 +143,7 @@ class LiveView(RecordObserver):
         self._audio_every = 0
         self._audio_next_ns: int | None = None
         self._sum_sq, self._count, self._peak = 0.0, 0, 0
+        self._samples = 0  # per channel, since the last level
 
     # --- the recorder's calls (writer thread) -------------------------------------------------
 
@@ -190,6 +190,7 @@ class LiveView(RecordObserver):
         wide = samples.astype(np.float64)
         self._sum_sq += float(np.sum(wide * wide))
         self._count += samples.size
+        self._samples += len(samples)
         self._peak = max(self._peak, int(np.abs(wide).max()) if samples.size else 0)
         if self._audio_next_ns is None:
             self._audio_next_ns = time_ns + self._audio_every
@@ -202,10 +203,10 @@ class LiveView(RecordObserver):
             level = {
                 "rms_dbfs": _dbfs(math.sqrt(self._sum_sq / max(self._count, 1))),
                 "peak_dbfs": _dbfs(self._peak),
-                "samples": self._count,
+                "samples": self._samples,
             }
             self._audio.log(level, log_time=time_ns + self._origin_ns)
-        self._sum_sq, self._count, self._peak = 0.0, 0, 0
+        self._sum_sq, self._count, self._peak, self._samples = 0.0, 0, 0, 0
 
     def status(self, status: RecordStatus) -> None:
         if self._server is not None and self._stats.has_sinks():
