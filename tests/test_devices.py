@@ -15,12 +15,14 @@ from facecap.record import devices, v4l2
 from facecap.record.devices import Devices, list_audio_inputs
 
 # The ioctl numbers as the kernel defines them (_IOR/_IOWR('V', nr, struct)), written out.
-QUERYCAP, ENUM_FMT, ENUM_FRAMESIZES, ENUM_FRAMEINTERVALS = (
+QUERYCAP, ENUM_FMT, ENUM_FRAMESIZES, ENUM_FRAMEINTERVALS, QUERYCTRL = (
     0x80685600,
     0xC0405602,
     0xC02C564A,
     0xC034564B,
+    0xC0445624,
 )
+CID_EXPOSURE_ABSOLUTE, CID_GAIN, CTRL_FLAG_DISABLED = 0x009A0902, 0x00980913, 0x0001
 MJPG = ord("M") | ord("J") << 8 | ord("P") << 16 | ord("G") << 24
 YUYV = ord("Y") | ord("U") << 8 | ord("Y") << 16 | ord("V") << 24
 CAP_VIDEO_CAPTURE, CAP_META_CAPTURE, CAP_DEVICE_CAPS = 0x1, 0x00800000, 0x80000000
@@ -28,10 +30,13 @@ CAP_VIDEO_CAPTURE, CAP_META_CAPTURE, CAP_DEVICE_CAPS = 0x1, 0x00800000, 0x800000
 
 class FakeDriver:
     """Answers V4L2 ioctls as a UVC camera would: MJPG at two discrete sizes (with discrete
-    intervals), YUYV at a stepwise size range with a continuous interval range."""
+    intervals), YUYV at a stepwise size range with a continuous interval range; an exposure
+    control of 1-5000 (100 µs) and a gain of 0-100 by 2, unless ``gain`` is "disabled" or
+    "absent"."""
 
-    def __init__(self, device_caps: int = CAP_VIDEO_CAPTURE) -> None:
+    def __init__(self, device_caps: int = CAP_VIDEO_CAPTURE, gain: str = "enabled") -> None:
         self.device_caps = device_caps
+        self.gain = gain
         self.calls: list[int] = []
 
     def __call__(self, fd: int, request: int, buf: bytearray) -> None:
@@ -47,7 +52,16 @@ class FakeDriver:
             )
             return
         index = struct.unpack_from("<I", buf, 0)[0]
-        if request == ENUM_FMT:  # index type flags description[32] pixelformat mbus reserved[3]
+        if request == QUERYCTRL:  # id type name[32] min max step default flags reserved[2]
+            assert len(buf) == 68
+            controls = {CID_EXPOSURE_ABSOLUTE: (b"Exposure (Absolute)", 1, 5000, 1, 156, 0)}
+            if self.gain != "absent":
+                flags = CTRL_FLAG_DISABLED if self.gain == "disabled" else 0
+                controls[CID_GAIN] = (b"Gain", 0, 100, 2, 0, flags)
+            if index not in controls:
+                raise OSError(errno.EINVAL, "Invalid argument")
+            buf[:] = struct.pack("<II32siiiiI8x", index, 1, *controls[index])
+        elif request == ENUM_FMT:  # index type flags description[32] pixelformat mbus reserved[3]
             assert len(buf) == 64 and struct.unpack_from("<I", buf, 4)[0] == 1  # VIDEO_CAPTURE
             formats = [(MJPG, b"Motion-JPEG"), (YUYV, b"YUYV 4:2:2")]
             self._check(index, formats)
@@ -107,6 +121,20 @@ def test_a_camera_s_modes_are_read_from_its_driver():
     ]
     assert str(mjpg.sizes[1]) == "640x480 @ 120, 60, 30 fps"
     assert str(yuyv.sizes[0]) == "160x120 @ 30-5 fps"
+    exposure, gain = camera.controls
+    assert (exposure.name, exposure.minimum, exposure.maximum, exposure.default) == (
+        "exposure",
+        1,
+        5000,
+        156,
+    )
+    assert str(gain) == "gain 0-100 by 2 (default 0)"
+
+
+@pytest.mark.parametrize("gain", ["disabled", "absent"])
+def test_a_control_disabled_or_absent_is_left_out(gain):
+    camera = v4l2.query_camera("/dev/video0", ioctl=FakeDriver(gain=gain), fd=99)
+    assert [c.name for c in camera.controls] == ["exposure"]
 
 
 def test_a_metadata_node_is_not_a_camera():
@@ -141,6 +169,7 @@ def test_the_listing_names_what_record_takes(monkeypatch):
         "camera:0  HD USB Camera (uvcvideo, usb-0000:00:14.0-1)",
         "    MJPG (Motion-JPEG): 1280x720 @ 30 fps, 640x480 @ 120, 60, 30 fps",
         "    YUYV (YUYV 4:2:2): 160x120 @ 30-5 fps ... 640x480 @ 30-5 fps",
+        "    controls: exposure 1-5000 (default 156), gain 0-100 by 2 (default 0)",
         "mic:0  USB mic  (2 ch)",
         "mic:1  Built-in  (2 ch)",
     ]

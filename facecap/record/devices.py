@@ -64,6 +64,8 @@ class Devices:
                 join = " ... " if fmt.size_range else ", "
                 out.append(f"    {fmt.fourcc} ({fmt.description}): ")
                 out[-1] += join.join(str(size) for size in fmt.sizes) or "no sizes listed"
+            if camera.controls:
+                out.append("    controls: " + ", ".join(str(c) for c in camera.controls))
         out += [f"note: {note}" for note in self.notes]
         if self.audio_inputs is None:
             out.append(f"audio inputs: not listed: {self.audio_note}")

@@ -4,9 +4,11 @@ OpenCV opens a camera but cannot list its modes; the driver can. For one ``/dev/
 :func:`query_camera` asks ``VIDIOC_QUERYCAP`` (name, driver, bus; whether it captures video),
 then enumerates ``VIDIOC_ENUM_FMT`` (pixel formats: MJPG, YUYV, GREY, ...),
 ``VIDIOC_ENUM_FRAMESIZES`` per format and ``VIDIOC_ENUM_FRAMEINTERVALS`` per size, each until
-the driver answers EINVAL. The structures are decoded by hand from their layout in the
-kernel's ``linux/videodev2.h`` (all fields ``__u32`` or byte strings, so no padding: the same
-on every architecture Linux runs cameras on); the ``decode_*`` functions take the bytes.
+the driver answers EINVAL; and ``VIDIOC_QUERYCTRL`` gives the range of the exposure and gain
+controls (in the units ``record --exposure`` and ``--gain`` take). The structures are decoded
+by hand from their layout in the kernel's ``linux/videodev2.h`` (all fields 32-bit integers or
+byte strings, so no padding: the same on every architecture Linux runs cameras on); the
+``decode_*`` functions take the bytes.
 """
 
 from __future__ import annotations
@@ -19,12 +21,14 @@ from dataclasses import dataclass
 
 __all__ = [
     "CameraModes",
+    "Control",
     "FormatModes",
     "SizeModes",
     "decode_capability",
     "decode_fmtdesc",
     "decode_frmivalenum",
     "decode_frmsizeenum",
+    "decode_queryctrl",
     "query_camera",
 ]
 
@@ -33,6 +37,7 @@ _CAPABILITY = struct.Struct("<16s32s32sIII12x")  # driver, card, bus_info, versi
 _FMTDESC = struct.Struct("<III32sII12x")  # index, type, flags, description, pixelformat, mbus
 _FRMSIZE = struct.Struct("<III24s8x")  # index, pixel_format, type, union (6 x u32)
 _FRMIVAL = struct.Struct("<IIIII24s8x")  # index, pixel_format, width, height, type, union
+_QUERYCTRL = struct.Struct("<II32siiiiI8x")  # id, type, name, min, max, step, default, flags
 
 
 def _ioc(direction: int, nr: int, size: int) -> int:
@@ -44,6 +49,10 @@ VIDIOC_QUERYCAP = _ioc(_READ, 0, _CAPABILITY.size)
 VIDIOC_ENUM_FMT = _ioc(_READ_WRITE, 2, _FMTDESC.size)
 VIDIOC_ENUM_FRAMESIZES = _ioc(_READ_WRITE, 74, _FRMSIZE.size)
 VIDIOC_ENUM_FRAMEINTERVALS = _ioc(_READ_WRITE, 75, _FRMIVAL.size)
+VIDIOC_QUERYCTRL = _ioc(_READ_WRITE, 36, _QUERYCTRL.size)
+#: The controls ``record`` sets, by the names it gives them: exposure_absolute (100 µs) and gain.
+CONTROLS = {"exposure": 0x009A0902, "gain": 0x00980913}
+V4L2_CTRL_FLAG_DISABLED = 0x0001
 V4L2_BUF_TYPE_VIDEO_CAPTURE = 1
 V4L2_CAP_VIDEO_CAPTURE = 0x00000001
 V4L2_CAP_DEVICE_CAPS = 0x80000000
@@ -87,8 +96,24 @@ class FormatModes:
 
 
 @dataclass(frozen=True)
+class Control:
+    """A control's range in the driver's units (``exposure``: 100 µs steps)."""
+
+    name: str
+    minimum: int
+    maximum: int
+    step: int
+    default: int
+
+    def __str__(self) -> str:
+        step = f" by {self.step}" if self.step > 1 else ""
+        return f"{self.name} {self.minimum}-{self.maximum}{step} (default {self.default})"
+
+
+@dataclass(frozen=True)
 class CameraModes:
-    """A V4L2 device: who it is, whether it captures video, and what it offers."""
+    """A V4L2 device: who it is, whether it captures video, what it offers, and the range of
+    the controls ``record`` sets (those it has)."""
 
     path: str
     card: str
@@ -96,6 +121,7 @@ class CameraModes:
     bus_info: str
     captures_video: bool
     formats: tuple[FormatModes, ...] = ()
+    controls: tuple[Control, ...] = ()
 
 
 def _text(raw: bytes) -> str:
@@ -136,6 +162,28 @@ def decode_frmivalenum(buf: bytes) -> tuple[int, tuple[float, ...]]:
     fractions = [(n[0], n[1])] if kind == _DISCRETE else [(n[0], n[1]), (n[2], n[3])]
     rates = tuple(den / num for num, den in fractions if num)
     return kind, tuple(sorted(rates, reverse=True))
+
+
+def decode_queryctrl(buf: bytes) -> tuple[int, int, int, int, int, bool]:
+    """``struct v4l2_queryctrl`` -> (id, minimum, maximum, step, default, disabled)."""
+    cid, _type, _name, low, high, step, default, flags = _QUERYCTRL.unpack(bytes(buf))
+    return cid, low, high, step, default, bool(flags & V4L2_CTRL_FLAG_DISABLED)
+
+
+def _controls(ioctl: Ioctl, fd: int) -> tuple[Control, ...]:
+    found = []
+    for name, cid in CONTROLS.items():
+        buf = bytearray(_QUERYCTRL.pack(cid, 0, b"", 0, 0, 0, 0, 0))
+        try:
+            ioctl(fd, VIDIOC_QUERYCTRL, buf)
+        except OSError as error:
+            if error.errno == errno.EINVAL:  # the camera has no such control
+                continue
+            raise
+        _cid, low, high, step, default, disabled = decode_queryctrl(bytes(buf))
+        if not disabled:
+            found.append(Control(name, low, high, step, default))
+    return tuple(found)
 
 
 def _enumerate(ioctl: Ioctl, fd: int, request: int, make: Callable[[int], bytes]) -> list[bytes]:
@@ -219,7 +267,9 @@ def query_camera(path: str, *, ioctl: Ioctl | None = None, fd: int | None = None
         call(handle, VIDIOC_QUERYCAP, cap)
         driver, card, bus, captures = decode_capability(bytes(cap))
         formats = []
+        controls: tuple[Control, ...] = ()
         if captures:
+            controls = _controls(call, handle)
             for entry in _enumerate(
                 call,
                 handle,
@@ -229,7 +279,7 @@ def query_camera(path: str, *, ioctl: Ioctl | None = None, fd: int | None = None
                 code, fourcc, description = decode_fmtdesc(entry)
                 sizes, ranged = _sizes(call, handle, code)
                 formats.append(FormatModes(fourcc, description, sizes, ranged))
-        return CameraModes(path, card, driver, bus, captures, tuple(formats))
+        return CameraModes(path, card, driver, bus, captures, tuple(formats), controls)
     finally:
         if own:
             os.close(handle)
