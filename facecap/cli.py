@@ -650,6 +650,17 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Frame rate to ask of the camera (30, 60, 120), render, or pace a file at.",
 )
 @click.option(
+    "--fourcc",
+    type=click.Choice(["MJPG", "YUYV", "GREY"], case_sensitive=False),
+    help="Pixel format to ask of the camera (facecap devices lists what it offers).",
+)
+@click.option(
+    "--exposure",
+    type=click.FloatRange(min=0),
+    help="Fixed camera exposure, in its driver's units (V4L2: 100 µs steps); auto off.",
+)
+@click.option("--gain", type=click.FloatRange(min=0), help="Camera gain, in its driver's units.")
+@click.option(
     "--audio-rate",
     type=click.IntRange(8000, 48000),
     help="Audio Hz [default: 48000, or a WAV's own].",
@@ -665,6 +676,24 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     "--preview",
     type=click.Path(dir_okay=False, path_type=Path),
     help="Rewrite this PNG (or .jpg, .bmp) every second with the latest frame.",
+)
+@click.option(
+    "--live",
+    is_flag=True,
+    help="Serve the take to Foxglove as it records (the live extra); see docs/live.md.",
+)
+@click.option(
+    "--live-port",
+    type=click.IntRange(0, 65535),
+    default=8765,
+    show_default=True,
+    help="Port of the live view.",
+)
+@click.option(
+    "--live-host",
+    default="127.0.0.1",
+    show_default=True,
+    help="Address of the live view (0.0.0.0: visible to the network).",
 )
 @click.option(
     "--min-free",
@@ -686,6 +715,9 @@ def record(
     duration: float | None,
     size: tuple[int, int] | None,
     fps: float | None,
+    fourcc: str | None,
+    exposure: float | None,
+    gain: float | None,
     audio_rate: int | None,
     audio_channels: int | None,
     loop: bool,
@@ -695,6 +727,9 @@ def record(
     subject: str,
     notes: str,
     preview: Path | None,
+    live: bool,
+    live_port: int,
+    live_host: str,
     min_free_mb: float,
     seed: int,
     overwrite: bool,
@@ -706,6 +741,7 @@ def record(
     synthetic:speech, and --audio file:WAV or synthetic, stand in.
     """
     from facecap.record import RecordParams, SourceParams, record
+    from facecap.record.live import LiveParams
     from facecap.session import Compression
 
     width, height = size if size else (None, None)
@@ -721,6 +757,9 @@ def record(
             audio_channels=audio_channels,
             loop=loop,
             seed=seed,
+            fourcc=fourcc,
+            exposure=exposure,
+            gain=gain,
         ),
         duration_s=duration,
         pixel_floor=pixel_floor,
@@ -731,6 +770,7 @@ def record(
         overwrite=overwrite,
         preview=preview,
         min_free_mb=min_free_mb,
+        live=LiveParams(host=live_host, port=live_port) if live else None,
     )
     line = _StatusLine(ctx.obj.get("quiet", False))
     try:
@@ -738,6 +778,19 @@ def record(
     finally:
         line.done()
     _say(ctx, result.summary())
+
+
+@main.command()
+@click.pass_context
+@_friendly
+def devices(ctx: click.Context) -> None:
+    """List the cameras (with the formats, sizes and rates each offers) and audio inputs.
+
+    The names it prints (camera:N, mic:N) are what record --source and --audio take.
+    """
+    from facecap.record.devices import list_devices
+
+    _say(ctx, "\n".join(list_devices().lines()))
 
 
 @main.command("import")

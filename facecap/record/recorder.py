@@ -43,11 +43,11 @@ import signal
 import threading
 import time
 import warnings
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import IO, TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -79,7 +79,17 @@ from facecap.record.storage import (
 )
 from facecap.session import Compression, SessionMeta, SessionWriter, create_file, open_session
 
-__all__ = ["END_METADATA_NAME", "RecordParams", "RecordResult", "RecordStatus", "StopReason"]
+if TYPE_CHECKING:
+    from facecap.record.live import LiveParams
+
+__all__ = [
+    "END_METADATA_NAME",
+    "RecordObserver",
+    "RecordParams",
+    "RecordResult",
+    "RecordStatus",
+    "StopReason",
+]
 
 END_METADATA_NAME = "facecap.session.end"
 #: The audio start is estimated over this much audio before the first block is stamped.
@@ -151,6 +161,9 @@ class RecordParams:
     zstd_level : int
         Level of zstd chunk compression, 1 to 22: 1 (the default, zstd's fastest) keeps 99 % of
         the default level 3's ratio on noisy frames for about half its CPU.
+    live : LiveParams, optional
+        Serve the take to Foxglove as it is recorded (:mod:`facecap.record.live`, the ``live``
+        extra).
 
     Raises
     ------
@@ -174,6 +187,7 @@ class RecordParams:
     stall_timeout_s: float = 2.0
     fsync: bool = True
     zstd_level: int = ZSTD_LEVEL
+    live: LiveParams | None = None
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "output", Path(self.output))
@@ -313,6 +327,10 @@ class RecordResult:
         Of those, what the sources spent emulating hardware (rendering, decoding).
     notes : tuple[str, ...]
         Things the user should know (a format the camera did not grant, ...).
+    measured_fps : float or None
+        Frames the source delivered a second over the take, as stamped, drops in the camera
+        and the recorder included (None with under two frames); a camera's nominal rate is
+        ``fps`` in the session's metadata.
     """
 
     path: Path
@@ -331,6 +349,7 @@ class RecordResult:
     cpu_s: dict[str, float]
     emulation_cpu_s: float
     notes: tuple[str, ...] = ()
+    measured_fps: float | None = None
 
     @property
     def recorder_cpu_s(self) -> float:
@@ -352,6 +371,37 @@ class RecordResult:
         )
 
 
+class RecordObserver:
+    """Watches a take as it is written: a live view, a Lab Streaming Layer outlet, ...
+
+    The recorder calls :meth:`start` once, before the output file is begun (so an observer
+    that cannot start, e.g. a port in use, stops the take before anything is written); then,
+    from its writer thread, :meth:`frame` for every frame written, :meth:`audio` for every
+    block written and :meth:`status` once a second; and :meth:`close` once at the end, also
+    after a fault or when :meth:`start` was never reached. Those run in the writer's thread:
+    they must return within a fraction of a frame period (hand heavy work to a thread of
+    your own) and must not raise. The methods here do nothing; override those you need. Lines
+    in an optional ``notes`` attribute after :meth:`start` are shown to the user, as sources'
+    are.
+    """
+
+    def start(self, meta: SessionMeta) -> None:
+        """The take's format (size, rate, ``clock_origin_ns``); may raise a FacecapError."""
+
+    def frame(self, sequence: int, time_ns: int, image: np.ndarray) -> None:
+        """A frame as stored (floor applied, region cropped); ``time_ns`` on the recorder's
+        monotonic clock (``+ meta.clock_origin_ns`` is Unix time). Do not modify ``image``."""
+
+    def audio(self, time_ns: int, samples: np.ndarray) -> None:
+        """An audio block as stored, (n, channels) int16, its first sample at ``time_ns``."""
+
+    def status(self, status: RecordStatus) -> None:
+        """The once-a-second :class:`RecordStatus` (also written as ``/facecap/stats``)."""
+
+    def close(self) -> None:
+        """The take has ended; release what :meth:`start` opened."""
+
+
 def record(
     params: RecordParams,
     *,
@@ -360,6 +410,7 @@ def record(
     on_event: Callable[[str], None] | None = None,
     stop: threading.Event | None = None,
     opener: Callable[[Path, bool], IO[bytes]] | None = None,
+    observers: Sequence[RecordObserver] = (),
 ) -> RecordResult:
     """Record until the duration, a stop signal, the end of a source or a fault.
 
@@ -378,6 +429,8 @@ def record(
     opener : callable, optional
         ``opener(path, overwrite)`` returns the stream to write (default
         :func:`facecap.session.create_file`); a seam for tests of a full disk.
+    observers : sequence of RecordObserver
+        Watch every frame, audio block and status as written (see :class:`RecordObserver`).
 
     Returns
     -------
@@ -404,6 +457,10 @@ def record(
     from the main thread; elsewhere, use ``stop``.
     """
     main_cpu_start = time.thread_time()
+    if params.live is not None:
+        from facecap.record.live import LiveView  # it imports this module
+
+        observers = (*observers, LiveView(params.live))
     # The output first: a bad path fails before a camera is opened.
     stream = (opener or create_file)(params.output, params.overwrite)
     try:
@@ -417,12 +474,16 @@ def record(
         raise
     try:
         try:
-            recording = _Recording(params, sources, stream, on_event or (lambda line: None))
+            recording = _Recording(
+                params, sources, stream, on_event or (lambda line: None), tuple(observers)
+            )
         except BaseException:
             _discard(stream, params.output)
             raise
         result = recording.run(on_status, stop, main_cpu_start)
     finally:
+        for observer in observers:
+            observer.close()
         sources.video.close()
         if sources.audio is not None:
             sources.audio.close()
@@ -463,8 +524,10 @@ class _Recording:
         sources: Sources,
         stream: IO[bytes],
         on_event: Callable[[str], None],
+        observers: tuple[RecordObserver, ...] = (),
     ) -> None:
         self.params = params
+        self.observers = observers
         self.video: VideoSource = sources.video
         self.audio: AudioSource | None = sources.audio
         self.on_event = on_event
@@ -484,9 +547,13 @@ class _Recording:
         problem = self._free_space_problem()
         if problem is not None:
             raise StorageError(f"{problem}; free space, record to another disk or lower it")
+        meta = self._meta()
+        for observer in observers:
+            observer.start(meta)
+            self.notes += tuple(getattr(observer, "notes", ()))  # e.g. where to watch it
         self.writer = SessionWriter(
             params.output,
-            self._meta(),
+            meta,
             chunk_size_bytes=params.chunk_size_bytes,
             compression=params.compression,
             flush_interval_ns=FLUSH_INTERVAL_NS,
@@ -514,6 +581,7 @@ class _Recording:
         self.cpu_s: dict[str, float] = {}
         self.frames_written = self.audio_written = 0
         self.video_span: tuple[int, int] | None = None  # first, last frame time
+        self.delivered = _Delivered()  # frames the source gave during the take
 
     # --- set-up ------------------------------------------------------------------------------
 
@@ -602,6 +670,15 @@ class _Recording:
             self._put_final(writer)
             writer.join()
         self.cpu_s["main"] = time.thread_time() - main_cpu_start
+        measured = self.delivered.fps()
+        if measured is not None and abs(measured - self.video.fps) > 0.05 * self.video.fps:
+            note = (
+                f"{self.video.spec} delivered {measured:.1f} frames a second over the take, not "
+                f"the {self.video.fps:g} it states (an exposure longer than the frame period, or "
+                "a busy USB bus, slows a camera)"
+            )
+            self.on_event(f"note: {note}")
+            self.notes += (note,)
         emulation = getattr(self.video, "emulation_cpu_s", 0.0) + getattr(
             self.audio, "emulation_cpu_s", 0.0
         )
@@ -624,6 +701,7 @@ class _Recording:
             cpu_s=dict(self.cpu_s),
             emulation_cpu_s=emulation,
             notes=self.notes,
+            measured_fps=self.delivered.fps(),
         )
 
     def _watch(
@@ -719,6 +797,7 @@ class _Recording:
                 if self.end_ns is not None and frame.time_ns >= self.end_ns:
                     break
                 self.last_frame_ns = self.clock.now_ns()
+                self.delivered = self.delivered.add(frame.time_ns)
                 if self.first_index is None:
                     self.first_index = frame.index
                 elif last_index is not None:
@@ -861,17 +940,23 @@ class _Recording:
             first = self.video_span[0] if self.video_span else time_ns
             self.video_span = (first, time_ns)
             monitor.frame(sequence, time_ns, stored)
+            for observer in self.observers:
+                observer.frame(sequence, time_ns, stored)
         else:
             _, time_ns, block = item
             self.writer.write_audio(block, time_ns)
             self.audio_written += len(block)
             monitor.audio(block)
+            for observer in self.observers:
+                observer.audio(time_ns, block)
 
     def _once_a_second(self, monitor: _Monitor) -> None:
         """Stats (whose message also triggers the writer's flush), preview, free space."""
         now = self.clock.now_ns()
         self.status = monitor.status(now)
         self.writer.write_stats(now, self.status.to_stats())
+        for observer in self.observers:
+            observer.status(self.status)
         if self.preview is not None and monitor.last_image is not None:
             try:
                 write_preview(self.preview, monitor.last_image, monitor.spots)
@@ -896,6 +981,7 @@ class _Recording:
             "audio_start_ns": str(self.audio_start_ns or 0),
             "audio_drift_ppm": f"{drift:.3f}" if drift is not None else "",
             "audio_ended_early": str(self.audio_ended).lower(),
+            "video_measured_fps": f"{fps:.3f}" if (fps := self.delivered.fps()) else "",
             "stop_reason": self.reason.value if self.reason else "",
             "stop_detail": self.detail,
             "ended": datetime.now(UTC).isoformat(timespec="milliseconds"),
@@ -903,6 +989,21 @@ class _Recording:
 
 
 _VIDEO, _AUDIO, _FINAL = object(), object(), object()
+
+
+class _Delivered(NamedTuple):
+    """Frames a source delivered, and the span of their stamps."""
+
+    frames: int = 0
+    first_ns: int = 0
+    last_ns: int = 0
+
+    def add(self, time_ns: int) -> _Delivered:
+        return _Delivered(self.frames + 1, self.first_ns if self.frames else time_ns, time_ns)
+
+    def fps(self) -> float | None:
+        span_ns = self.last_ns - self.first_ns
+        return (self.frames - 1) * 1e9 / span_ns if self.frames >= 2 and span_ns > 0 else None
 
 
 def _is_disk_full(error: StorageError) -> bool:
