@@ -188,6 +188,21 @@ def _say(ctx: click.Context, text: str) -> None:
     "flicker, distortion (lens), hand (over the mouth for 1.5 s), falloff (a marker falls "
     "off), blinks (corneal glints); each one's strength drawn from --seed.",
 )
+@click.option(
+    "--flash-ms",
+    type=click.FloatRange(0.0, 1000.0),
+    default=0.0,
+    show_default=True,
+    help="The sync flash: 0 lights one whole frame at 0.5 s (a strobe); more: an LED on from "
+    "0.5 s for this long, lighting each frame by the share of its 8 ms exposure it spans.",
+)
+@click.option(
+    "--av-offset-ms",
+    type=float,
+    default=0.0,
+    show_default=True,
+    help="The click's lag behind the flash (a rig's A/V latency, for `facecap sync` to find).",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -210,6 +225,8 @@ def synth(
     subject: str | None,
     drop: float,
     artefacts: str,
+    flash_ms: float,
+    av_offset_ms: float,
     overwrite: bool,
 ) -> None:
     """Write a synthetic take of SCENARIO and its ground truth.
@@ -276,6 +293,8 @@ def synth(
         subject=subject,
         drop=drop,
         artefacts=shown,
+        flash_ms=flash_ms,
+        av_offset_ms=av_offset_ms,
     )
     from facecap.layout import load_layout
 
@@ -422,6 +441,20 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     help="Outputs to write, comma-separated: tracks, faps, head, subject, fap, results, wav, "
     "c3d, trc, or all [default: all but trc]; the report is always written.",
 )
+@click.option(
+    "--av-offset-ms",
+    type=float,
+    default=None,
+    help="Audio − video offset to remove from X.wav and the C3D's audio (ms; `facecap sync` "
+    "measures it) [default: the --sync file's, else each take's own X.sync.json, else 0].",
+)
+@click.option(
+    "--sync",
+    "sync_path",
+    type=click.Path(dir_okay=False),
+    default=None,
+    help="Apply this sync file's offset to every take (e.g. a clapper take's of the same rig).",
+)
 @click.pass_context
 @_friendly
 def process(
@@ -447,6 +480,8 @@ def process(
     neutral_time: float | None,
     image_topic: str | None,
     formats: str | None,
+    av_offset_ms: float | None,
+    sync_path: str | None,
 ) -> None:
     """Find, identify and track the markers of session FILES, remove head motion, and write
     OUT/X.fap, X.tracks.csv, X.head.csv, X.wav, X.results.mcap (open it over the session in
@@ -481,6 +516,8 @@ def process(
         "neutral_time": "neutral.time_s",
         "image_topic": "image_topic",
         "formats": "formats",
+        "av_offset_ms": "av_offset_ms",
+        "sync_path": "sync_path",
     }
     for option in ctx.command.params:
         if option.name in keys and ctx.get_parameter_source(option.name) is not (
@@ -517,6 +554,113 @@ def process(
             f"{len(result.failed)} of {len(result.outcomes)} takes failed ({names}); "
             f"see {result.summary_path}"
         )
+
+
+@main.command()
+@click.argument("take", type=click.Path(dir_okay=False, path_type=Path))
+@click.option(
+    "-o",
+    "--output",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=None,
+    help="Sync file to write [default: TAKE.sync.json beside the take, which process applies].",
+)
+@click.option(
+    "--roi",
+    default=None,
+    metavar="X,Y,W,H",
+    help="Watch this region's brightness (an LED's) instead of the whole frame's.",
+)
+@click.option(
+    "--exposure-ms",
+    type=click.FloatRange(0.0, 1000.0, min_open=True),
+    default=None,
+    help="The camera's exposure: times a light that stays on ≥ 3 frames inside the frame.",
+)
+@click.option(
+    "--max-offset-ms",
+    type=click.FloatRange(0.0, 10_000.0, min_open=True),
+    default=500.0,
+    show_default=True,
+    help="Pair a click with a flash only this close to it.",
+)
+@click.option(
+    "--min-rise",
+    type=click.FloatRange(0.0, 255.0, min_open=True),
+    default=5.0,
+    show_default=True,
+    help="Smallest brightness step taken for a flash (8-bit levels).",
+)
+@click.option(
+    "--min-click",
+    type=click.FloatRange(0.0, 1.0, min_open=True, max_open=True),
+    default=0.05,
+    show_default=True,
+    help="Smallest click peak, a share of full scale.",
+)
+@click.option(
+    "--seconds",
+    type=click.FloatRange(0.0, min_open=True),
+    default=None,
+    help="Look only at the take's first seconds [default: all of it].",
+)
+@click.option("--image-topic", default=None, help="Image channel when the file has several.")
+@click.option("--audio-topic", default=None, help="Audio channel when the file has several.")
+@click.option("--overwrite", is_flag=True, help="Replace an existing sync file.")
+@click.pass_context
+@_friendly
+def sync(
+    ctx: click.Context,
+    take: Path,
+    output: Path | None,
+    roi: str | None,
+    exposure_ms: float | None,
+    max_offset_ms: float,
+    min_rise: float,
+    min_click: float,
+    seconds: float | None,
+    image_topic: str | None,
+    audio_topic: str | None,
+    overwrite: bool,
+) -> None:
+    """Measure the audio − video offset of a clapper or LED take and write it to a sync file.
+
+    Each sync flash (a step in the frame's brightness, or the --roi's) is paired with the
+    click or clap nearest in loudness within --max-offset-ms; the offset is the click's onset
+    minus the flash's, ± its uncertainty (half a frame interval, less with --exposure-ms and
+    a light that stays on). `facecap process` applies TAKE.sync.json to that take, or
+    --sync FILE to every take. See docs/sync.md.
+    """
+    from facecap.process.sync import SyncParams, measure_sync, sync_path_for, write_sync
+
+    box = None
+    if roi is not None:
+        try:
+            x, y, w, h = (int(v) for v in roi.split(","))
+        except ValueError:
+            raise click.BadParameter(
+                f"{roi!r} is not X,Y,W,H in pixels, e.g. 600,20,24,24", param_hint="--roi"
+            ) from None
+        box = (x, y, w, h)
+    params = _usage(
+        lambda _: SyncParams(
+            roi=box,
+            exposure_ms=exposure_ms,
+            max_offset_ms=max_offset_ms,
+            min_rise=min_rise,
+            min_click=min_click,
+            max_seconds=seconds,
+            image_topic=image_topic,
+            audio_topic=audio_topic,
+        ),
+        "",
+    )
+    path = output or sync_path_for(take)
+    if path.exists() and not overwrite:
+        raise FacecapError(f"{path} exists; pass --overwrite to replace it")
+    measurement = measure_sync(take, params)
+    write_sync(measurement, path)
+    _say(ctx, f"{measurement.line()}; wrote {path}")
 
 
 # --- recording: record, import, frames, repair ------------------------------------------------

@@ -29,6 +29,7 @@ if TYPE_CHECKING:
     from facecap.process.pipeline import ProcessParams
     from facecap.process.rectify import Rectified
     from facecap.process.subject import Subject
+    from facecap.process.sync import AvSync
     from facecap.process.tracking import TrackedTake
 
 __all__ = [
@@ -93,6 +94,8 @@ class TakeResults:
     report : dict, ``X.report.json`` (complete once every output is written).
     written : paths written so far, by format name (the wav writer's path is what C3D reads).
     audio : the WAV written (`facecap.process.audio.AudioExport`), None before or without.
+    av_sync : the A/V offset applied to the WAV and the C3D's audio, and the take's sync flashes
+        (`facecap.process.sync.AvSync`); None: no offset, no flashes.
     timings : seconds spent per stage.
     """
 
@@ -129,6 +132,7 @@ class TakeResults:
     report: dict[str, Any] = field(default_factory=dict)
     written: dict[str, Path] = field(default_factory=dict)
     audio: AudioExport | None = None
+    av_sync: AvSync | None = None
     timings: dict[str, float] = field(default_factory=dict)
 
     @property
@@ -138,6 +142,12 @@ class TakeResults:
     @property
     def pose3d(self) -> bool:
         return self.z_source != "none"
+
+    @property
+    def audio_start_ns(self) -> int:
+        """Session time of the WAV's (and the C3D's) audio sample 0: the first video frame's,
+        plus the A/V offset applied."""
+        return self.first_ns + (0 if self.av_sync is None else self.av_sync.offset_ns)
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,8 @@ them. Points are in mm: the head frame under the marker names, the camera frame 
 ``NAME_cam``. A valid point's residual is its uncertainty ``sigma_mm`` (0 where unknown, C3D's
 "not measured"). The audio is one analog channel per WAV channel, 1 = the converter's full scale
 (int16 sample / 32768), resampled to a multiple of the video rate only where its own rate is not
-one (group FACECAP says so). Events: the neutral frame, and the sync flash when the report has it.
+one (group FACECAP says so), the A/V offset removed as in the WAV. Events: the neutral frame, and
+each sync flash of the take's sync file (at its measured time, not rounded to a frame).
 
 Written with the `c3d` package: it follows the C3D rules for floating-point residuals, which
 ezc3d 1.7 does not (standard readers find 0 where ezc3d writes a residual).
@@ -95,21 +96,13 @@ def _read_wav(result: TakeResults, tmp_dir: str) -> tuple[np.ndarray, int] | Non
     wav = result.written.get("wav")
     if wav is None:
         export = export_wav(
-            result.session_path, Path(tmp_dir) / "audio.wav", first_frame_ns=result.first_ns
+            result.session_path, Path(tmp_dir) / "audio.wav", first_frame_ns=result.audio_start_ns
         )
         if export is None:
             return None
         wav = export.path
     data, rate = soundfile.read(wav, dtype="int16", always_2d=True)
     return data, int(rate)
-
-
-def _flash_time_ns(result: TakeResults) -> int | None:
-    """The sync flash's session time, where processing found one (``report["sync"]``)."""
-    sync = result.report.get("sync")
-    if isinstance(sync, dict) and sync.get("flash_time_ns") is not None:
-        return int(sync["flash_time_ns"])
-    return None
 
 
 def _points(result: TakeResults, rows: np.ndarray, slots: np.ndarray, count: int) -> np.ndarray:
@@ -202,13 +195,15 @@ def _label_audio(w: Any, channels: int) -> None:
 def _events(
     result: TakeResults, slot: np.ndarray, count: int, point_rate: float
 ) -> list[tuple[str, str, float]]:
-    """(label, description, seconds) of the neutral frame and the sync flash, on frames."""
-    frames = [("Neutral", "neutral frame", int(slot[result.neutral_row]))]
-    flash_ns = _flash_time_ns(result)
-    k = -1 if flash_ns is None else round((flash_ns - result.first_ns) * result.fps / 1e9)
-    if 0 <= k < count:
-        frames.append(("Sync flash", "sync flash (the video side of A/V sync)", k))
-    return [(label, desc, k / point_rate) for label, desc, k in frames]
+    """(label, description, seconds) of the neutral frame (on its frame) and of each sync flash
+    inside the take (at its measured onset)."""
+    events = [("Neutral", "neutral frame", int(slot[result.neutral_row]) / point_rate)]
+    flashes = () if result.av_sync is None else result.av_sync.flash_times_ns
+    for flash_ns in flashes:
+        t = (flash_ns - result.first_ns) / 1e9
+        if 0 <= t < count / point_rate:
+            events.append(("Sync flash", "sync flash onset (the video side of A/V sync)", t))
+    return events
 
 
 def _add_facecap(
@@ -221,6 +216,8 @@ def _add_facecap(
     # C3D has no 64-bit numbers.
     _add_strings(g, "FIRST_FRAME_NS", "session time of frame 1, ns", [str(result.first_ns)])
     g.add("AUDIO_RATE_HZ", "the WAV's rate (0: no audio)", 4, "<f", float(rate_hz))
+    offset = 0.0 if result.av_sync is None else result.av_sync.offset_ms
+    g.add("AV_OFFSET_MS", "audio - video offset removed from the audio, ms", 4, "<f", offset)
     g.add("RESAMPLED", "1: audio resampled to ANALOG:RATE", 2, "<h", int(resampled))
     g.add("EMPTY_FRAMES", "frames with no tracked video frame", 4, "<f", float(empty_frames))
 

@@ -35,6 +35,7 @@ from facecap.process.subject import (
     take_subject,
     write_subject,
 )
+from facecap.process.sync import resolve_av_sync
 from facecap.process.track import TrackParams
 from facecap.process.tracking import Progress, TrackedTake, track_session
 
@@ -121,8 +122,17 @@ class ProcessParams:
     #: Output formats, comma-separated (`facecap.outputs`: fap, tracks, faps, head, subject,
     #: results, wav, c3d, trc; "all"); None: the default ones.
     formats: str | None = None
+    #: Audio − video offset (ms) to remove from the WAV and the C3D's audio; None: the sync
+    #: file's (`sync_path`, else the take's own ``X.sync.json``), else none.
+    av_offset_ms: float | None = None
+    #: A sync file (`facecap sync`) whose offset to apply, e.g. a clapper take's of the same rig.
+    sync_path: str | None = None
 
     def __post_init__(self) -> None:
+        if self.av_offset_ms is not None and not abs(self.av_offset_ms) <= 10_000:
+            raise ParameterError(
+                f"av_offset_ms = {self.av_offset_ms} must be between -10000 and 10000 (ms)"
+            )
         if self.formats is not None:
             from facecap.outputs import parse_formats
 
@@ -251,6 +261,9 @@ def compute_take(
     known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     started = time.perf_counter()
     take = track_session(path, layout, p, Path(out_dir or path.parent), progress)
+    av_sync = resolve_av_sync(
+        path, take.first_ns, av_offset_ms=p.av_offset_ms, sync_path=p.sync_path
+    )
     _warn_dropped(take)
     t1 = time.perf_counter()
     rect, profile = rectify_take(take, layout, p, known)
@@ -309,6 +322,7 @@ def compute_take(
         profile=profile,
         params=p,
         subject=take_subject(layout, rect, profile, path.name, known) if pose3d else None,
+        av_sync=av_sync,
         timings={"track": t1 - started, "rectify_and_faps": t2 - t1},
     )
 
@@ -471,7 +485,9 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
             "samples": audio.samples,
             "padded_samples": audio.padded_samples,
             "trimmed_samples": audio.trimmed_samples,
+            "start_ns": audio.start_ns,
         },
+        "sync": None if result.av_sync is None else result.av_sync.to_report(),
         "outputs": outputs,
         "timings_s": {
             "track": timings.get("track", 0.0),

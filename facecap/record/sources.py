@@ -516,7 +516,13 @@ class SyntheticVideo:
         self.t0_ns = t0_ns
         self._pacer = _camera_pacer(clock, self.fps, t0_ns)
         if self.flash is not None:
-            self.flash.time_ns = self._pacer.deadline_ns(self.take.flash_frame)
+            self.flash.time_ns = self._flash_ns(self._pacer)
+
+    def _flash_ns(self, pacer: Pacer) -> int:
+        """The flash's onset on the clock: its frame's deadline, or the LED's instant."""
+        if self.take.params.flash_ms == 0:
+            return pacer.deadline_ns(self.take.flash_frame)
+        return self.t0_ns + round(self.take.flash_onset_s * 1e9)
 
     def read(self) -> VideoFrame | None:
         if self._pacer is None:
@@ -554,11 +560,11 @@ class SyntheticVideo:
                 f"{self.t0_ns} ns); pass the timestamps of the session it recorded"
             )
         flash = np.flatnonzero(k == self.take.flash_frame)
-        flash_ns = self._pacer.deadline_ns(self.take.flash_frame)
+        flash_ns = self._flash_ns(self._pacer)
         recorded = {
             "flash_frame": int(flash[0]) if len(flash) else -1,
             "flash_time_ns": flash_ns,
-            "click_time_ns": flash_ns,
+            "click_time_ns": flash_ns + round(self.take.params.av_offset_ms * 1e6),
             "click_sample": None,
             "audio_start_ns": None,
             "audio_rate_hz": None,
@@ -614,10 +620,11 @@ class SyntheticAudio:
         start_s = (self._start_ns - self._t0_ns) / 1e9
         if self.flash is not None and self.flash.time_ns is not None:
             # The sample recorded at the flash instant, on the card's own (true-rate) clock.
-            sample = (self.flash.time_ns - self._start_ns) / 1e9 * self.true_rate_hz
+            click_ns = self.flash.time_ns + self.take.params.av_offset_ms * 1e6
+            sample = (click_ns - self._start_ns) / 1e9 * self.true_rate_hz
             click_s = start_s + sample / self.sample_rate_hz
         else:
-            click_s = float(self.take.frame_times_s[self.take.flash_frame])
+            click_s = self.take.audio.click_s or 0.0
         return AudioTrack(
             rate_hz=self.sample_rate_hz,
             channels=self.channels,

@@ -62,6 +62,11 @@ class SynthParams:
     audio_lead_ms: float = 20.0  # audio starts this much before the first frame
     pixel_floor: int = 40
     flash_s: float = 0.5
+    # 0: the flash lights frame round(flash_s * fps) whole (a strobe); > 0: an LED on from
+    # flash_s (any instant) for this long, each frame lit by the share of its exposure it spans.
+    flash_ms: float = 0.0
+    # The click's lag behind the flash's onset (a rig's A/V latency, for `facecap sync` to find).
+    av_offset_ms: float = 0.0
     motion_file: str | None = None  # real mocap (.npz) to drive the face; see synth.mocap
     focal_px: float = 800.0
     distance_mm: float = 460.0
@@ -104,6 +109,20 @@ class SynthParams:
                 "flash_s",
                 0.0 <= self.flash_s < min(self.seconds, NEUTRAL_S),
                 "inside the neutral start",
+            ),
+            (
+                "flash_ms",
+                0.0 <= self.flash_ms <= 1000.0
+                and self.flash_s + self.flash_ms / 1000.0 < min(self.seconds, NEUTRAL_S),
+                "between 0 and 1000, the flash ending inside the neutral start",
+            ),
+            (
+                "av_offset_ms",
+                -1000.0 <= self.av_offset_ms <= 1000.0
+                and -self.audio_lead_ms / 1000.0
+                < self.flash_s + self.av_offset_ms / 1000.0
+                < self.seconds,
+                "between -1000 and 1000, the click inside the audio",
             ),
             ("drop", 0.0 <= self.drop <= 0.6, "between 0 and 0.6 (a share of the frames)"),
             (
@@ -217,14 +236,14 @@ class SynthTake:
             tuple(p.artefacts), p.seed, p.seconds, len(self.layout.names), self.layout.rigid
         )
         self.camera = replace(p.camera, dist=self.rig.dist)
-        self.flash_frame = round(p.flash_s * p.fps)
         self.frame_times_s = self._frame_times()
+        self.flash_frame = self._first_flash_frame()
         self.audio = AudioTrack(
             rate_hz=p.audio_rate_hz,
             channels=max(p.audio_channels, 1),
             start_s=-p.audio_lead_ms / 1000.0,
             syllables=self.motion.syllables,
-            click_s=float(self.frame_times_s[self.flash_frame]),
+            click_s=self.flash_onset_s + p.av_offset_ms / 1000.0,
             seed=p.seed,
         )
         self._glint_head_mm = np.array(self.face.anatomy.eyes_mm)
@@ -258,6 +277,29 @@ class SynthTake:
             keep[at : at + burst] = False
             at += burst + max(int(run), 1)
         return keep
+
+    @property
+    def flash_onset_s(self) -> float:
+        """Take time (s) the flash lights: the flash frame's time, or the LED's onset."""
+        p = self.params
+        return float(self.frame_times_s[self.flash_frame]) if p.flash_ms == 0 else p.flash_s
+
+    def _first_flash_frame(self) -> int:
+        """The first frame the flash lights."""
+        p = self.params
+        if p.flash_ms == 0:
+            return round(p.flash_s * p.fps)
+        end = self.frame_times_s + p.exposure_ms / 2000.0
+        return int(np.flatnonzero(end > p.flash_s)[0])
+
+    def flash_share(self, t_s: float, index: int) -> float:
+        """How much of frame `index`'s exposure (around take time `t_s`) the flash lights."""
+        p = self.params
+        if p.flash_ms == 0:
+            return 1.0 if index == self.flash_frame else 0.0
+        half = p.exposure_ms / 2000.0
+        lit = min(t_s + half, p.flash_s + p.flash_ms / 1000.0) - max(t_s - half, p.flash_s)
+        return max(lit, 0.0) / (2 * half)
 
     def _frame_times(self) -> np.ndarray:
         p = self.params
@@ -452,7 +494,7 @@ class SynthTake:
         rng = np.random.default_rng([p.seed, index, 2])
         if self._glints_on:
             parts.append(self._glints(mid, rng, rig.eyes_open(t_s)))
-        lift = o.flash_level if index == self.flash_frame else 0.0
+        lift = o.flash_level * self.flash_share(t_s, index)
         return Scene(Spots.concat(parts), self._skin_ellipse(mid), lift, rng)
 
     def _warm_up(self) -> None:
@@ -538,7 +580,7 @@ class SynthTake:
             "fapu_mm": self.face.fapu.to_dict(),
             "subject": self.face.info(),
             "flash_frame": self.flash_frame,
-            "flash_time_ns": int(self.time_ns(t[self.flash_frame])),
+            "flash_time_ns": int(self.time_ns(self.flash_onset_s)),
             "click_time_ns": int(self.time_ns(self.audio.click_s or 0.0)),
             "click_sample": self.audio.click_sample(),
             "audio_start_ns": int(self.time_ns(self.audio.start_s)),
