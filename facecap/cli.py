@@ -819,6 +819,20 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Stop cleanly when the disk has less free space (MB).",
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Synthetic face seed.")
+@click.option(
+    "--lsl",
+    is_flag=True,
+    help="Publish each frame's sequence and time as a Lab Streaming Layer outlet, for "
+    "LabRecorder (the lsl extra; docs/sync.md).",
+)
+@click.option("--lsl-name", default="facecap", show_default=True, help="The LSL stream's name.")
+@click.option(
+    "--lsl-wait",
+    type=click.FloatRange(0, 3600),
+    default=0.0,
+    show_default=True,
+    help="With --lsl, wait up to this many seconds for LabRecorder to connect before starting.",
+)
 @click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
 @click.pass_context
 @_friendly
@@ -841,6 +855,9 @@ def record(
     preview: Path | None,
     min_free_mb: float,
     seed: int,
+    lsl: bool,
+    lsl_name: str,
+    lsl_wait: float,
     overwrite: bool,
 ) -> None:
     """Record video and audio, in real time, to a session file.
@@ -875,6 +892,8 @@ def record(
         overwrite=overwrite,
         preview=preview,
         min_free_mb=min_free_mb,
+        lsl_name=lsl_name if lsl else None,
+        lsl_wait_s=lsl_wait,
     )
     line = _StatusLine(ctx.obj.get("quiet", False))
     try:

@@ -17,6 +17,7 @@ from facecap.outputs import write_outputs
 from facecap.outputs.c3d import audio_for_c3d
 from facecap.process.export import read_tracks
 from facecap.process.pipeline import compute_take
+from facecap.process.sync import measure_sync, sync_path_for, write_sync
 from facecap.session import SessionWriter, open_session
 from facecap.synth import GroundTruth, SynthParams, synthesize
 
@@ -24,10 +25,11 @@ from facecap.synth import GroundTruth, SynthParams, synthesize
 @pytest.fixture(scope="module")
 def take(tmp_path_factory):
     """3 s of speech, frames dropped after the neutral start, processed into tracks, WAV,
-    C3D and TRC; the sync flash's time given to the C3D as processing would report it."""
+    C3D and TRC; its sync flash measured into the sync file beside it (`facecap sync`)."""
     root = tmp_path_factory.mktemp("c3d")
     r = synthesize("speech", root / "s.mcap", SynthParams(seconds=3.0, seed=1234, drop=0.1))
     truth = GroundTruth.load(r.truth_path)
+    write_sync(measure_sync(r.session_path), sync_path_for(r.session_path))
     with pytest.warns(FacecapWarning, match="missing"):
         result = compute_take(r.session_path)
     # A marker lost for a while (this take loses none): NaN points, as tracking reports them.
@@ -37,8 +39,6 @@ def take(tmp_path_factory):
     result.found[lost] = False
     # A marker of unknown uncertainty (tracked in fewer than 5 runs of 5 frames).
     result.sigma_mm[:, 9] = result.sigma_px[:, 9] = np.nan
-    flash = int(truth.meta["flash_frame"])
-    result.report["sync"] = {"flash_time_ns": int(truth.time_ns[flash])}
     write_outputs(result, root, ["tracks", "wav", "c3d", "trc"])
     return result, truth, root
 
@@ -156,9 +156,11 @@ def test_c3d_labels_events_and_facecap_group(take):
     seconds = times[0] * 60 + times[1]
     neutral_s = (truth.time_ns[result.take.neutral.frame.index] - truth.time_ns[0]) / 1e9
     flash_s = (truth.time_ns[truth.meta["flash_frame"]] - truth.time_ns[0]) / 1e9
-    # On the frames (k / fps), within the frames' timing jitter.
+    # The neutral frame on the frames (k / fps), within the frames' timing jitter; the flash at
+    # its measured time (the flash frame's, jitter and all).
     np.testing.assert_allclose(seconds, [neutral_s, flash_s], atol=1e-3)
-    assert np.allclose(seconds * 30, np.round(seconds * 30), atol=1e-4)
+    assert seconds[0] * 30 == pytest.approx(round(seconds[0] * 30), abs=1e-4)
+    assert seconds[1] == pytest.approx(flash_s, abs=2e-6)  # float32 seconds
     f = par["FACECAP"]
     assert f["SESSION"] == ["s.mcap"] and f["Z_SOURCE"] == [result.z_source]
     assert f["SOFTWARE"][0].startswith("facecap ")

@@ -66,6 +66,9 @@ _REFRACTORY_S = 0.100  # a clap rings on: the next onset is at least this much l
 _BLOCK = 1 << 16
 _FULL_SCALE = 32768.0
 _NOISE_SIGMAS = 3.0  # how far a brightness's noise may move a sub-frame onset, in sigmas
+#: A frame's lit share is taken to be off by this much besides the noise: a response not quite
+#: in proportion to the light (saturated markers, dark pixels' noise clipped at 0).
+_LINEARITY = 0.02
 
 
 class Precision(Enum):
@@ -404,8 +407,10 @@ def _timed(
         share = float(np.clip((b[k] - level) / plateau, 0.0, 1.0)) if plateau > 0 else 1.0
         # e: the exposure, or its upper bound (the frame interval) where it is not known.
         e = period_ns if exposure_ms is None else exposure_ms * 1e6
-        # How far the noise of three brightnesses (frame k, baseline, plateau) moves the share.
-        slack = e * _NOISE_SIGMAS * noise * math.sqrt(3.0) / plateau if plateau > 0 else e
+        # How far the noise of three brightnesses (frame k, baseline, plateau) moves the share,
+        # and a response not quite in proportion.
+        noisy = _NOISE_SIGMAS * noise * math.sqrt(3.0) / plateau if plateau > 0 else 1.0
+        slack = e * (noisy + _LINEARITY)
         if share < _FULL_LIT:
             late = tk + e * (0.5 - share)
             lo, hi = (late, late) if exposure_ms is not None else (min(tk, late), max(tk, late))

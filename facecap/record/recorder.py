@@ -47,7 +47,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, Any, NamedTuple
+from typing import IO, TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
@@ -78,6 +78,9 @@ from facecap.record.storage import (
     write_preview,
 )
 from facecap.session import Compression, SessionMeta, SessionWriter, create_file, open_session
+
+if TYPE_CHECKING:
+    from facecap.record.lsl import FrameOutlet
 
 __all__ = ["END_METADATA_NAME", "RecordParams", "RecordResult", "RecordStatus", "StopReason"]
 
@@ -151,6 +154,11 @@ class RecordParams:
     zstd_level : int
         Level of zstd chunk compression, 1 to 22: 1 (the default, zstd's fastest) keeps 99 % of
         the default level 3's ratio on noisy frames for about half its CPU.
+    lsl_name : str, optional
+        Publish each frame written (sequence, time) as a Lab Streaming Layer outlet of this
+        name (`facecap.record.lsl`; the ``lsl`` extra); None: no outlet.
+    lsl_wait_s : float
+        With an outlet, wait up to this long for a consumer (LabRecorder) before starting.
 
     Raises
     ------
@@ -174,6 +182,8 @@ class RecordParams:
     stall_timeout_s: float = 2.0
     fsync: bool = True
     zstd_level: int = ZSTD_LEVEL
+    lsl_name: str | None = None
+    lsl_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "output", Path(self.output))
@@ -198,6 +208,8 @@ class RecordParams:
             ("--min-free", self.min_free_mb, self.min_free_mb >= 0, ">= 0 MB"),
             ("--stall-timeout", self.stall_timeout_s, self.stall_timeout_s >= 0.1, ">= 0.1 s"),
             ("zstd_level", self.zstd_level, 1 <= self.zstd_level <= 22, "1 to 22 (1 is fastest)"),
+            ("--lsl-wait", self.lsl_wait_s, 0 <= self.lsl_wait_s <= 3600, "0 to 3600 seconds"),
+            ("--lsl-name", self.lsl_name, self.lsl_name is None or bool(self.lsl_name), "a name"),
         ]
         for option, value, ok, want in checks:
             if not ok:
@@ -418,10 +430,15 @@ def record(
     try:
         try:
             recording = _Recording(params, sources, stream, on_event or (lambda line: None))
+            outlet = _lsl_outlet(params, recording)
         except BaseException:
             _discard(stream, params.output)
             raise
-        result = recording.run(on_status, stop, main_cpu_start)
+        try:
+            result = recording.run(on_status, stop, main_cpu_start)
+        finally:
+            if outlet is not None:
+                outlet.close()
     finally:
         sources.video.close()
         if sources.audio is not None:
@@ -430,6 +447,26 @@ def record(
         sealed = recording.writer.failed is not None
         raise RecordError(f"{result.stop_detail}; {_kept(result.path, sealed)}", result)
     return result
+
+
+def _lsl_outlet(params: RecordParams, recording: _Recording) -> FrameOutlet | None:
+    """The take's LSL outlet (``params.lsl_name``), open and hooked to the written frames."""
+    if params.lsl_name is None:
+        return None
+    from facecap.record.lsl import FrameOutlet
+
+    outlet = FrameOutlet.open(
+        params.lsl_name,
+        recording.video.fps,
+        params.output,
+        clock_origin_ns=recording.clock.origin_ns,
+    )
+    recording.on_frame = outlet.frame
+    if params.lsl_wait_s > 0:
+        recording.on_event(f"waiting up to {params.lsl_wait_s:g} s for an LSL consumer")
+        if not outlet.wait_for_consumers(params.lsl_wait_s):
+            recording.on_event("note: no LSL consumer connected; recording anyway")
+    return outlet
 
 
 def _discard(stream: IO[bytes], path: Path) -> None:
@@ -514,6 +551,8 @@ class _Recording:
         self.cpu_s: dict[str, float] = {}
         self.frames_written = self.audio_written = 0
         self.video_span: tuple[int, int] | None = None  # first, last frame time
+        # Told of each frame written (sequence, time), from the writer thread.
+        self.on_frame: Callable[[int, int], None] | None = None
 
     # --- set-up ------------------------------------------------------------------------------
 
@@ -861,6 +900,8 @@ class _Recording:
             first = self.video_span[0] if self.video_span else time_ns
             self.video_span = (first, time_ns)
             monitor.frame(sequence, time_ns, stored)
+            if self.on_frame is not None:
+                self.on_frame(sequence, time_ns)
         else:
             _, time_ns, block = item
             self.writer.write_audio(block, time_ns)
