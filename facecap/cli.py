@@ -626,8 +626,8 @@ def sync(
     """Measure the audio − video offset of a clapper or LED take and write it to a sync file.
 
     Each sync flash (a step in the frame's brightness, or the --roi's) is paired with the
-    click or clap nearest in loudness within --max-offset-ms; the offset is the click's onset
-    minus the flash's, ± its uncertainty (half a frame interval, less with --exposure-ms and
+    loudest click or clap within --max-offset-ms of it; the offset is the click's onset minus
+    the flash's, ± its uncertainty (half a frame interval, less with --exposure-ms and
     a light that stays on). `facecap process` applies TAKE.sync.json to that take, or
     --sync FILE to every take. See docs/sync.md.
     """
@@ -642,8 +642,8 @@ def sync(
                 f"{roi!r} is not X,Y,W,H in pixels, e.g. 600,20,24,24", param_hint="--roi"
             ) from None
         box = (x, y, w, h)
-    params = _usage(
-        lambda _: SyncParams(
+    try:
+        params = SyncParams(
             roi=box,
             exposure_ms=exposure_ms,
             max_offset_ms=max_offset_ms,
@@ -652,9 +652,9 @@ def sync(
             max_seconds=seconds,
             image_topic=image_topic,
             audio_topic=audio_topic,
-        ),
-        "",
-    )
+        )
+    except FacecapError as error:
+        raise click.UsageError(str(error)) from None
     path = output or sync_path_for(take)
     if path.exists() and not overwrite:
         raise FacecapError(f"{path} exists; pass --overwrite to replace it")

@@ -27,6 +27,7 @@ from facecap.process.sync import (
     sync_path_for,
     write_sync,
 )
+from facecap.record import RecordParams, SourceParams, record
 from facecap.session import SessionMeta, SessionWriter
 from facecap.synth import GroundTruth, SynthParams, synthesize
 
@@ -113,6 +114,20 @@ def test_an_led_lit_between_exposures_is_timed_to_the_gap(tmp_path):
     assert event.flash.frame == 16
     assert abs(event.offset_ms - true_offset_ms(truth)) <= event.uncertainty_ms
     assert event.uncertainty_ms < 1000 / 30 / 2  # the gap is shorter than a frame interval
+
+
+def test_a_real_time_synthetic_take_gives_its_lag(tmp_path):
+    # The recorder's sources: the synthetic camera and sound card on the recorder's clock.
+    sources = SourceParams(
+        video="synthetic:speech", audio="synthetic", width=160, height=120, synth_av_offset_ms=25.0
+    )
+    out = tmp_path / "live.mcap"
+    record(RecordParams(out, sources=sources, duration_s=1.0))
+    (event,) = measure_sync(out).events
+    assert abs(event.offset_ms - 25.0) <= event.uncertainty_ms
+    # The strobe is timed to its frame; the recorder stamps the audio to within a few ms
+    # (test_record's bound), so the lag is found that well.
+    assert abs(event.offset_ms - 25.0) < 5.0
 
 
 def flash_session(path, *, flashes, clicks_ms, frames=90, audio=True, level=80.0):

@@ -312,6 +312,8 @@ class SourceParams:
         The synthetic face's seed.
     take_s : float, optional
         Length of the synthetic take (the recording's duration; default 4 h).
+    synth_av_offset_ms : float
+        The synthetic face's click lag behind its flash (ms), for `facecap sync` to find.
 
     Raises
     ------
@@ -329,6 +331,7 @@ class SourceParams:
     loop: bool = False
     seed: int = 0
     take_s: float | None = None
+    synth_av_offset_ms: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.video, str):
@@ -444,6 +447,7 @@ def _synth_take(scenario: str, params: SourceParams) -> SynthTake:
         jitter_ms=0.0,
         audio_channels=0,  # SyntheticAudio makes its own track at the recording's format
         pixel_floor=0,  # the recorder applies its own floor, as it does to a camera's frames
+        av_offset_ms=params.synth_av_offset_ms,
     )
     return SynthTake(scenario, synth)
 
