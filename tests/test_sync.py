@@ -4,6 +4,7 @@ Truth comes from the synthetic face (the flash and the click it rendered, their 
 truth file) and from hand-made sessions whose flashes and clicks sit at chosen frames and
 samples; the applied shift is checked on the WAV's and the C3D's samples, read back."""
 
+import hashlib
 import json
 
 import ezc3d
@@ -15,6 +16,7 @@ from click.testing import CliRunner
 from facecap.cli import main
 from facecap.errors import ParameterError
 from facecap.process.audio import SyncError
+from facecap.process.batch import Take, stale_reason
 from facecap.process.config import Setting, build_params
 from facecap.process.pipeline import ProcessParams
 from facecap.process.sync import (
@@ -366,4 +368,19 @@ def test_the_option_overrides_the_sync_file(processed):
         "uncertainty_ms": None,
         "sync_file": None,
         "flash_time_ns": [],
+        "files_sha256": {},
     }
+
+
+def test_a_batch_remakes_a_take_whose_sync_file_changed(processed):
+    session, _, out = processed
+    take = Take(session.resolve(), (out / "plain").resolve(), "take.mcap", "take")
+    digest = hashlib.sha256(session.read_bytes()).hexdigest()
+    assert stale_reason(take, ProcessParams(formats="wav"), digest) is None
+    own = sync_path_for(session)
+    write_sync(measure_sync(session), own)
+    try:
+        assert stale_reason(take, ProcessParams(formats="wav"), digest) == "sync file changed"
+    finally:
+        own.unlink()
+    assert stale_reason(take, ProcessParams(formats="wav"), digest) is None

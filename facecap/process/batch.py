@@ -40,6 +40,7 @@ from facecap.process.pipeline import (
     _params_dict,
     process_session,
 )
+from facecap.process.sync import sync_files
 
 __all__ = [
     "OUTPUT_SUFFIXES",
@@ -370,6 +371,9 @@ def stale_reason(take: Take, params: ProcessParams, input_sha256: str) -> str | 
     # Through JSON, as the report stores them (tuples become lists).
     if report.get("parameters") != json.loads(json.dumps(_params_dict(params))):
         return "parameters changed"
+    made_with = (report.get("sync") or {}).get("files_sha256", {})
+    if made_with != sync_files(take.path, params.sync_path):
+        return "sync file changed"
     outputs = report.get("outputs")
     if not isinstance(outputs, list):
         return "report lists no outputs"

@@ -17,11 +17,12 @@ frame interval. Frame times are the session's (the exposure's middle, for faceca
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
 import tempfile
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from datetime import UTC, datetime
 from enum import Enum
 from pathlib import Path
@@ -52,6 +53,7 @@ __all__ = [
     "measure_sync",
     "read_sync",
     "resolve_av_sync",
+    "sync_files",
     "sync_path_for",
     "write_sync",
 ]
@@ -679,6 +681,9 @@ class AvSync:
         The sync file used.
     flash_times_ns : tuple of int
         This take's own sync flashes (from its sync file), session ns: the C3D's events.
+    files_sha256 : dict
+        The sync files it was resolved from, by path (`sync_files`): a batch re-makes a take
+        whose sync files changed.
     """
 
     source: SyncSource
@@ -686,6 +691,7 @@ class AvSync:
     uncertainty_ms: float | None = None
     path: Path | None = None
     flash_times_ns: tuple[int, ...] = ()
+    files_sha256: dict[str, str] = field(default_factory=dict)
 
     @property
     def offset_ns(self) -> int:
@@ -699,6 +705,7 @@ class AvSync:
             "uncertainty_ms": self.uncertainty_ms,
             "sync_file": None if self.path is None else str(self.path),
             "flash_time_ns": list(self.flash_times_ns),
+            "files_sha256": dict(self.files_sha256),
         }
 
 
@@ -730,14 +737,34 @@ def resolve_av_sync(
         if not _same_take(own, session, first_frame_ns):
             own = None
     flashes = () if own is None else own.flash_times_ns
+    files = sync_files(session, sync_path)
     if av_offset_ms is not None:
-        return AvSync(SyncSource.OPTION, float(av_offset_ms), None, None, flashes)
+        return AvSync(SyncSource.OPTION, float(av_offset_ms), None, None, flashes, files)
     measured = chosen if chosen is not None else own
     if measured is None:
-        return AvSync(SyncSource.NONE, flash_times_ns=flashes)
+        return AvSync(SyncSource.NONE, flash_times_ns=flashes, files_sha256=files)
     return AvSync(
-        SyncSource.SYNC_FILE, measured.offset_ms, measured.uncertainty_ms, measured.path, flashes
+        SyncSource.SYNC_FILE,
+        measured.offset_ms,
+        measured.uncertainty_ms,
+        measured.path,
+        flashes,
+        files,
     )
+
+
+def sync_files(
+    session_path: str | os.PathLike[str], sync_path: str | os.PathLike[str] | None = None
+) -> dict[str, str]:
+    """SHA-256 of each sync file `resolve_av_sync` reads for a take, by absolute path:
+    `sync_path` and the take's own ``X.sync.json``, those that exist."""
+    paths = [Path(sync_path)] if sync_path is not None else []
+    paths.append(sync_path_for(session_path))
+    return {
+        str(path): hashlib.sha256(path.read_bytes()).hexdigest()
+        for path in dict.fromkeys(p.resolve() for p in paths)
+        if path.is_file()
+    }
 
 
 def _same_take(sync: SyncFile, session: Path, first_frame_ns: int) -> bool:
