@@ -58,12 +58,12 @@ def strobe(tmp_path_factory):
     return r.session_path, GroundTruth.load(r.truth_path)
 
 
-def led_take(tmp_path, exposure_ms=30.0, flash_s=0.52):
-    """An LED on from `flash_s` for 200 ms (not on a frame's time), lossless frames."""
+def led_take(tmp_path, exposure_ms=30.0, flash_s=0.52, flash_ms=200.0):
+    """An LED on from `flash_s` for `flash_ms` (not on a frame's time), lossless frames."""
     params = SynthParams(
         seconds=2.0,
         seed=3,
-        flash_ms=200.0,
+        flash_ms=flash_ms,
         flash_s=flash_s,
         exposure_ms=exposure_ms,
         pixel_floor=0,
@@ -130,6 +130,17 @@ def test_a_real_time_synthetic_take_gives_its_lag(tmp_path):
     # The strobe is timed to its frame; the recorder stamps the audio to within a few ms
     # (test_record's bound), so the lag is found that well.
     assert abs(event.offset_ms - 25.0) < 5.0
+
+
+def test_a_flash_over_two_frames_is_bounded_by_their_exposures(tmp_path):
+    # 50 ms from 0.52 s: the ends of frame 16's and frame 17's 30 ms exposures.
+    session, truth = led_take(tmp_path, flash_ms=50.0)
+    event = measure_sync(session, SyncParams(exposure_ms=30.0)).events[0]
+    assert (event.flash.frame, event.flash.frames) == (16, 2)
+    # After frame 15's exposure ends, by frame 16's end: one (jittered) frame interval wide.
+    interval_ms = (truth.time_ns[16] - truth.time_ns[15]) / 1e6
+    assert event.flash.uncertainty_ms == pytest.approx(interval_ms / 2, abs=1e-3)
+    assert abs(event.offset_ms - true_offset_ms(truth)) <= event.uncertainty_ms
 
 
 def flash_session(path, *, flashes, clicks_ms, frames=90, audio=True, level=80.0):

@@ -394,36 +394,42 @@ def _timed(
 ) -> Flash:
     """The onset of the flash lighting frames k .. end-1 over `level`: an interval, its middle.
 
-    A light that stays on (lit for three frames or more, the middle ones alike) lit a share
-    `lit` of frame k's exposure e (centred on t_k): onset = t_k + e (1/2 − lit). With e unknown
-    (0 < e ≤ the frame interval T) that is an interval between t_k and t_k + T (1/2 − lit). A
-    first frame wholly lit puts the onset between the exposures: after t_(k-1) + e/2, by
-    t_k − e/2. A shorter flash is timed to its first frame, ± T/2.
+    With e the exposure (centred on the frame time t), or its upper bound, the frame interval
+    T, where it is not known:
+
+    - a light that stays on (three frames or more, the middle ones alike) lit a share s of
+      frame k's exposure: onset = t_k + e (1/2 − s); with e unknown, between t_k and
+      t_k + T (1/2 − s). A first frame wholly lit puts the onset between the exposures:
+      after t_(k-1) + e/2, by t_k − e/2 (e unknown: after t_(k-1), by t_k);
+    - a flash that lit one frame (a strobe) was inside its exposure: t_k ± T/2, for a flash
+      shorter than (T − e) / 2;
+    - one that lit two frames began after frame k-1's exposure and by the end of frame k's:
+      between t_(k-1) + e/2 and t_k + e/2 (e unknown: between t_(k-1) and t_k + T/2).
     """
     rise = float(np.max(b[k:end]) - level)
     tk = 0.0  # times relative to frame k's (float64 would round a Unix ns time to 256 ns)
+    known = exposure_ms is not None
+    # e: the exposure, or its upper bound (the frame interval) where it is not known.
+    e = period_ns if exposure_ms is None else exposure_ms * 1e6
+    before = float(t[k - 1] - t[k]) if k > 0 else tk - period_ns
     lo, hi = tk - period_ns / 2, tk + period_ns / 2
-    if end - k >= 3:
+    if end - k == 2:
+        lo, hi = (before + e / 2, tk + e / 2) if known else (before, tk + period_ns / 2)
+    elif end - k >= 3:
         plateau = float(np.median(b[k + 1 : end - 1])) - level
         rise = plateau
         share = float(np.clip((b[k] - level) / plateau, 0.0, 1.0)) if plateau > 0 else 1.0
-        # e: the exposure, or its upper bound (the frame interval) where it is not known.
-        e = period_ns if exposure_ms is None else exposure_ms * 1e6
         # How far the noise of three brightnesses (frame k, baseline, plateau) moves the share,
         # and a response not quite in proportion.
         noisy = _NOISE_SIGMAS * noise * math.sqrt(3.0) / plateau if plateau > 0 else 1.0
         slack = e * (noisy + _LINEARITY)
         if share < _FULL_LIT:
             late = tk + e * (0.5 - share)
-            lo, hi = (late, late) if exposure_ms is not None else (min(tk, late), max(tk, late))
+            lo, hi = (late, late) if known else (min(tk, late), max(tk, late))
         else:
-            before = float(t[k - 1] - t[k]) if k > 0 else tk - period_ns
-            known = exposure_ms is not None
             lo = before + e / 2 if known else before
             hi = (tk - e / 2 if known else tk) + (1.0 - _FULL_LIT) * e
-        lo, hi = lo - slack, hi + slack
-        if hi - lo > period_ns:
-            lo, hi = tk - period_ns / 2, tk + period_ns / 2
+        lo, hi = lo - slack, max(hi, lo) + slack
     precision = Precision.SUB_FRAME if hi - lo < period_ns * 0.999 else Precision.FRAME
     onset_ns = int(t[k]) + round((lo + hi) / 2)
     return Flash(int(k), end - k, onset_ns, float(hi - lo) / 2e6, precision, float(rise))
