@@ -9,8 +9,10 @@ import uuid
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 from record_fakes import FakeCamera
 
+from facecap.cli import main
 from facecap.errors import ParameterError
 from facecap.record import RecordParams, Sources, record
 from facecap.record.lsl import CHANNELS, STREAM_TYPE, FrameOutlet, measure_offset_s
@@ -95,3 +97,33 @@ def test_a_frame_is_stamped_with_the_measured_offset():
     outlet = FrameOutlet("x", offset_s=2.25, _outlet=Sink())
     outlet.frame(7, 3_500_000_000)
     assert pushed == [([7.0, 3.5], 5.75)] and outlet.frames == 1
+
+
+def test_record_lsl_on_the_command_line(tmp_path):
+    name = f"facecap-cli-{uuid.uuid4().hex[:8]}"
+    out = tmp_path / "cli.mcap"
+    args = ["record", "-o", str(out), "--source", "synthetic:speech", "--audio", "none"]
+    args += ["--size", "160x120", "--duration", "1", "--lsl", "--lsl-name", name]
+    args += ["--lsl-wait", "20"]
+    done: dict = {}
+    worker = threading.Thread(target=lambda: done.setdefault("r", CliRunner().invoke(main, args)))
+    worker.start()
+    try:
+        (info,) = pylsl.resolve_byprop("name", name, 1, 20.0)
+        inlet = pylsl.StreamInlet(info)
+        inlet.open_stream(20.0)
+        got = []
+        while True:
+            sample, _ = inlet.pull_sample(timeout=1.0)
+            if sample is None and not worker.is_alive():
+                break
+            if sample is not None:
+                got.append(sample)
+    finally:
+        worker.join(timeout=30)
+    assert done["r"].exit_code == 0, done["r"].output
+    with open_session(out) as session:
+        frames = [(f.sequence, f.time_ns / 1e9) for f in session.frames()]
+    assert frames and [(int(s), t) for s, t in got] == frames
+    bad = CliRunner().invoke(main, ["record", "-o", str(tmp_path / "x.mcap"), "--lsl-wait", "-1"])
+    assert bad.exit_code == 2
