@@ -3,6 +3,7 @@
 An LSL inlet (what LabRecorder uses) resolves the stream by name and pulls every sample; the
 samples must be the session's frames — sequence and time — stamped on LSL's clock."""
 
+import sys
 import threading
 import time
 import uuid
@@ -13,7 +14,7 @@ from click.testing import CliRunner
 from record_fakes import FakeCamera
 
 from facecap.cli import main
-from facecap.errors import ParameterError
+from facecap.errors import ParameterError, SourceError
 from facecap.record import RecordParams, Sources, record
 from facecap.record.lsl import CHANNELS, STREAM_TYPE, FrameOutlet, measure_offset_s
 from facecap.session import open_session
@@ -127,3 +128,9 @@ def test_record_lsl_on_the_command_line(tmp_path):
     assert frames and [(int(s), t) for s, t in got] == frames
     bad = CliRunner().invoke(main, ["record", "-o", str(tmp_path / "x.mcap"), "--lsl-wait", "-1"])
     assert bad.exit_code == 2
+
+
+def test_without_pylsl_the_message_says_what_to_install(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pylsl", None)  # as if not installed
+    with pytest.raises(SourceError, match=r"needs pylsl: pip install 'facecap\[lsl\]'"):
+        FrameOutlet.open("x", 30.0, tmp_path / "x.mcap")
