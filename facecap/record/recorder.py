@@ -164,6 +164,11 @@ class RecordParams:
     live : LiveParams, optional
         Serve the take to Foxglove as it is recorded (:mod:`facecap.record.live`, the ``live``
         extra).
+    lsl_name : str, optional
+        Publish each frame written (sequence, time) as a Lab Streaming Layer outlet of this
+        name (`facecap.record.lsl`; the ``lsl`` extra); None: no outlet.
+    lsl_wait_s : float
+        With an outlet, wait up to this long for a consumer (LabRecorder) before starting.
 
     Raises
     ------
@@ -188,6 +193,8 @@ class RecordParams:
     fsync: bool = True
     zstd_level: int = ZSTD_LEVEL
     live: LiveParams | None = None
+    lsl_name: str | None = None
+    lsl_wait_s: float = 0.0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "output", Path(self.output))
@@ -212,6 +219,8 @@ class RecordParams:
             ("--min-free", self.min_free_mb, self.min_free_mb >= 0, ">= 0 MB"),
             ("--stall-timeout", self.stall_timeout_s, self.stall_timeout_s >= 0.1, ">= 0.1 s"),
             ("zstd_level", self.zstd_level, 1 <= self.zstd_level <= 22, "1 to 22 (1 is fastest)"),
+            ("--lsl-wait", self.lsl_wait_s, 0 <= self.lsl_wait_s <= 3600, "0 to 3600 seconds"),
+            ("--lsl-name", self.lsl_name, self.lsl_name is None or bool(self.lsl_name), "a name"),
         ]
         for option, value, ok, want in checks:
             if not ok:
@@ -461,6 +470,10 @@ def record(
         from facecap.record.live import LiveView  # it imports this module
 
         observers = (*observers, LiveView(params.live))
+    if params.lsl_name is not None:
+        from facecap.record.lsl import LslObserver  # it imports this module
+
+        observers = (*observers, LslObserver(params.lsl_name, params.output, params.lsl_wait_s))
     # The output first: a bad path fails before a camera is opened.
     stream = (opener or create_file)(params.output, params.overwrite)
     try:

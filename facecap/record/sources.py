@@ -246,6 +246,8 @@ class SourceParams:
     exposure, gain : float, optional
         To set on a camera, in its driver's units (V4L2 exposure: 100 µs steps); an exposure
         turns automatic exposure off (:mod:`facecap.record.camera`).
+    synth_av_offset_ms : float
+        The synthetic face's click lag behind its flash (ms), for `facecap sync` to find.
 
     Raises
     ------
@@ -266,6 +268,7 @@ class SourceParams:
     fourcc: FourCC | str | None = None
     exposure: float | None = None
     gain: float | None = None
+    synth_av_offset_ms: float = 0.0
 
     def __post_init__(self) -> None:
         if isinstance(self.video, str):
@@ -415,5 +418,6 @@ def _synth_take(scenario: str, params: SourceParams) -> SynthTake:
         jitter_ms=0.0,
         audio_channels=0,  # SyntheticAudio makes its own track at the recording's format
         pixel_floor=0,  # the recorder applies its own floor, as it does to a camera's frames
+        av_offset_ms=params.synth_av_offset_ms,
     )
     return SynthTake(scenario, synth)
