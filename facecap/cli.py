@@ -46,9 +46,68 @@ def _friendly(fn: Callable[..., Any]) -> Callable[..., Any]:
     return run
 
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"]})
+def _compiles(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """For a command that may compile facecap's numba kernels (ctx first): say so on stderr
+    while it does (`facecap.compiling`), unless -q."""
+
+    @wraps(fn)
+    def run(ctx: click.Context, *args: Any, **kwargs: Any) -> Any:
+        from facecap.compiling import compile_notices
+
+        if ctx.obj.get("quiet"):
+            return fn(ctx, *args, **kwargs)
+        start = "\r\x1b[K" if sys.stderr.isatty() else ""
+        with compile_notices(lambda line: click.echo(start + line, err=True)):
+            return fn(ctx, *args, **kwargs)
+
+    return run
+
+
+class _Renamed(click.Option):
+    """An option whose former spelling (`old`) still works but is not shown in ``--help``."""
+
+    def __init__(self, *args: Any, old: tuple[str, ...] = (), **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.old = old
+
+    def get_help_record(self, ctx: click.Context) -> tuple[str, str] | None:
+        shown = self.opts
+        self.opts = [o for o in shown if o not in self.old]
+        try:
+            return super().get_help_record(ctx)
+        finally:
+            self.opts = shown
+
+
+def _checked(build: Callable[..., Any], **kwargs: Any) -> Any:
+    """Build a parameter object whose checks name an option: a failed check is a usage error
+    (exit code 2), as click's own are."""
+    from facecap.errors import ParameterError
+
+    try:
+        return build(**kwargs)
+    except ParameterError as error:
+        raise click.UsageError(str(error)) from None
+
+
+#: What the shared flags mean, in every command that has them (the group's --help says it).
+_FLAGS = """Flags mean one thing in every command: -o/--output is what a command writes (a file
+    or a folder, as its --help says); --overwrite replaces an existing output file (otherwise
+    the command stops before writing); --force, of `process`, redoes takes whose outputs are
+    current (a take that is processed always replaces its outputs); --seconds is a length of
+    time; --audio-rate and --audio-channels are the audio's; -q prints only errors, -v adds
+    the effective parameters and the kernels compiled, -vv debug detail. A usage error (a bad
+    option or value) exits with code 2; an error in the input or the environment with 1."""
+
+
+@click.group(context_settings={"help_option_names": ["-h", "--help"]}, epilog=_FLAGS)
 @click.version_option(__version__, prog_name="facecap")
-@click.option("-v", "--verbose", count=True, help="More detail (-vv for debug).")
+@click.option(
+    "-v",
+    "--verbose",
+    count=True,
+    help="Also the effective parameters and the kernels compiled (-vv: debug detail).",
+)
 @click.option("-q", "--quiet", is_flag=True, help="Only errors.")
 @click.pass_context
 def main(ctx: click.Context, verbose: int, quiet: bool) -> None:
@@ -91,6 +150,16 @@ def _camera_settings(camera_path: str | None) -> list[Any]:
         for f in fields(RectifyParams)
         if f.name != "method" and getattr(camera, f.name) != getattr(default, f.name)
     ]
+
+
+#: ``--overwrite``'s help: a command that writes one file refuses to replace it without it.
+_OVERWRITE = "Replace the output file if it exists (otherwise the command stops first)."
+
+
+def _refuse_existing(output: Path, overwrite: bool) -> None:
+    """Stop before any work when `output` exists and ``--overwrite`` was not given."""
+    if output.exists() and not overwrite:
+        raise FacecapError(f"{output} exists; pass --overwrite to replace it, or another -o")
 
 
 def _say(ctx: click.Context, text: str) -> None:
@@ -142,7 +211,11 @@ def _say(ctx: click.Context, text: str) -> None:
 )
 @click.option("--audio-rate", type=int, default=48000, show_default=True, help="Audio Hz.")
 @click.option(
+    "--audio-channels",
     "--channels",
+    "channels",
+    cls=_Renamed,
+    old=("--channels",),
     type=click.IntRange(0, 2),
     default=1,
     show_default=True,
@@ -188,9 +261,10 @@ def _say(ctx: click.Context, text: str) -> None:
     "flicker, distortion (lens), hand (over the mouth for 1.5 s), falloff (a marker falls "
     "off), blinks (corneal glints); each one's strength drawn from --seed.",
 )
-@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option("--overwrite", is_flag=True, help=_OVERWRITE)
 @click.pass_context
 @_friendly
+@_compiles
 def synth(
     ctx: click.Context,
     scenario: str,
@@ -261,7 +335,8 @@ def synth(
         )
         _say(ctx, f"wrote {path} (a 9x6 checkerboard) in {time.perf_counter() - t0:.1f} s")
         return
-    params = SynthParams(
+    params = _checked(
+        SynthParams,
         seconds=seconds,
         seed=seed,
         fps=float(fps),
@@ -345,7 +420,12 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
     help="Run the takes on this Dask scheduler instead (the dask extra); its workers must "
     "see the files and the output folder at the same paths.",
 )
-@click.option("--force", is_flag=True, help="Process every take, even those already current.")
+@click.option(
+    "--force",
+    is_flag=True,
+    help="Redo takes whose outputs are current (same input, parameters and version); a take "
+    "that is processed always replaces its outputs.",
+)
 @click.option(
     "--json",
     "as_json",
@@ -424,6 +504,7 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
 )
 @click.pass_context
 @_friendly
+@_compiles
 def process(
     ctx: click.Context,
     files: tuple[Path, ...],
@@ -489,8 +570,9 @@ def process(
             value = ctx.params[option.name]
             settings.append(Setting(keys[option.name], value, f"{option.opts[-1]} {value}"))
     settings += _camera_settings(camera_path)
-    settings += [parse_set(text) for text in overrides]
+    settings += [_usage(parse_set, text) for text in overrides]
     params = build_params(settings)
+    _log_settings(settings)
     display = BatchDisplay(out_dir, quiet=ctx.obj.get("quiet", False), as_json=as_json)
     try:
         result = process_batch(
@@ -520,6 +602,14 @@ def process(
 
 
 # --- recording: record, import, frames, repair ------------------------------------------------
+
+
+def _log_settings(settings: list[Any]) -> None:
+    """With -v: each parameter set, in the order applied, and where it came from."""
+    for s in settings:
+        log.info("parameter %s = %r (%s)", s.key, s.value, s.origin)
+    if not settings:
+        log.info("parameters: the defaults (see examples/params.toml)")
 
 
 def _usage(parse: Callable[[str], Any], value: str | None) -> Any:
@@ -635,7 +725,11 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="mic, mic:DEVICE (the live extra), file:WAV, synthetic or none.",
 )
 @click.option(
+    "--seconds",
     "--duration",
+    "duration",
+    cls=_Renamed,
+    old=("--duration",),
     type=click.FloatRange(min=0, min_open=True),
     help="Seconds to record [default: until Ctrl-C, SIGTERM or the end of a file].",
 )
@@ -675,9 +769,10 @@ def _storage_options(command: Callable[..., Any]) -> Callable[..., Any]:
     help="Stop cleanly when the disk has less free space (MB).",
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Synthetic face seed.")
-@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option("--overwrite", is_flag=True, help=_OVERWRITE)
 @click.pass_context
 @_friendly
+@_compiles
 def record(
     ctx: click.Context,
     output: Path,
@@ -760,7 +855,7 @@ def record(
     help="The audio starts this many ms after the first frame (negative: before).",
 )
 @_storage_options
-@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option("--overwrite", is_flag=True, help=_OVERWRITE)
 @click.pass_context
 @_friendly
 def import_(
@@ -803,8 +898,12 @@ def import_(
 @main.command()
 @click.argument("source", type=click.Path(path_type=Path))
 @click.option(
+    "-o",
+    "--output",
     "--out",
     "out_dir",
+    cls=_Renamed,
+    old=("--out",),
     type=click.Path(file_okay=False, path_type=Path),
     required=True,
     help="Folder for the images (created if missing).",
@@ -820,7 +919,7 @@ def import_(
 @click.option("--stop", type=click.IntRange(min=1), help="Stop before this frame index.")
 @click.option("--every", type=click.IntRange(min=1), default=1, help="Every n-th frame.")
 @click.option("--image-topic", help="Image channel to use when the file has several.")
-@click.option("--overwrite", is_flag=True, help="Replace images already in the folder.")
+@click.option("--overwrite", is_flag=True, help="Replace frame images already in the folder.")
 @click.pass_context
 @_friendly
 def frames(
@@ -858,7 +957,7 @@ def frames(
     type=_OUTPUT,
     help="The repaired file [default: FILE with .repaired.mcap].",
 )
-@click.option("--overwrite", is_flag=True, help="Replace an existing output file.")
+@click.option("--overwrite", is_flag=True, help=_OVERWRITE)
 @click.pass_context
 @_friendly
 def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool) -> None:
@@ -912,15 +1011,23 @@ def _board(ctx: click.Context, param: click.Parameter, value: str) -> Any:
     show_default=True,
     help="Most board views to fit, spread over the take.",
 )
+@click.option("--overwrite", is_flag=True, help=_OVERWRITE)
 @click.pass_context
 @_friendly
 def calibrate(
-    ctx: click.Context, source: Path, output: Path, board: Any, square_mm: float, max_frames: int
+    ctx: click.Context,
+    source: Path,
+    output: Path,
+    board: Any,
+    square_mm: float,
+    max_frames: int,
+    overwrite: bool,
 ) -> None:
     """Measure the camera's intrinsics from SOURCE: a session, image folder or video of a
     checkerboard held at several angles. `facecap process --camera OUTPUT` then uses them."""
     from facecap.process.calibrate import calibrate as calibrate_camera
 
+    _refuse_existing(output, overwrite)
     camera = calibrate_camera(source, board=board, square_mm=square_mm, max_frames=max_frames)
     camera.save(output)
     _say(ctx, f"{camera.summary()} → {output}")
@@ -944,8 +1051,10 @@ def calibrate(
     metavar="SECTION.KEY=VALUE",
     help="Set one processing parameter (repeatable), as for `facecap process`.",
 )
+@click.option("--overwrite", is_flag=True, help=_OVERWRITE)
 @click.pass_context
 @_friendly
+@_compiles
 def subject(
     ctx: click.Context,
     take: Path,
@@ -953,6 +1062,7 @@ def subject(
     layout_path: str | None,
     camera_path: str | None,
     overrides: tuple[str, ...],
+    overwrite: bool,
 ) -> None:
     """Measure a subject from TAKE — best a calibration take: face neutral, the head turned
     slowly 20-30° each way and nodded — and write OUTPUT (X.subject.toml): this person's
@@ -960,6 +1070,7 @@ def subject(
     from facecap.process.config import Setting, build_params, parse_set
     from facecap.process.pipeline import calibrate_subject
 
+    _refuse_existing(output, overwrite)
     settings = [] if layout_path is None else [Setting("layout_path", layout_path, "--layout")]
     settings += _camera_settings(camera_path)
     params = build_params(settings + [parse_set(text) for text in overrides])
@@ -971,6 +1082,72 @@ def subject(
         f"{take.name}: {len(found.layout)} markers, MW0 {found.fapu.mw0_mm:.1f} mm, rigid "
         f"depths from head motion {moved}/{rigid} → {output}",
     )
+
+
+# --- marker layouts: draw, check -------------------------------------------------------------
+
+
+@main.group()
+def layout() -> None:
+    """Marker layouts: draw one as a placement diagram, check a lab's own."""
+
+
+_LAYOUT_ARGUMENT = click.argument("layout_path", metavar="LAYOUT")
+_MARKER_MM = click.option(
+    "--marker-mm",
+    type=click.FloatRange(min=0, min_open=True),
+    default=4.0,
+    show_default=True,
+    help="Diameter of the markers, mm.",
+)
+
+
+def _load_layout(layout_path: str) -> Any:
+    from facecap.layout import load_layout
+
+    return load_layout(None if layout_path == "default" else layout_path)
+
+
+@layout.command("draw")
+@_LAYOUT_ARGUMENT
+@click.option("-o", "--output", type=_OUTPUT, required=True, help="Diagram to write (.png).")
+@_MARKER_MM
+@click.pass_context
+@_friendly
+def layout_draw(ctx: click.Context, layout_path: str, output: Path, marker_mm: float) -> None:
+    """Draw LAYOUT (a layout TOML file, or default) as a marker-placement diagram: the face
+    head-on as the camera sees it, each section, the reference plate, every marker numbered
+    in layout order with its MPEG-4 feature point, and the list of names."""
+    from facecap.layout_draw import write_layout_png
+
+    found = _load_layout(layout_path)
+    path = write_layout_png(found, output, marker_mm=marker_mm)
+    _say(ctx, f"{found.name}: {len(found)} markers → {path}")
+
+
+@layout.command("check")
+@_LAYOUT_ARGUMENT
+@_MARKER_MM
+@click.pass_context
+@_friendly
+def layout_check(ctx: click.Context, layout_path: str, marker_mm: float) -> None:
+    """Check LAYOUT (a layout TOML file, or default) for what processing needs: a reference
+    plate, sections one below the other, markers far enough apart to be told apart at
+    --marker-mm, feature points; one problem a line, exit code 1 if any is an error."""
+    from facecap.layout_check import Severity, check_layout
+
+    found = _load_layout(layout_path)
+    problems = check_layout(found, marker_mm=marker_mm)
+    errors = sum(p.severity is Severity.ERROR for p in problems)
+    for p in problems:
+        click.echo(p.line())
+    summary = f"{layout_path}: {len(found)} markers in {len(found.sections)} sections"
+    if errors:
+        raise FacecapError(
+            f"{summary}: {errors} error(s), {len(problems) - errors} warning(s); fix the layout "
+            "file and check again"
+        )
+    _say(ctx, f"{summary}: fit to use" + (f" ({len(problems)} warning(s))" if problems else ""))
 
 
 # --- looking at results: report, sweep --------------------------------------------------------
@@ -1003,6 +1180,7 @@ def subject(
 )
 @click.pass_context
 @_friendly
+@_compiles
 def report(
     ctx: click.Context,
     targets: tuple[Path, ...],
@@ -1073,6 +1251,7 @@ def report(
 )
 @click.pass_context
 @_friendly
+@_compiles
 def sweep(
     ctx: click.Context,
     take: Path,
@@ -1102,6 +1281,7 @@ def sweep(
     key, values = _usage(parse_sweep, swept)
     settings = load_config(config_path) if config_path is not None else []
     settings += [_usage(parse_set, s) for s in fixed]
+    _log_settings(settings)
 
     def done(point: Any) -> None:
         if not ctx.obj.get("quiet"):
@@ -1149,12 +1329,13 @@ def sweep(
 @click.option("--seed", type=int, default=0, show_default=True, help="Synthetic face seed.")
 @click.pass_context
 @_friendly
+@_compiles
 def demo(ctx: click.Context, out_dir: Path, scenario: str, seconds: float, seed: int) -> None:
     """Record the synthetic face and its speech in real time, process and plot the take, and
     print its accuracy against the ground truth, stage by stage (also in DIR/accuracy.json)."""
     from facecap.demo import DemoParams, run_demo
 
-    params = DemoParams(out_dir=out_dir, scenario=scenario, seconds=seconds, seed=seed)
+    params = _checked(DemoParams, out_dir=out_dir, scenario=scenario, seconds=seconds, seed=seed)
     line = _StatusLine(ctx.obj.get("quiet", False))
     try:
         result = run_demo(params, on_status=line.status, on_event=line.event)

@@ -94,6 +94,10 @@ class BatchDisplay:
             for w in event.outcome.warnings:
                 self.out.write(f"{event.outcome.take}: warning: {w}\n")
             self.out.flush()
+        elif kind is EventKind.NOTE:
+            self._clear()
+            self.err.write(f"{event.take}: {event.message}\n")
+            self.err.flush()
         elif kind is EventKind.DONE:
             self.close()
             return

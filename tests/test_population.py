@@ -279,7 +279,7 @@ def test_population_take_session_says_which_subject(tmp_path):
 
 def test_cli_synth_draws_from_the_seed_unless_told(tmp_path):
     runner = CliRunner()
-    base = ["synth", "still", "--seconds", "1", "--seed", "4", "--channels", "0"]
+    base = ["synth", "still", "--seconds", "1", "--seed", "4", "--audio-channels", "0"]
     r = runner.invoke(main, [*base, "-o", str(tmp_path / "a.mcap")])
     assert r.exit_code == 0, r.output
     r = runner.invoke(main, [*base, "-o", str(tmp_path / "b.mcap"), "--subject", "default"])

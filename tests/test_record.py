@@ -345,7 +345,7 @@ def test_a_storage_error_that_is_not_a_full_disk(tmp_path):
 @pytest.mark.parametrize(
     ("changes", "message"),
     [
-        ({"duration_s": 0}, "--duration 0: must be a number of seconds > 0"),
+        ({"duration_s": 0}, "--seconds 0: must be a number of seconds > 0"),
         ({"pixel_floor": 300}, "--floor 300: must be 0 to 255"),
         ({"preview": "p.gif"}, "--preview p.gif: name an image file ending in .png"),
         ({"min_free_mb": -1}, "--min-free -1: must be >= 0 MB"),

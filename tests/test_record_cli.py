@@ -54,7 +54,7 @@ def test_sigkill_leaves_a_file_readable_to_its_last_second_and_repair_indexes_it
     tmp_path, recorder
 ):
     out = tmp_path / "killed.mcap"
-    proc = recorder(out, "--duration", "30")
+    proc = recorder(out, "--seconds", "30")
     time.sleep(3.0)
     killed_ns = time.monotonic_ns()  # CLOCK_MONOTONIC: the recorder's clock too
     proc.kill()
@@ -131,7 +131,7 @@ def test_sigterm_finishes_the_file(tmp_path, recorder):
 
 def test_record_command(tmp_path):
     out = tmp_path / "t.mcap"
-    args = ["record", *SYNTH, "--size", "160x120", "--duration", "1", "-o", str(out)]
+    args = ["record", *SYNTH, "--size", "160x120", "--seconds", "1", "-o", str(out)]
     result = CliRunner().invoke(main, [*args, "--subject", "S3", "--floor", "0"])
     assert result.exit_code == 0, result.output
     assert f"wrote {out}: 30 frames (1.0 s, 0 dropped), 1.0 s of audio" in result.output
@@ -192,7 +192,7 @@ def test_the_recorder_with_a_fake_mic(tmp_path, monkeypatch):
     out = tmp_path / "mic.mcap"
     args = ["record", "--source", "synthetic", "--size", "96x72", "--audio", "mic:USB"]
     result = CliRunner().invoke(
-        main, [*args, "--audio-rate", "16000", "--duration", "1.5", "-o", str(out)]
+        main, [*args, "--audio-rate", "16000", "--seconds", "1.5", "-o", str(out)]
     )
     assert result.exit_code == 0, result.output
     with open_session(out) as session:

@@ -144,14 +144,14 @@ def test_grabbing_16_bit_frames(tmp_path):
 def test_frames_command_and_its_errors(tmp_path):
     session = _session(tmp_path / "t.mcap", numbered_frames(4))
     out = tmp_path / "frames"
-    result = CliRunner().invoke(main, ["frames", str(session), "--out", str(out)])
+    result = CliRunner().invoke(main, ["frames", str(session), "-o", str(out)])
     assert result.exit_code == 0, result.output
     assert result.output.startswith(f"saved 4 of 4 frames (64x48) to {out}")
-    missing = CliRunner().invoke(main, ["frames", str(tmp_path / "no.mcap"), "--out", str(out)])
+    missing = CliRunner().invoke(main, ["frames", str(tmp_path / "no.mcap"), "-o", str(out)])
     assert missing.exit_code == 1
     assert (
         missing.output.strip()
         == f"error: {tmp_path / 'no.mcap'} does not exist; check the name and folder"
     )
-    deep = CliRunner().invoke(main, ["frames", str(session), "--out", str(tmp_path / "a" / "b")])
+    deep = CliRunner().invoke(main, ["frames", str(session), "-o", str(tmp_path / "a" / "b")])
     assert deep.exit_code == 1 and "does not exist; create it first" in deep.output

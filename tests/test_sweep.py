@@ -115,6 +115,7 @@ def test_cli_sweep_prints_the_table_and_writes_the_plot_and_csv(still, tmp_path)
     with (out / "archived.sweep.csv").open(newline="") as fh:
         rows = list(csv.DictReader(fh))
     assert [row["detect.threshold"] for row in rows] == ["90", "250"]
+    assert b"\r" not in (out / "archived.sweep.csv").read_bytes()  # LF, as every CSV
     assert rows[0]["neutral_frame"] == "0" and rows[1]["neutral_frame"] == ""
     assert float(rows[0]["tracked_pct"]) == 100.0
     assert (out / "archived.sweep.png").stat().st_size > 5000

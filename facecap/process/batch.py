@@ -223,6 +223,7 @@ class EventKind(Enum):
     BATCH = "batch"  # total: takes in the batch
     START = "start"  # a take started (pid: its worker process, None on Dask)
     FRAMES = "frames"  # done of total frames read (total None without a file index)
+    NOTE = "note"  # a line for the user from a worker (numba compiling the kernels): message
     TAKE = "take"  # a take finished: outcome; done of total takes
     DONE = "done"  # result
 
@@ -238,6 +239,7 @@ class BatchEvent:
     pid: int | None = None
     outcome: TakeOutcome | None = None
     result: BatchResult | None = None
+    message: str | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """One JSON object per event, as ``facecap process --json`` prints it."""
@@ -248,6 +250,8 @@ class BatchEvent:
             d.update(take=self.take, pid=self.pid)
         elif self.kind is EventKind.FRAMES:
             d.update(take=self.take, frames=self.done, frames_total=self.total)
+        elif self.kind is EventKind.NOTE:
+            d.update(take=self.take, message=self.message)
         elif self.kind is EventKind.TAKE and self.outcome is not None:
             d.update(self.outcome.to_dict(), done=self.done, takes=self.total)
         elif self.result is not None:
@@ -514,14 +518,17 @@ def _worker(conn: Connection, params: ProcessParams, force: bool) -> None:
     # (the batch stopping) unwinds like Ctrl-C, so temporary files are removed.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _interrupt)
+    from facecap.compiling import compile_notices
+
     try:
         while (take := conn.recv()) is not None:
-            outcome = run_take(
-                take,
-                params,
-                force=force,
-                progress=lambda done, total: conn.send(("frames", done, total)),
-            )
+            with compile_notices(lambda line: conn.send(("note", line))):
+                outcome = run_take(
+                    take,
+                    params,
+                    force=force,
+                    progress=lambda done, total: conn.send(("frames", done, total)),
+                )
             conn.send(("outcome", outcome))
     except (KeyboardInterrupt, EOFError, BrokenPipeError):
         pass  # stopped, or the batch is gone
@@ -626,6 +633,9 @@ def _run_local(batch: _Batch, params: ProcessParams, force: bool, jobs: int) -> 
                     batch.emit(
                         BatchEvent(EventKind.FRAMES, take=label, done=message[1], total=message[2])
                     )
+                elif message[0] == "note":
+                    label = batch.takes[w.task].label
+                    batch.emit(BatchEvent(EventKind.NOTE, take=label, message=message[1]))
                 else:
                     batch.finished(w.task, message[1])
                     w.task = None

@@ -122,7 +122,7 @@ class SweepResult:
 
         names = [f.name for f in fields(SweepPoint)]
         with atomic_output(path) as tmp, open(tmp, "w", newline="", encoding="utf-8") as fh:
-            w = csv.writer(fh)
+            w = csv.writer(fh, lineterminator="\n")
             w.writerow([self.key if n == "value" else n for n in names])
             for p in self.points:
                 w.writerow(["" if getattr(p, n) is None else getattr(p, n) for n in names])

@@ -127,9 +127,9 @@ def grab_frames(params: GrabParams) -> GrabResult:
     started = time.perf_counter()
     out = params.out_dir
     if not out.parent.is_dir():
-        raise ParameterError(f"--out {out}: folder {out.parent} does not exist; create it first")
+        raise ParameterError(f"--output {out}: folder {out.parent} does not exist; create it first")
     if out.exists() and not out.is_dir():
-        raise ParameterError(f"--out {out} is a file; pass a folder")
+        raise ParameterError(f"--output {out} is a file; pass a folder")
     out.mkdir(exist_ok=True)
     suffix = params.format.value
     saved = read = 0
@@ -149,7 +149,7 @@ def grab_frames(params: GrabParams) -> GrabResult:
             path = out / f"frame_{index:06d}.{suffix}"
             if path.exists() and not params.overwrite:
                 raise ParameterError(
-                    f"{path} exists; pass --overwrite or choose another --out folder"
+                    f"{path} exists; pass --overwrite or choose another --output folder"
                 )
             if not cv2.imwrite(str(path), image):
                 raise ParameterError(f"cannot write {path}; is the folder writable?")

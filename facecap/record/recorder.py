@@ -181,7 +181,7 @@ class RecordParams:
             object.__setattr__(self, "preview", Path(self.preview))
         checks = [
             (
-                "--duration",
+                "--seconds",
                 self.duration_s,
                 self.duration_s is None
                 or (math.isfinite(self.duration_s) and 0 < self.duration_s <= 7 * 86_400),

@@ -77,7 +77,7 @@ __all__ = [
 
 #: Audio blocks of emulated sound cards and of the microphone: 20 ms.
 BLOCKS_PER_SECOND = 50
-#: A synthetic take without --duration is built this long (it ends the recording then).
+#: A synthetic take without --seconds is built this long (it ends the recording then).
 SYNTHETIC_TAKE_S = 4 * 3600.0
 #: Frames an emulated camera queues for a late reader, as a V4L2 driver does.
 CAMERA_BUFFER_FRAMES = 4
