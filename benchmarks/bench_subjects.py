@@ -54,7 +54,7 @@ SCENARIOS = ("still", "speech", "turn30", "brow-left")
 #: brow-left: the largest FAP that should be still, as a share of the smallest moving FAP's
 #: range (the default face: 7 of 163 FAPU, 4 %).
 ISOLATION = 0.10
-ANIMFACE = Path(__file__).resolve().parents[2] / "shared/data/animface/CheeksMoCap.npz"
+ANIMFACE = Path(__file__).resolve().parents[1] / "examples/data/animface/CheeksMoCap.npz"
 
 
 def one_take(job: tuple[int | str, str, float, str]) -> dict:

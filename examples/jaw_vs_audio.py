@@ -112,7 +112,7 @@ def plot_facecap(take: Take, t_audio: np.ndarray, rms: np.ndarray, out: Path) ->
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("take", nargs="?", help="output folder, stem or file of a processed take")
-    parser.add_argument("-o", "--out", type=Path, default=Path("jaw_vs_audio.png"))
+    parser.add_argument("-o", "--output", type=Path, default=Path("jaw_vs_audio.png"))
     args = parser.parse_args()
     take = facecap.load.load(args.take or synthetic_take(Path("jaw_vs_audio")))
     t_audio, rms = envelope(take)
@@ -125,10 +125,10 @@ def main() -> None:
         f"the audio envelope at each frame: r = {r:.2f}"
     )
     if importlib.util.find_spec("matplotlib") is not None:
-        plot_matplotlib(take, t_audio, rms, args.out)
+        plot_matplotlib(take, t_audio, rms, args.output)
     else:
-        plot_facecap(take, t_audio, rms, args.out)
-    print(f"wrote {args.out}")
+        plot_facecap(take, t_audio, rms, args.output)
+    print(f"wrote {args.output}")
 
 
 if __name__ == "__main__":

@@ -227,7 +227,7 @@ def _say(ctx: click.Context, text: str) -> None:
     type=click.Path(dir_okay=False),
     default=None,
     help="Real mocap .npz (xyz_mm, marker_names, rate_hz) to drive the face, e.g. "
-    "shared/data/animface/CheeksMoCap.npz; the scenario still moves the head.",
+    "examples/data/animface/CheeksMoCap.npz; the scenario still moves the head.",
 )
 @click.option(
     "--layout",

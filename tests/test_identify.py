@@ -201,10 +201,10 @@ def test_seed_method_is_the_original_sort_exactly():
     assert not more.complete
 
 
-ANIMFACE = Path(__file__).resolve().parents[2] / "shared" / "data" / "animface"
+#: Shipped in the repository (CC BY-SA 4.0: examples/data/animface/LICENSE.md).
+ANIMFACE = Path(__file__).resolve().parents[1] / "examples" / "data" / "animface"
 
 
-@pytest.mark.skipif(not ANIMFACE.exists(), reason="../shared/data/animface not beside the repo")
 @pytest.mark.parametrize("seed", [1, 2])
 def test_a_real_persons_marker_geometry_is_identified(seed):
     from facecap.synth.mocap import animface_layout

@@ -244,10 +244,10 @@ def test_unknown_scenario_lists_the_known_ones():
         SynthTake("cartwheel", SHORT)
 
 
-SHARED = __import__("pathlib").Path(__file__).resolve().parents[2] / "shared" / "data" / "animface"
+#: Shipped in the repository (CC BY-SA 4.0: examples/data/animface/LICENSE.md).
+SHARED = __import__("pathlib").Path(__file__).resolve().parents[1] / "examples/data/animface"
 
 
-@pytest.mark.skipif(not (SHARED / "CheeksMoCap.npz").exists(), reason="needs ../shared/data")
 def test_real_mocap_drives_the_face_after_the_neutral_start():
     p = replace(SHORT, seconds=12.0, motion_file=str(SHARED / "CheeksMoCap.npz"))
     g = SynthTake("still", p).truth()

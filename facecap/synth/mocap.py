@@ -1,8 +1,8 @@
 """Real facial motion capture driving the synthetic face (``facecap synth --motion FILE``).
 
 The file is an ``.npz`` with ``xyz_mm`` (frames, markers, 3) in head-like axes (+x subject's left,
-+y up, +z toward the camera), ``marker_names`` and ``rate_hz`` — the AnimFace recordings in
-../shared/data/animface/ are in this form. The capture's own head motion is removed by a rigid fit
++y up, +z toward the camera), ``marker_names`` and ``rate_hz`` — the AnimFace recording in
+examples/data/animface/ is in this form. The capture's own head motion is removed by a rigid fit
 (Kabsch) of its skull-fixed markers to its first frame; what is left, each facecap marker's
 displacement from that frame, is added to the synthetic face after its neutral start, while the
 scenario still moves the head. Frames are interpolated to any instant; after the last one the face
