@@ -548,7 +548,7 @@ def process(
     from facecap.process.config import Setting, build_params, load_config, parse_set
     from facecap.progress import BatchDisplay
 
-    settings = load_config(config_path) if config_path is not None else []
+    options: list[Any] = []
     keys = {
         "method": "detect.method",
         "threshold": "detect.threshold",
@@ -568,9 +568,11 @@ def process(
             ParameterSource.DEFAULT
         ):
             value = ctx.params[option.name]
-            settings.append(Setting(keys[option.name], value, f"{option.opts[-1]} {value}"))
-    settings += _camera_settings(camera_path)
-    settings += [_usage(parse_set, text) for text in overrides]
+            options.append(Setting(keys[option.name], value, f"{option.opts[-1]} {value}"))
+    sets = [_usage(parse_set, text) for text in overrides]
+    _checked(build_params, settings=options + sets)  # a bad option value is a usage error
+    settings = load_config(config_path) if config_path is not None else []
+    settings += options + _camera_settings(camera_path) + sets
     params = build_params(settings)
     _log_settings(settings)
     display = BatchDisplay(out_dir, quiet=ctx.obj.get("quiet", False), as_json=as_json)
@@ -804,7 +806,8 @@ def record(
     from facecap.session import Compression
 
     width, height = size if size else (None, None)
-    params = RecordParams(
+    params = _checked(
+        RecordParams,
         output=output,
         sources=SourceParams(
             video=video,
@@ -936,7 +939,8 @@ def frames(
     """Save the frames of SOURCE (a session, or any video) as images: frame_NNNNNN.png."""
     from facecap.record.grabber import GrabParams, ImageFormat, grab_frames
 
-    params = GrabParams(
+    params = _checked(
+        GrabParams,
         source=source,
         out_dir=out_dir,
         format=ImageFormat(image_format),

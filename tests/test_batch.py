@@ -281,8 +281,8 @@ def test_an_unknown_config_key_is_named_with_the_valid_ones(takes, tmp_path):
     assert r.exit_code == 1 and r.output.count("\n") == 1
     assert f"{config}: unknown key detect.treshold; [detect] has: method, threshold" in r.output
     assert not out.exists()
-    r = CliRunner().invoke(main, [*base, "--set", "trak.x=1"])
-    assert r.exit_code == 1 and "unknown key trak.x; valid sections: detect, track" in r.output
+    r = CliRunner().invoke(main, [*base, "--set", "trak.x=1"])  # an option: a usage error
+    assert r.exit_code == 2 and "unknown key trak.x; valid sections: detect, track" in r.output
     assert "top-level keys: layout_path, image_topic" in r.output
 
 
@@ -299,7 +299,7 @@ def test_a_value_out_of_range_or_of_the_wrong_type_is_named_with_its_origin(take
         r.output
     )
     r = CliRunner().invoke(main, [*base, "--threshold", "0"])
-    assert r.exit_code == 1 and "--threshold 0.0: detect.threshold = 0.0" in r.output
+    assert r.exit_code == 2 and "--threshold 0.0: detect.threshold = 0.0" in r.output
     r = CliRunner().invoke(main, [*base, "--set", "track.iterations=1.5"])
     assert "track.iterations = 1.5 must be an integer" in r.output
     r = CliRunner().invoke(main, [*base, "--set", "rectify.method=cube"])

@@ -94,6 +94,11 @@ def test_a_bad_choice_is_a_usage_error(path: tuple[str, ...], tmp_path: Path) ->
         ["record", "-o", "x.mcap", "--seconds", "0"],
         ["process", "x.mcap", "-o", "out", "--set", "detect.threshold"],
         ["process", "x.mcap", "-o", "out", "--rectify", "affine"],
+        ["process", "x.mcap", "-o", "out", "--formats", "bogus"],
+        ["process", "x.mcap", "-o", "out", "--set", "detect.threshold=300"],
+        ["process", "x.mcap", "-o", "out", "--neutral-frame", "-1"],
+        ["record", "-o", "x.mcap", "--source", "synthetic:speech", "--preview", "p.gif"],
+        ["frames", "x.mcap", "-o", "frames", "--start", "5", "--stop", "2"],
     ],
     ids=lambda a: " ".join(a),
 )
