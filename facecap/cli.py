@@ -1201,6 +1201,7 @@ def report(
     them and their subfolders).
     """
     from facecap.plot import PlotFormat
+    from facecap.progress import FrameProgress
     from facecap.report import find_takes, write_report
 
     takes = [take for target in targets for take in find_takes(target)]
@@ -1209,13 +1210,18 @@ def report(
             f"names one session, but {len(takes)} takes were given", param_hint="--session"
         )
     for out_dir, stem in takes:
-        paths = write_report(
-            out_dir,
-            stem,
-            session_path=session_path,
-            video=video,
-            formats=[PlotFormat(f) for f in formats],
-        )
+        frames = FrameProgress(f"{out_dir / stem}: overlay video", quiet=ctx.obj.get("quiet"))
+        try:
+            paths = write_report(
+                out_dir,
+                stem,
+                session_path=session_path,
+                video=video,
+                formats=[PlotFormat(f) for f in formats],
+                progress=frames,
+            )
+        finally:
+            frames.close()
         _say(ctx, f"{out_dir / stem}: wrote {', '.join(p.name for p in paths)}")
 
 
@@ -1338,12 +1344,26 @@ def demo(ctx: click.Context, out_dir: Path, scenario: str, seconds: float, seed:
     """Record the synthetic face and its speech in real time, process and plot the take, and
     print its accuracy against the ground truth, stage by stage (also in DIR/accuracy.json)."""
     from facecap.demo import DemoParams, run_demo
+    from facecap.progress import FrameProgress
 
     params = _checked(DemoParams, out_dir=out_dir, scenario=scenario, seconds=seconds, seed=seed)
     line = _StatusLine(ctx.obj.get("quiet", False))
+    bars: list[FrameProgress] = []
+
+    def frames(label: str) -> FrameProgress:
+        bars.append(FrameProgress(label, quiet=ctx.obj.get("quiet", False)))
+        return bars[-1]
+
+    def event(text: str) -> None:
+        for b in bars:
+            b.close()
+        line.event(text)
+
     try:
-        result = run_demo(params, on_status=line.status, on_event=line.event)
+        result = run_demo(params, on_status=line.status, on_event=event, on_frames=frames)
     finally:
+        for b in bars:
+            b.close()
         line.done()
     _say(ctx, f"\naccuracy against the ground truth ({result.accuracy_path}):\n")
     _say(ctx, result.accuracy.table())

@@ -116,6 +116,7 @@ def run_demo(
     *,
     on_status: Callable[[RecordStatus], None] | None = None,
     on_event: Callable[[str], None] | None = None,
+    on_frames: Callable[[str], Callable[[int, int | None], None]] | None = None,
     stop: threading.Event | None = None,
 ) -> DemoResult:
     """Record, process and score a synthetic take (see the module notes).
@@ -127,6 +128,9 @@ def run_demo(
         The recorder's status, about once a second (:func:`facecap.record.record`).
     on_event : callable, optional
         A line for the user at each step.
+    on_frames : callable, optional
+        ``on_frames(label)`` gives a ``progress(done, total)`` callback for the frames of the
+        step `label` (processing, the overlay video).
     stop : threading.Event, optional
         Set it to stop the recording, as Ctrl-C does: the demo then ends there.
 
@@ -184,7 +188,7 @@ def run_demo(
     tpath = truth_path(session)
     truth.save(tpath)
     say(f"processing {session}")
-    processing = process_session(session, out)
+    processing = process_session(session, out, progress=_frames(on_frames, "processing"))
     accuracy = evaluate(processing, truth, load_layout().rigid)
     accuracy_path = out / ACCURACY_NAME
     _write_json(
@@ -200,7 +204,7 @@ def run_demo(
             **accuracy.to_dict(),
         },
     )
-    plots = _plots(session, out, say)
+    plots = _plots(session, out, say, _frames(on_frames, "overlay video"))
     return DemoResult(session, tpath, accuracy_path, recording, processing, accuracy, plots)
 
 
@@ -223,11 +227,22 @@ def _write_json(path: Path, data: dict[str, Any]) -> None:
         tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
 
 
-def _plots(session: Path, out: Path, say: Callable[[str], None]) -> list[Path]:
+def _frames(
+    on_frames: Callable[[str], Callable[[int, int | None], None]] | None, label: str
+) -> Callable[[int, int | None], None] | None:
+    return None if on_frames is None else on_frames(label)
+
+
+def _plots(
+    session: Path,
+    out: Path,
+    say: Callable[[str], None],
+    progress: Callable[[int, int | None], None] | None,
+) -> list[Path]:
     """The report's plots and overlay video (``facecap report``)."""
     from facecap.report import write_report
 
     say(f"plotting {out / session.stem}")
-    paths = write_report(out, session.stem, session_path=session)
+    paths = write_report(out, session.stem, session_path=session, progress=progress)
     say(f"wrote {', '.join(p.name for p in paths)}")
     return paths

@@ -17,7 +17,7 @@ from typing import TextIO
 
 from facecap.process.batch import BatchEvent, EventKind, TakeOutcome, TakeStatus
 
-__all__ = ["BatchDisplay", "bar", "take_line"]
+__all__ = ["BatchDisplay", "FrameProgress", "bar", "take_line"]
 
 
 def bar(done: int, total: int | None, width: int = 20) -> str:
@@ -38,6 +38,55 @@ def take_line(outcome: TakeOutcome, out_dir: str | Path) -> str:
     if o.status is TakeStatus.SKIPPED:
         return f"{o.take}: skipped, outputs current ({figures})"
     return f"{o.take}: {figures}, {o.seconds:.1f} s → {Path(out_dir) / o.output}.*"
+
+
+class FrameProgress:
+    """A ``progress(done, total)`` callback for one long job over a take's frames: on a terminal,
+    ``LABEL [#####-------] 140/300 frames`` redrawn in place on stderr at most `period_s` apart;
+    nothing when stderr is not a terminal or `quiet`. :meth:`close` takes the line off.
+
+    Parameters
+    ----------
+    label : what is being done (``processing t1.mcap``).
+    quiet : print nothing.
+    err : the stream (default stderr).
+    tty : draw (default: whether `err` is a terminal).
+    period_s : least time between redraws.
+    """
+
+    def __init__(
+        self,
+        label: str,
+        *,
+        quiet: bool = False,
+        err: TextIO | None = None,
+        tty: bool | None = None,
+        period_s: float = 0.25,
+    ) -> None:
+        self.label = label
+        self.err = err or sys.stderr
+        self.on = not quiet and (self.err.isatty() if tty is None else tty)
+        self.period_s = period_s
+        self.drawn_at = -float("inf")
+        self.shown = False
+
+    def __call__(self, done: int, total: int | None) -> None:
+        now = time.monotonic()
+        if not self.on or (now - self.drawn_at < self.period_s and done != total):
+            return
+        of = f"/{total}" if total else ""
+        width = shutil.get_terminal_size((100, 20)).columns - 1
+        line = f"{self.label} {bar(done, total, 12)} {done}{of} frames"
+        self.err.write("\r" + line[:width] + "\x1b[K")
+        self.err.flush()
+        self.shown, self.drawn_at = True, now
+
+    def close(self) -> None:
+        """Take the line off the terminal."""
+        if self.shown:
+            self.err.write("\r\x1b[K")
+            self.err.flush()
+            self.shown = False
 
 
 class BatchDisplay:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import math
 import os
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -507,7 +507,11 @@ def _draw_overlay(
 
 
 def write_overlay_video(
-    t: TakeOutputs, session_path: str | Path | None = None, *, scale: int | None = None
+    t: TakeOutputs,
+    session_path: str | Path | None = None,
+    *,
+    scale: int | None = None,
+    progress: Callable[[int, int | None], None] | None = None,
 ) -> Path:
     """Write ``X.overlay.mp4`` (or ``.avi``): every tracked frame with the markers drawn on it.
 
@@ -517,6 +521,7 @@ def write_overlay_video(
     session_path : the session; default: the one ``X.report.json`` names (or a file of that
         name in the output folder or beside it).
     scale : enlargement; default 2 for frames narrower than 800 px, else 1.
+    progress : called as ``progress(frames_written, frames_total)`` after each frame.
 
     Raises
     ------
@@ -556,6 +561,8 @@ def write_overlay_video(
                     _draw_overlay(frame.image, held[k], t.found[k], t.names, zoom, caption)
                 )
                 written += 1
+                if progress is not None:
+                    progress(written, len(t.frame))
             if writer is None or written != len(t.frame):
                 tracks = output_paths(t.out_dir, t.stem, [TRACKS])[TRACKS].name
                 raise ReportError(
@@ -581,6 +588,7 @@ def write_report(
     session_path: str | Path | None = None,
     video: bool = True,
     formats: Sequence[PlotFormat] = (PlotFormat.PNG,),
+    progress: Callable[[int, int | None], None] | None = None,
 ) -> list[Path]:
     """Write the plots (and the overlay video) of take `stem` processed into `out_dir`.
 
@@ -591,6 +599,7 @@ def write_report(
     session_path : the session, for the video; default: the one the report names.
     video : also write the overlay video.
     formats : the plots' formats, each plot written in each (SVG and PDF need matplotlib).
+    progress : the overlay video's frames written, as ``progress(done, total)``.
 
     Returns
     -------
@@ -618,7 +627,7 @@ def write_report(
                 path = t.out_dir / f"{stem}.{suffix}{fmt.suffix}"
                 written.append(save_figure(path, figure, fmt))
     if video:
-        written.append(write_overlay_video(t, session_path))
+        written.append(write_overlay_video(t, session_path, progress=progress))
     return written
 
 

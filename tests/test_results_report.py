@@ -166,7 +166,11 @@ def test_report_writes_plots_and_an_overlay_video_with_the_tracks_drawn(take):
     from facecap.report import RING_PX, write_report
 
     session, out, res = take
-    paths = write_report(out, "turn", session_path=session)
+    calls: list[tuple[int, int | None]] = []
+    paths = write_report(
+        out, "turn", session_path=session, progress=lambda d, n: calls.append((d, n))
+    )
+    assert calls == [(k + 1, res.frames) for k in range(res.frames)]  # the video's frames
     assert [p.name for p in paths] == [
         "turn.faps.png",
         "turn.tracking.png",
