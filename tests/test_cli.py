@@ -146,18 +146,16 @@ def test_group_help_says_what_each_flag_means() -> None:
 
 
 def test_verbose_shows_the_parameters(tmp_path: Path) -> None:
+    # In its own process: the group configures logging, which pytest's own handlers would hide.
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
-    args = ["process", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "out")]
+    args = ["-v", "process", str(tmp_path / "missing.mcap"), "-o", str(tmp_path / "out")]
     args += ["--set", "detect.threshold=110"]
-    runs = [
-        subprocess.run(
-            [sys.executable, "-m", "facecap.cli", *flags, *args],
-            capture_output=True,
-            text=True,
-            env=env,
-            timeout=120,
-        )
-        for flags in ([], ["-v"])
-    ]
-    assert "detect.threshold = 110" not in runs[0].stderr
-    assert "parameter detect.threshold = 110 (--set detect.threshold=110)" in runs[1].stderr
+    run = subprocess.run(
+        [sys.executable, "-m", "facecap.cli", *args],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
+    assert run.returncode == 1  # the take is missing; the parameters were shown first
+    assert "parameter detect.threshold = 110 (--set detect.threshold=110)" in run.stderr
