@@ -111,6 +111,9 @@ def test_the_python_example_loads_the_walkthroughs_take(clone: Path) -> None:
     )
     assert result.returncode == 0, result.stderr
     assert int(result.stdout) == 120  # 4 s at 30 fps, every frame tracked
+    tables = sorted((clone / "out").glob("*.csv"))
+    assert len(tables) == 4  # summary, tracks, faps, head: every CSV ends its lines with LF
+    assert not [t.name for t in tables if b"\r" in t.read_bytes()]
 
 
 #: Pages other branches write; linked already, checked once they are here.
