@@ -1114,7 +1114,13 @@ def _load_layout(layout_path: str) -> Any:
 
 @layout.command("draw")
 @_LAYOUT_ARGUMENT
-@click.option("-o", "--output", type=_OUTPUT, required=True, help="Diagram to write (.png).")
+@click.option(
+    "-o",
+    "--output",
+    type=_OUTPUT,
+    required=True,
+    help="Diagram to write: .png, or .svg or .pdf (matplotlib: pip install 'facecap[plots]').",
+)
 @_MARKER_MM
 @click.pass_context
 @_friendly
@@ -1122,10 +1128,10 @@ def layout_draw(ctx: click.Context, layout_path: str, output: Path, marker_mm: f
     """Draw LAYOUT (a layout TOML file, or default) as a marker-placement diagram: the face
     head-on as the camera sees it, each section, the reference plate, every marker numbered
     in layout order with its MPEG-4 feature point, and the list of names."""
-    from facecap.layout_draw import write_layout_png
+    from facecap.layout_draw import write_layout
 
     found = _load_layout(layout_path)
-    path = write_layout_png(found, output, marker_mm=marker_mm)
+    path = write_layout(found, output, marker_mm=marker_mm)
     _say(ctx, f"{found.name}: {len(found)} markers → {path}")
 
 

@@ -4,22 +4,24 @@ The face is drawn as the camera sees it head-on (the subject's left on the image
 the layout's neutral positions in mm: each section a tinted band with its name, the reference
 plate (the ``rigid`` markers) as a grey plate, every marker a disc of the marker size numbered in
 layout order with its MPEG-4 feature point, derived feature points as crosses; beside it the
-numbered list of names and what each colour means, and a 10 mm scale bar. Drawn with OpenCV
-only (`facecap.plot.save_png` writes it).
+numbered list of names and what each colour means, and a 10 mm scale bar. PNG is drawn with
+OpenCV only; SVG and PDF, the same drawing, with matplotlib (the ``plots`` extra).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
 
 from facecap.layout import Layout
 from facecap.layout_check import DEFAULT_MARKER_MM
-from facecap.plot import INK, PALETTE, PlotError, save_png
+from facecap.plot import INK, PALETTE, PlotFormat, require, save_png
+from facecap.process.fapfile import atomic_output
 
-__all__ = ["draw_layout", "write_layout_png"]
+__all__ = ["draw_layout", "write_layout"]
 
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _WHITE = (255, 255, 255)
@@ -156,17 +158,108 @@ def draw_layout(
     return img
 
 
-def write_layout_png(
-    layout: Layout, path: str | Path, marker_mm: float = DEFAULT_MARKER_MM
-) -> Path:
-    """Draw `layout` (:func:`draw_layout`) and write it to `path`, a ``.png`` file.
+def write_layout(layout: Layout, path: str | Path, marker_mm: float = DEFAULT_MARKER_MM) -> Path:
+    """Draw `layout` and write it to `path`: ``.png`` (:func:`draw_layout`), or ``.svg`` or
+    ``.pdf`` (the same drawing with matplotlib, text kept as text).
 
     Raises
     ------
     PlotError
-        `path` does not end in ``.png`` or cannot be written.
+        `path`'s suffix is none of .png, .svg, .pdf, or SVG/PDF without matplotlib.
+    ExportError
+        The file cannot be written.
     """
-    path = Path(path)
-    if path.suffix.lower() != ".png":
-        raise PlotError(f"-o {path}: the layout diagram is a PNG; name a .png file")
-    return save_png(path, draw_layout(layout, marker_mm))
+    fmt = PlotFormat.of_path(path)
+    if not fmt.needs_matplotlib:
+        return save_png(path, draw_layout(layout, marker_mm))
+    require(fmt)
+    import matplotlib as mpl
+
+    with mpl.rc_context({"svg.fonttype": "none", "svg.hashsalt": "facecap", "pdf.fonttype": 42}):
+        fig = _mpl_layout(layout, marker_mm)
+        with atomic_output(path) as tmp:
+            stamp = "Date" if fmt is PlotFormat.SVG else "CreationDate"
+            fig.savefig(tmp, format=fmt.value, metadata={stamp: None})
+    return Path(path)
+
+
+def _rgb(bgr: tuple[int, int, int]) -> tuple[float, float, float]:
+    return bgr[2] / 255.0, bgr[1] / 255.0, bgr[0] / 255.0
+
+
+def _mpl_layout(layout: Layout, marker_mm: float) -> Any:
+    """:func:`draw_layout`'s drawing as a matplotlib figure, in mm (the camera's view)."""
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle, Polygon
+
+    xy = layout.xyz_mm[:, :2]
+    lo, hi = xy.min(axis=0) - _MARGIN_MM, xy.max(axis=0) + _MARGIN_MM
+    fig = Figure(figsize=(11, 11 * (hi[1] - lo[1]) / (hi[0] - lo[0] + 60)))
+    ax = fig.add_axes((0.08, 0.06, 0.6, 0.86))
+    ax.set_xlim(lo[0], hi[0])
+    ax.set_ylim(lo[1], hi[1])
+    ax.set_aspect("equal")
+    ax.axis("off")
+    fig.suptitle(f"{layout.name}: {len(layout)} markers", x=0.02, ha="left", fontsize=13)
+    for k, section in enumerate(layout.sections):
+        members = layout.section_index == k
+        if members.any():
+            top, bottom = xy[members, 1].max() + 6.0, xy[members, 1].min() - 6.0
+            ax.axhspan(bottom, top, color=_rgb(_BANDS[k % 2]), zorder=0)
+            ax.text(lo[0], (top + bottom) / 2, section + " ", ha="right", va="center")
+    rigid = xy[layout.rigid]
+    if len(rigid) >= 3:
+        centre = rigid.mean(axis=0)
+        order = np.argsort(np.arctan2(*(rigid - centre).T[::-1]))
+        grown = rigid[order] + np.sign(rigid[order] - centre) * marker_mm
+        ax.add_patch(Polygon(grown, color=_rgb(_PLATE), zorder=1))
+        ax.text(
+            centre[0],
+            grown[:, 1].min() - 3,
+            f"reference plate ({layout.reference_size_mm:g} mm)",
+            ha="center",
+            va="top",
+            fontsize=8,
+        )
+    for fp, names in layout.derived_points.items():
+        at = np.mean([xy[layout.index(n)] for n in names], axis=0)
+        ax.plot(*at, "+", color=_rgb(INK), markersize=10, zorder=2)
+        ax.text(at[0] + 1.5, at[1] + 1.5, fp, fontsize=7)
+    radius = max(marker_mm / 2, 1.5)
+    for i, m in enumerate(layout.markers):
+        color = _rgb(_ROLES[_role(layout, i)][1])
+        ax.add_patch(Circle(tuple(xy[i]), radius, color=color, zorder=3))
+        ax.text(
+            xy[i, 0],
+            xy[i, 1],
+            str(i + 1),
+            color="white",
+            ha="center",
+            va="center",
+            fontsize=7,
+            zorder=4,
+        )
+        if m.fp:
+            ax.text(xy[i, 0], xy[i, 1] - radius - 0.8, m.fp, ha="center", va="top", fontsize=6)
+    ax.plot([lo[0] + 2, lo[0] + 12], [lo[1] + 3, lo[1] + 3], color=_rgb(INK), lw=2)
+    ax.text(
+        lo[0] + 14,
+        lo[1] + 3,
+        "10 mm   camera's view: the subject's left is on the right",
+        va="center",
+        fontsize=8,
+    )
+    rows = [
+        f"{i + 1:>2} {m.name}" + (f"  ({m.fp})" if m.fp else "")
+        for i, m in enumerate(layout.markers)
+    ]
+    rows += [""] + [label for label, _ in _ROLES]
+    fig.text(
+        0.72,
+        0.92,
+        "#  marker  (feature point)\n" + "\n".join(rows),
+        va="top",
+        fontsize=8,
+        family="monospace",
+    )
+    return fig

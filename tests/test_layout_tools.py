@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import replace
 from pathlib import Path
 
@@ -141,5 +142,20 @@ def test_draw_shows_every_marker_in_its_role_colour(tmp_path: Path) -> None:
         nearest = d.argmin(axis=0)
         assert sorted(nearest) == list(range(len(want))), label  # one disc per marker
         assert d.min(axis=0).max() < 1.5, label
-    wrong = CliRunner().invoke(main, ["layout", "draw", "default", "-o", str(tmp_path / "l.svg")])
-    assert wrong.exit_code == 1 and "name a .png file" in wrong.output
+    wrong = CliRunner().invoke(main, ["layout", "draw", "default", "-o", str(tmp_path / "l.jpg")])
+    assert wrong.exit_code == 1 and "written as .png, .svg or .pdf" in wrong.output
+
+
+def test_draw_as_svg_keeps_every_label_as_text(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    layout = load_layout()
+    out = tmp_path / "layout.svg"
+    r = CliRunner().invoke(main, ["layout", "draw", "default", "-o", str(out)])
+    assert r.exit_code == 0, r.output
+    svg = out.read_text()
+    texts = re.findall(r"<text[^>]*>([^<]*)</text>", svg)
+    for i, m in enumerate(layout.markers):
+        assert str(i + 1) in texts, m.name
+        assert m.fp == "" or m.fp in texts, m.name
+    assert any("facecap-23: 23 markers" in t for t in texts)
+    assert set(layout.sections) <= {t.strip() for t in texts}
