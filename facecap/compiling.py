@@ -66,13 +66,17 @@ class CompileCounter(event.Listener):
         )
         if self.first is not None and now - self.reported >= self.period_s:
             self.reported = now
-            self.say(f"… {self.compiled} kernels compiled in {now - self.first:.0f} s")
+            self.say(f"… {_kernels(self.compiled)} compiled in {now - self.first:.0f} s")
 
     def finish(self) -> None:
         """The closing line, if anything was compiled."""
         if self.first is not None:
-            seconds = time.perf_counter() - self.first
-            self.say(f"compiled {self.compiled} kernels in {seconds:.0f} s; cached for later runs")
+            took = f"{time.perf_counter() - self.first:.0f} s"
+            self.say(f"compiled {_kernels(self.compiled)} in {took}; cached for later runs")
+
+
+def _kernels(n: int) -> str:
+    return f"{n} kernel" + ("" if n == 1 else "s")
 
 
 @contextmanager

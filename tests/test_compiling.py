@@ -31,7 +31,7 @@ def test_a_compile_is_announced_and_counted_once() -> None:
         assert outer(np.ones(4)) == 8.0  # same types: no compile
     assert counter.compiled == 1  # the callee is part of its caller's compile
     assert lines[0] == STARTING
-    assert lines[-1].startswith("compiled 1 kernels in ") and "cached for later runs" in lines[-1]
+    assert lines[-1].startswith("compiled 1 kernel in ") and "cached for later runs" in lines[-1]
     quiet: list[str] = []
     with compile_notices(quiet.append):
         outer(np.ones(5))
