@@ -117,7 +117,7 @@ def test_the_python_example_loads_the_walkthroughs_take(clone: Path) -> None:
 
 
 #: Pages other branches write; linked already, checked once they are here.
-PENDING = {"devices.md", "errors.md", "integrity.md", "live-and-sync.md"}
+PENDING = {"devices.md", "errors.md", "integrity.md", "live.md", "sync.md"}
 
 
 def _slug(heading: str) -> str:
