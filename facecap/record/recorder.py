@@ -106,7 +106,7 @@ FLUSH_INTERVAL_NS = 900_000_000
 class StopReason(enum.Enum):
     """Why a recording stopped."""
 
-    DURATION = "duration"  #: --duration reached
+    DURATION = "duration"  #: --seconds reached
     INTERRUPTED = "interrupted"  #: Ctrl-C (SIGINT)
     TERMINATED = "terminated"  #: SIGTERM
     REQUESTED = "requested"  #: the caller's stop event
@@ -202,7 +202,7 @@ class RecordParams:
             object.__setattr__(self, "preview", Path(self.preview))
         checks = [
             (
-                "--duration",
+                "--seconds",
                 self.duration_s,
                 self.duration_s is None
                 or (math.isfinite(self.duration_s) and 0 < self.duration_s <= 7 * 86_400),

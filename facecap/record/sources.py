@@ -111,7 +111,7 @@ __all__ = [
     "to_gray",
 ]
 
-#: A synthetic take without --duration is built this long (it ends the recording then).
+#: A synthetic take without --seconds is built this long (it ends the recording then).
 SYNTHETIC_TAKE_S = 4 * 3600.0
 
 
