@@ -866,9 +866,11 @@ def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool)
 
     Every complete chunk is kept; FILE is not changed.
     """
+    from facecap.paths import check_not_inputs
     from facecap.session import repair as repair_session
 
     out = output or file.with_name(f"{file.stem}.repaired.mcap")
+    check_not_inputs([out], [file])
     r = repair_session(file, out, overwrite=overwrite)
     topics = ", ".join(f"{n} {topic}" for topic, n in sorted(r.messages.items()))
     cut = (

@@ -17,7 +17,6 @@ session is, and every stage is scored against the exact ground truth
 
 from __future__ import annotations
 
-import json
 import math
 import threading
 from collections.abc import Callable
@@ -28,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from facecap.errors import FacecapError, ParameterError, SourceError
+from facecap.jsonout import strict_json
 from facecap.layout import load_layout
 from facecap.process.fapfile import atomic_output
 from facecap.process.pipeline import ProcessResult, process_session
@@ -220,7 +220,7 @@ def _recorded_truth(session: Path, video: SyntheticVideo) -> GroundTruth:
 def _write_json(path: Path, data: dict[str, Any]) -> None:
     """Write `path` whole or not at all."""
     with atomic_output(path) as tmp:
-        tmp.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        tmp.write_text(strict_json(data, indent=2) + "\n", encoding="utf-8")
 
 
 def _plots(session: Path, out: Path, say: Callable[[str], None]) -> list[Path]:

@@ -8,13 +8,13 @@ instead, and nothing else is printed.
 
 from __future__ import annotations
 
-import json
 import shutil
 import sys
 import time
 from pathlib import Path
 from typing import TextIO
 
+from facecap.jsonout import strict_json
 from facecap.process.batch import BatchEvent, EventKind, TakeOutcome, TakeStatus
 
 __all__ = ["BatchDisplay", "bar", "take_line"]
@@ -74,7 +74,7 @@ class BatchDisplay:
 
     def __call__(self, event: BatchEvent) -> None:
         if self.as_json:
-            self.out.write(json.dumps(event.to_dict(), ensure_ascii=False) + "\n")
+            self.out.write(strict_json(event.to_dict(), ensure_ascii=False) + "\n")
             self.out.flush()
             return
         if self.quiet:

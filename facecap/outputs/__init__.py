@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from facecap.errors import ParameterError
+from facecap.process.fapfile import ExportError, atomic_output
 
 if TYPE_CHECKING:
     from facecap.fap import FapuProfile
@@ -37,6 +38,7 @@ __all__ = [
     "Writer",
     "default_formats",
     "output_paths",
+    "partial_export",
     "register",
     "write_outputs",
     "writers",
@@ -220,20 +222,31 @@ def all_suffixes() -> list[str]:
 def write_outputs(result: TakeResults, out_dir: str | Path, formats: Iterable[str]) -> list[Path]:
     """Write the chosen formats of `result` into `out_dir`, each under a temporary name renamed
     when complete; returns the paths written, in order."""
-    from facecap.process.fapfile import atomic_output
-
     chosen = set(formats)
     done: list[Path] = []
     for w in writers():
         if w.name not in chosen or (w.pose3d_only and not result.pose3d):
             continue
         path = Path(out_dir) / f"{result.stem}{w.suffix}"
-        if w.own_temp:
-            w.write(result, path)
-        else:
-            with atomic_output(path) as tmp:
-                w.write(result, tmp)
+        try:
+            if w.own_temp:
+                w.write(result, path)
+            else:
+                with atomic_output(path) as tmp:
+                    w.write(result, tmp)
+        except ExportError as e:
+            raise partial_export(e, done) from None
         if path.exists():
             result.written[w.name] = path
             done.append(path)
     return done
+
+
+def partial_export(error: ExportError, written: Sequence[Path]) -> ExportError:
+    """`error` (an output of a take not written) saying which of its outputs were: those are
+    complete and kept, but without the report the take counts as unfinished."""
+    if error.written:
+        return error
+    names = ", ".join(p.name for p in written)
+    kept = f"{names} written and kept" if names else "no output written"
+    return ExportError(f"{error} ({kept}; no report: re-run the take)", written)

@@ -24,7 +24,7 @@ import numpy as np
 import soundfile
 
 from facecap.errors import FacecapError, SessionError
-from facecap.process.fapfile import atomic_output
+from facecap.process.fapfile import ExportError, atomic_output
 from facecap.session import AudioBlock, SessionReader, open_session
 
 __all__ = ["AudioExport", "SyncError", "export_wav", "find_click", "find_flash"]
@@ -201,22 +201,29 @@ def export_wav(
             if rate <= 0:
                 raise SessionError(f"the audio in {source} has sample rate {rate} Hz")
             skip = _ns_to_samples(start_ns - first.time_ns, rate)
-            with (
-                atomic_output(out_path) as tmp,
-                soundfile.SoundFile(
-                    tmp, "w", rate, channels, subtype="PCM_16", format="WAV"
-                ) as wav,
-            ):
-                out = _AlignedWriter(wav, channels, skip)
-                out.pad(-skip)
-                block: AudioBlock | None = first
-                while block is not None:
-                    _check_format(block, rate, channels, source)
-                    late = block.time_ns - (first.time_ns + out.position * _NS // rate)
-                    if late > gap_tolerance_ns:
-                        out.fill_gap(_ns_to_samples(late, rate))
-                    out.samples(block.samples)
-                    block = next(blocks, None)
+            try:
+                with (
+                    atomic_output(out_path) as tmp,
+                    soundfile.SoundFile(
+                        tmp, "w", rate, channels, subtype="PCM_16", format="WAV"
+                    ) as wav,
+                ):
+                    out = _AlignedWriter(wav, channels, skip)
+                    out.pad(-skip)
+                    block: AudioBlock | None = first
+                    while block is not None:
+                        _check_format(block, rate, channels, source)
+                        late = block.time_ns - (first.time_ns + out.position * _NS // rate)
+                        if late > gap_tolerance_ns:
+                            out.fill_gap(_ns_to_samples(late, rate))
+                        out.samples(block.samples)
+                        block = next(blocks, None)
+            except soundfile.LibsndfileError as error:
+                # libsndfile says only "System error." for a failed write (a full disk).
+                raise ExportError(
+                    f"cannot write {out_path} (libsndfile: {error.error_string}); free space "
+                    "or choose another output folder"
+                ) from None
     return AudioExport(
         path=Path(out_path),
         sample_rate_hz=rate,

@@ -32,8 +32,10 @@ from urllib.parse import urlsplit
 
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
+from facecap.jsonout import to_json_value
 from facecap.outputs import REPORT_SUFFIX, writers
-from facecap.process.fapfile import atomic_output
+from facecap.paths import check_not_inputs, check_writable, file_identity, remove_abandoned
+from facecap.process.fapfile import ExportError, atomic_output
 from facecap.process.pipeline import (
     ProcessParams,
     _file_hash,
@@ -350,6 +352,15 @@ def find_takes(inputs: Sequence[str | Path], out_dir: str | Path) -> list[Take]:
     return takes
 
 
+def batch_outputs(takes: Sequence[Take], out_dir: str | Path) -> list[Path]:
+    """Every file a batch of `takes` into `out_dir` may write: each take's outputs and report,
+    and the summary."""
+    names = [*OUTPUT_SUFFIXES, REPORT_SUFFIX]
+    return [t.out_dir / f"{t.path.stem}{s}" for t in takes for s in names] + [
+        Path(out_dir) / SUMMARY_NAME
+    ]
+
+
 # --- one take ----------------------------------------------------------------------------------
 
 
@@ -368,7 +379,7 @@ def stale_reason(take: Take, params: ProcessParams, input_sha256: str) -> str | 
     if (report.get("input") or {}).get("sha256") != input_sha256:
         return "input changed"
     # Through JSON, as the report stores them (tuples become lists).
-    if report.get("parameters") != json.loads(json.dumps(_params_dict(params))):
+    if report.get("parameters") != to_json_value(_params_dict(params)):
         return "parameters changed"
     outputs = report.get("outputs")
     if not isinstance(outputs, list):
@@ -393,19 +404,28 @@ def _from_report(take: Take, status: TakeStatus, report: dict[str, Any]) -> Take
     )
 
 
-def _remove_unfinished(take: Take) -> None:
-    """After a failure: remove the outputs of a take that has no report (an unfinished set)."""
-    if not take.report_path.exists():
-        for suffix in OUTPUT_SUFFIXES:
-            (take.out_dir / f"{take.path.stem}{suffix}").unlink(missing_ok=True)
+def _remove_unfinished(take: Take, keep: Sequence[Path] = ()) -> None:
+    """After a failure: remove the outputs of a take that has no report (an unfinished set),
+    except those this run wrote completely (`keep`, named in the take's error)."""
+    if take.report_path.exists():
+        return
+    kept = {file_identity(k) for k in keep}
+    for suffix in OUTPUT_SUFFIXES:
+        path = take.out_dir / f"{take.path.stem}{suffix}"
+        if file_identity(path) in kept:
+            continue
+        try:
+            path.unlink(missing_ok=True)
+        except OSError:
+            pass  # a read-only folder: nothing of this run's is in it to remove
 
 
 def _clear_partials(take: Take) -> None:
-    """Remove temporary files a killed run of this take left (they never look finished)."""
+    """Remove temporary files a killed run of this take left (they never look finished); those
+    of another run still writing are kept."""
     stem = glob.escape(take.path.stem)
     for pattern in (f".{stem}.*.tmp", f"{stem}.*.part"):
-        for leftover in take.out_dir.glob(pattern):
-            leftover.unlink(missing_ok=True)
+        remove_abandoned(take.out_dir.glob(pattern))
 
 
 def run_take(
@@ -443,6 +463,9 @@ def run_take(
                 _clear_partials(take)
                 try:
                     result = process_session(take.path, take.out_dir, params, progress=frames)
+                except ExportError as e:
+                    _remove_unfinished(take, e.written)
+                    raise
                 except BaseException:
                     _remove_unfinished(take)
                     raise
@@ -750,7 +773,9 @@ def process_batch(
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise FacecapError(f"cannot create output folder {out}: {e.strerror or e}") from None
+    check_writable(out)
     takes = find_takes(inputs, out)
+    check_not_inputs(batch_outputs(takes, out), [t.path for t in takes])
     batch = _Batch(takes, progress)
     batch.emit(BatchEvent(EventKind.BATCH, total=len(takes)))
     workers = min(jobs or default_jobs(), len(takes))

@@ -46,6 +46,7 @@ import numpy as np
 from mcap.writer import MCAP0_MAGIC
 
 from facecap.errors import FacecapError, ParameterError
+from facecap.jsonout import strict_json
 from facecap.process.rectify import RectifyParams
 
 __all__ = ["CalibrationError", "CameraModel", "calibrate", "find_board", "parse_board"]
@@ -216,7 +217,7 @@ class CameraModel:
         """
         path = Path(path)
         try:
-            path.write_text(json.dumps(self.to_dict(), indent=2) + "\n", encoding="utf-8")
+            path.write_text(strict_json(self.to_dict(), indent=2) + "\n", encoding="utf-8")
         except OSError as error:
             raise CalibrationError(
                 f"cannot write {path} ({error.strerror}); choose a writable folder and file name"

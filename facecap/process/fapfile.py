@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from facecap.errors import FacecapError, ParameterError
+from facecap.paths import claim
 
 __all__ = [
     "FAP_VERSION",
@@ -61,7 +62,17 @@ class FapFileError(FacecapError, ValueError):
 
 
 class ExportError(FacecapError):
-    """An output file cannot be written (missing folder, no permission, disk full)."""
+    """An output file cannot be written (missing folder, no permission, disk full).
+
+    Attributes
+    ----------
+    written : tuple of Path
+        The outputs of the same take written completely before the failure (kept).
+    """
+
+    def __init__(self, message: str, written: Sequence[Path] = ()) -> None:
+        super().__init__(message)
+        self.written = tuple(written)
 
 
 @dataclass(frozen=True, eq=False)
@@ -107,23 +118,38 @@ def atomic_output(path: str | os.PathLike[str]) -> Iterator[Path]:
     # Not tempfile.mkstemp: its files are private (0600); this one gets the umask's mode.
     tmp = final.with_name(f".{final.name}.{os.getpid()}-{secrets.token_hex(4)}.tmp")
     try:
-        tmp.open("xb").close()
+        fd = os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666)
     except OSError as error:
         raise ExportError(
             f"cannot write {final} ({error.strerror or error}); check the output folder"
         ) from None
+    if not claim(fd):  # another run's clean-up leaves it alone while this one writes it
+        os.close(fd)
+        fd = -1
     try:
         yield tmp
         os.replace(tmp, final)
     except OSError as error:
-        tmp.unlink(missing_ok=True)
+        _discard(tmp)
         raise ExportError(
             f"cannot write {final} ({error.strerror or error}); free space or choose another "
             "output folder"
         ) from None
     except BaseException:
-        tmp.unlink(missing_ok=True)
+        _discard(tmp)
         raise
+    finally:
+        if fd >= 0:
+            os.close(fd)
+
+
+def _discard(tmp: Path) -> None:
+    """Remove a temporary file after a failure; one that cannot be removed is left to the next
+    run's clean-up (the failure that brought us here is what to report)."""
+    try:
+        tmp.unlink(missing_ok=True)
+    except OSError:
+        pass
 
 
 def _header_name(name: str) -> str:

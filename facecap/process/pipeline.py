@@ -11,7 +11,6 @@ from there on, removes head motion, computes FAPs and writes ``OUT/X.fap``, ``X.
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 import tomllib
 import warnings
@@ -24,9 +23,11 @@ import numpy as np
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
 from facecap.fap import FapuProfile, faps_from_displacements, head_faps
+from facecap.jsonout import strict_json
 from facecap.layout import Layout, load_layout
+from facecap.paths import check_not_inputs, check_writable
 from facecap.process.detect import DetectParams
-from facecap.process.fapfile import atomic_output
+from facecap.process.fapfile import ExportError, atomic_output
 from facecap.process.headpose import PoseQuality
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
 from facecap.process.subject import (
@@ -339,7 +340,14 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, write_outputs, writers
+    from facecap.outputs import (
+        REPORT_SUFFIX,
+        output_paths,
+        parse_formats,
+        partial_export,
+        write_outputs,
+        writers,
+    )
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -349,11 +357,16 @@ def process_session(
             out.mkdir(parents=True)
         except OSError as e:
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
+    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
+    check_not_inputs([*output_paths(out, path.stem).values(), report_path], [path])
+    check_writable(out)
     started = time.perf_counter()
     result = compute_take(path, p, out_dir=out, progress=progress)
     t2 = time.perf_counter()
-    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
-    report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
+    try:
+        report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
+    except OSError as e:
+        raise ExportError(f"cannot replace {report_path} ({e.strerror or e})") from None
     written = write_outputs(result, out, formats)
     skipped = [w.name for w in writers() if w.name in formats and w.pose3d_only]
     if p.formats is not None and skipped and not result.pose3d:
@@ -367,8 +380,11 @@ def process_session(
     result.timings["export"] = seconds - (t2 - started)
     result.timings["total"] = seconds
     result.report = take_report(result, [file.name for file in written])
-    with atomic_output(report_path) as tmp:
-        tmp.write_text(json.dumps(result.report, indent=2), encoding="utf-8")
+    try:
+        with atomic_output(report_path) as tmp:
+            tmp.write_text(strict_json(result.report, indent=2), encoding="utf-8")
+    except ExportError as e:
+        raise partial_export(e, written) from None
     take = result.take
     return ProcessResult(
         result.written.get("tracks", output_paths(out, path.stem, ["tracks"])["tracks"]),
