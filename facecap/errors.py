@@ -70,3 +70,16 @@ def check_fields(obj: object, prefix: str, checks: list[tuple[str, bool, str]]) 
     for name, ok, want in checks:
         if not ok:
             raise ParameterError(f"{prefix}{name} = {getattr(obj, name)!r} must be {want}")
+
+
+def check_finite(obj: object, prefix: str) -> None:
+    """Raise ParameterError for the first field of dataclass `obj` holding a float (alone or in
+    a tuple) that is NaN or infinite: "<prefix><field> = nan must be a finite number"."""
+    import dataclasses
+    import math
+
+    for f in dataclasses.fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        items = value if isinstance(value, tuple) else (value,)
+        if any(isinstance(v, float) and not math.isfinite(v) for v in items):
+            raise ParameterError(f"{prefix}{f.name} = {value!r} must be a finite number")

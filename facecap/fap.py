@@ -11,6 +11,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, fields
 from enum import Enum
+from typing import Any
 
 import numpy as np
 
@@ -121,7 +122,7 @@ class FapuProfile:
     def __post_init__(self) -> None:
         for f in fields(self):
             v = getattr(self, f.name)
-            if not (isinstance(v, int | float) and 1.0 <= v <= 300.0):
+            if not (isinstance(v, int | float) and not isinstance(v, bool) and 1.0 <= v <= 300.0):
                 raise ParameterError(
                     f"FAPU profile: {f.name} = {v!r} must be a distance in mm (1-300)"
                 )
@@ -141,7 +142,22 @@ class FapuProfile:
         return {f.name: float(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, float]) -> FapuProfile:
+    def from_dict(cls, d: Mapping[str, Any], source: str = "FAPU profile") -> FapuProfile:
+        """The profile of `d`'s distances (the defaults for those left out).
+
+        Raises
+        ------
+        ParameterError
+            An unknown key, or a value that is not a distance in mm (a number 1-300, not true
+            or text); the message starts with `source`.
+        """
+        known = [f.name for f in fields(cls)]
+        bad = sorted(set(d) - set(known))
+        if bad:
+            raise ParameterError(f"{source}: unknown key(s) {bad}; use {known}")
+        for k, v in d.items():
+            if isinstance(v, bool) or not isinstance(v, int | float) or not 1.0 <= v <= 300.0:
+                raise ParameterError(f"{source}: {k} = {v!r} must be a distance in mm (1-300)")
         return cls(**{k: float(v) for k, v in d.items()})
 
 

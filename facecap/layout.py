@@ -8,6 +8,7 @@ on MPEG-4 axes: +x toward the subject's left, +y up, +z toward the camera.
 from __future__ import annotations
 
 import json
+import math
 import re
 import tomllib
 from collections.abc import Mapping, Sequence
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from facecap.errors import LayoutError
+from facecap.paths import read_text_file
 
 DEFAULT_LAYOUT = "default"
 
@@ -164,53 +166,102 @@ class Layout:
         return None
 
 
+def _number(value: Any) -> bool:
+    """A finite int or float (TOML's true and false are not numbers here)."""
+    return (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+    )
+
+
 def _vec3(value: Any, where: str) -> tuple[float, float, float]:
-    if not (isinstance(value, Sequence) and len(value) == 3):
-        raise LayoutError(f"{where}: expected a list of 3 numbers, got {value!r}")
-    try:
-        x, y, z = (float(v) for v in value)
-    except (TypeError, ValueError):
-        raise LayoutError(f"{where}: expected a list of 3 numbers, got {value!r}") from None
+    if not (
+        isinstance(value, Sequence)
+        and not isinstance(value, str)
+        and len(value) == 3
+        and all(_number(v) for v in value)
+    ):
+        raise LayoutError(f"{where}: expected a list of 3 finite numbers, got {value!r}")
+    x, y, z = (float(v) for v in value)
     return (x, y, z)
 
 
+def _get(table: Mapping[str, Any], key: str, kind: type | tuple[type, ...], where: str) -> Any:
+    """``table[key]`` checked to be of `kind`, in a message naming `where`."""
+    value = table[key]
+    want = {str: "text", bool: "true or false", list: "a list", dict: "a table"}
+    if not isinstance(value, kind):
+        kinds = kind if isinstance(kind, tuple) else (kind,)
+        raise LayoutError(f"{where}{key} = {value!r} must be {' or '.join(want[k] for k in kinds)}")
+    return value
+
+
 def parse_layout(data: Mapping[str, Any], source: str) -> Layout:
-    """Build a Layout from parsed TOML `data`; `source` names the file in error messages."""
-    try:
-        sections = tuple(str(s) for s in data["sections"])
-        raw_markers = data["markers"]
-    except KeyError as e:
-        raise LayoutError(f"{source}: missing key {e.args[0]!r}") from None
+    """Build a Layout from parsed TOML `data`; `source` names the file in error messages.
+
+    Raises
+    ------
+    LayoutError
+        A key missing or of the wrong type, a coordinate not finite; the message names the
+        file, the marker and the key.
+    """
+    for key in ("sections", "markers"):
+        if key not in data:
+            raise LayoutError(f"{source}: missing key {key!r}")
+    sections = tuple(_get(data, "sections", list, f"{source}: "))
+    if not all(isinstance(s, str) for s in sections):
+        raise LayoutError(f"{source}: sections = {list(sections)!r} must be a list of names")
+    raw_markers = _get(data, "markers", list, f"{source}: ")
     markers = []
-    for i, m in enumerate(raw_markers):
+    for i, raw in enumerate(raw_markers):
         where = f"{source}: markers[{i}]"
-        if "name" not in m or "section" not in m or "xyz_mm" not in m:
+        if not isinstance(raw, dict):
+            raise LayoutError(f"{where} must be a table ([[markers]] with name, section, xyz_mm)")
+        if "name" not in raw or "section" not in raw or "xyz_mm" not in raw:
             raise LayoutError(f"{where}: every marker needs name, section and xyz_mm")
+        at = f"{where}."
+        m: dict[str, Any] = {"fp": "", "rigid": False, "jaw": False, "follows_jaw": False} | raw
+        for key in ("name", "section", "fp"):
+            _get(m, key, str, at)
+        for key in ("rigid", "jaw", "follows_jaw"):
+            _get(m, key, bool, at)
         n = np.asarray(_vec3(m.get("normal", [0.0, 0.0, 1.0]), f"{where}.normal"))
         norm = float(np.linalg.norm(n))
-        if norm == 0:
-            raise LayoutError(f"{where}.normal: must not be zero")
+        if not 0 < norm < math.inf:
+            raise LayoutError(f"{where}.normal: must be a non-zero direction")
         if abs(norm - 1.0) < 1e-12:
             norm = 1.0  # already unit (a written layout): keep it bit for bit
         markers.append(
             Marker(
-                name=str(m["name"]),
-                section=str(m["section"]),
-                fp=str(m.get("fp", "")),
-                rigid=bool(m.get("rigid", False)),
+                name=m["name"],
+                section=m["section"],
+                fp=m["fp"],
+                rigid=m["rigid"],
                 xyz_mm=_vec3(m["xyz_mm"], f"{where}.xyz_mm"),
                 normal=(n[0] / norm, n[1] / norm, n[2] / norm),
-                jaw=bool(m.get("jaw", False)),
-                follows_jaw=bool(m.get("follows_jaw", False)),
+                jaw=m["jaw"],
+                follows_jaw=m["follows_jaw"],
             )
         )
-    derived = {str(k): tuple(str(n) for n in v) for k, v in data.get("derived_points", {}).items()}
+    derived_raw = _get({"derived_points": {}} | dict(data), "derived_points", dict, f"{source}: ")
+    derived = {}
+    for k, v in derived_raw.items():
+        if not (isinstance(v, list) and all(isinstance(n, str) for n in v)):
+            raise LayoutError(
+                f"{source}: derived_points.{k} = {v!r} must be a list of marker names"
+            )
+        derived[str(k)] = tuple(v)
+    size = data.get("reference_size_mm", 30.0)
+    if not _number(size):
+        raise LayoutError(f"{source}: reference_size_mm = {size!r} must be a number of mm > 0")
+    top = {"name": source, "description": ""} | dict(data)
     return Layout(
-        name=str(data.get("name", source)),
+        name=_get(top, "name", str, f"{source}: "),
         markers=tuple(markers),
         sections=sections,
-        reference_size_mm=float(data.get("reference_size_mm", 30.0)),
-        description=str(data.get("description", "")),
+        reference_size_mm=float(size),
+        description=_get(top, "description", str, f"{source}: "),
         derived_points=derived,
     )
 
@@ -320,9 +371,8 @@ def load_layout(path: str | Path | None = None) -> Layout:
 def read_layout_toml(path: Path, what: str, option: str) -> dict[str, Any]:
     """The TOML of a layout-schema file (a layout, a subject file); LayoutError naming `what`
     and the `option` to check when it is missing or not TOML."""
+    text = read_text_file(path, what, option, LayoutError)
     try:
-        return tomllib.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise LayoutError(f"{what} {path} not found; check the {option} path") from None
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise LayoutError(f"{what} {path} is not valid TOML: {e}") from None

@@ -12,6 +12,7 @@ validation; each message names the key and where it came from (the file or the o
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 import typing
@@ -202,8 +203,8 @@ def _describe(tp: Any) -> str:
     if typing.get_origin(tp) is tuple:
         args = typing.get_args(tp)
         count = "" if len(args) == 2 and args[1] is Ellipsis else f"{len(args)} "
-        return f"a list of {count}numbers"
-    return {float: "a number", int: "an integer", bool: "true or false", str: "text"}.get(
+        return f"a list of {count}finite numbers"
+    return {float: "a finite number", int: "an integer", bool: "true or false", str: "text"}.get(
         tp, str(tp)
     )
 
@@ -249,7 +250,14 @@ def _convert(value: Any, tp: Any) -> Any:
     if isinstance(value, bool):
         return _BAD
     if tp is float:
-        return float(value) if isinstance(value, (int, float)) else _BAD
+        if not isinstance(value, (int, float)):
+            return _BAD
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond float range
+            return _BAD
+        # nan and inf are TOML floats, but no parameter means anything by them
+        return number if math.isfinite(number) else _BAD
     if tp is int:
         return value if isinstance(value, int) else _BAD
     if tp is str:

@@ -26,7 +26,7 @@ from enum import Enum
 import cv2
 import numpy as np
 
-from facecap.errors import ParameterError, check_fields
+from facecap.errors import ParameterError, check_fields, check_finite
 from facecap.process.kernels import refine_spots
 
 
@@ -108,7 +108,17 @@ class DetectParams:
                 0 < self.min_density <= self.min_new_density,
                 "in (0, min_new_density]",
             ),
+            (
+                "reflection_offset_px",
+                self.reflection_offset_px is None
+                or (
+                    len(self.reflection_offset_px) == 2
+                    and bool(np.isfinite(self.reflection_offset_px).all())
+                ),
+                "none (measured) or two finite numbers dx, dy in px",
+            ),
         ]
+        check_finite(self, "detect.")
         check_fields(self, "detect.", checks)
 
 

@@ -14,18 +14,18 @@ import hashlib
 import time
 import tomllib
 import warnings
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from facecap import __version__
-from facecap.errors import FacecapError, FacecapWarning, ParameterError
+from facecap.errors import FacecapError, FacecapWarning, ParameterError, check_finite
 from facecap.fap import FapuProfile, faps_from_displacements, head_faps
 from facecap.jsonout import strict_json
 from facecap.layout import Layout, load_layout
-from facecap.paths import check_not_inputs, check_writable
+from facecap.paths import check_not_inputs, check_writable, read_text_file
 from facecap.process.detect import DetectParams
 from facecap.process.fapfile import ExportError, atomic_output
 from facecap.process.headpose import PoseQuality
@@ -70,8 +70,10 @@ class NeutralParams:
     def __post_init__(self) -> None:
         if self.frame is not None and self.frame < 0:
             raise ParameterError(f"neutral.frame = {self.frame} must be ≥ 0")
-        if self.time_s is not None and self.time_s < 0:
-            raise ParameterError(f"neutral.time_s = {self.time_s} must be ≥ 0")
+        if self.time_s is not None and not 0 <= self.time_s < 1e9:
+            raise ParameterError(f"neutral.time_s = {self.time_s} must be ≥ 0 s (a finite time)")
+        if not 0 < self.search_s < 1e9:
+            raise ParameterError(f"neutral.search_s = {self.search_s} must be > 0 s (finite)")
         if not 0 < self.still_px <= 20:
             raise ParameterError(f"neutral.still_px = {self.still_px} must be in (0, 20]")
         if not 1 <= self.still_frames <= 100:
@@ -124,6 +126,8 @@ class ProcessParams:
     formats: str | None = None
 
     def __post_init__(self) -> None:
+        for stage in ("detect", "track", "neutral", "rectify", "fap"):
+            check_finite(getattr(self, stage), f"{stage}.")
         if self.formats is not None:
             from facecap.outputs import parse_formats
 
@@ -198,18 +202,10 @@ def fapu_profile(
         values["mw0_mm"] = float(abs((w3 - w4) @ neutral_mm[:, 0]))
     if path is not None:
         try:
-            data = tomllib.loads(Path(path).read_text("utf-8"))
-        except FileNotFoundError:
-            raise ParameterError(f"subject profile {path} not found; check --profile") from None
+            data = tomllib.loads(read_text_file(path, "subject profile", "--profile"))
         except tomllib.TOMLDecodeError as e:
             raise ParameterError(f"subject profile {path} is not valid TOML: {e}") from None
-        known = {f.name for f in fields(FapuProfile)}
-        bad = sorted(set(data) - known)
-        if bad:
-            raise ParameterError(
-                f"subject profile {path}: unknown key(s) {bad}; use {sorted(known)}"
-            )
-        values.update({k: float(v) for k, v in data.items()})
+        values.update(FapuProfile.from_dict(data, f"subject profile {path}").to_dict())
     return FapuProfile(**values)
 
 
@@ -415,6 +411,7 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
         "neutral_frame": int(take.neutral.frame.index),
         "frames": int(len(take.frame)),
         "skipped_frames": take.skipped,
+        "reordered_frames": take.reordered,
         # The offset tracking used: the spot model's fit where there is one, which refines the
         # detector's estimate (good to about a pixel), also reported.
         "reflection_offset_px": (

@@ -118,8 +118,16 @@ class RectifyParams:
             raise ParameterError(f"rectify.focal_px = {self.focal_px} must be 10-100000")
         if not 5 <= self.hfov_deg <= 170:
             raise ParameterError(f"rectify.hfov_deg = {self.hfov_deg} must be 5-170")
-        if self.camera_matrix is not None and len(self.camera_matrix) != 9:
-            raise ParameterError("rectify.camera_matrix must have 9 numbers (3×3, row-major)")
+        if self.camera_matrix is not None:
+            _check_camera_matrix(self.camera_matrix)
+        if self.dist_coeffs is not None and not (
+            len(self.dist_coeffs) in (4, 5, 8, 12, 14) and np.isfinite(self.dist_coeffs).all()
+        ):
+            raise ParameterError(
+                f"rectify.dist_coeffs = {list(self.dist_coeffs)} must be 4, 5, 8, 12 or 14 "
+                "finite numbers (OpenCV's k1, k2, p1, p2[, k3 ...]); take them from facecap "
+                "calibrate"
+            )
         if not 0 <= self.pose_smoothing_s <= 10:
             raise ParameterError(
                 f"rectify.pose_smoothing_s = {self.pose_smoothing_s} must be 0-10 s"
@@ -155,6 +163,24 @@ class RectifyParams:
             return np.asarray(self.camera_matrix, dtype=np.float64).reshape(3, 3)
         f = self.focal_px or (width / 2.0) / np.tan(np.radians(self.hfov_deg) / 2.0)
         return np.array([[f, 0, (width - 1) / 2.0], [0, f, (height - 1) / 2.0], [0, 0, 1.0]])
+
+
+def _check_camera_matrix(values: tuple[float, ...]) -> None:
+    """A pinhole K, row-major: ``fx 0 cx  0 fy cy  0 0 1`` with fx, fy > 0, all finite."""
+    k = np.asarray(values, dtype=np.float64)
+    if not (
+        k.shape == (9,)
+        and np.isfinite(k).all()
+        and k[0] > 0
+        and k[4] > 0
+        and k[1] == k[3] == 0
+        and list(k[6:]) == [0, 0, 1]
+    ):
+        raise ParameterError(
+            f"rectify.camera_matrix = {list(values)} must be 9 finite numbers, row-major "
+            "[fx, 0, cx, 0, fy, cy, 0, 0, 1] with fx, fy > 0; take it from facecap calibrate "
+            "(--camera)"
+        )
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,7 @@ head-motion removal and FAPU in later takes of the same person.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from facecap.errors import LayoutError
+from facecap.errors import LayoutError, ParameterError
 from facecap.fap import FapuProfile
 from facecap.layout import Layout, layout_toml, parse_layout, read_layout_toml
 from facecap.process.headpose import HEAD_ON, MIN_NOISE_PX
@@ -542,18 +542,21 @@ def load_subject(path: str | Path, layout: Layout | None = None) -> Subject:
     data = read_layout_toml(p, "subject file", "--subject")
     sub = parse_layout(data, str(p))
     fapu = data.get("fapu", {})
-    known = {f.name for f in fields(FapuProfile)}
-    bad = sorted(set(fapu) - known)
-    if bad:
-        raise LayoutError(f"subject file {p}: [fapu] has unknown key(s) {bad}; use {sorted(known)}")
+    if not isinstance(fapu, dict):
+        raise LayoutError(f"subject file {p}: fapu = {fapu!r} must be a table ([fapu])")
+    try:
+        profile = FapuProfile.from_dict(fapu, f"subject file {p}: [fapu]")
+    except ParameterError as e:
+        raise LayoutError(str(e)) from None
     if layout is not None and sub.names != layout.names:
         raise LayoutError(
             f"subject file {p} has markers {list(sub.names)}, but layout {layout.name!r} has "
             f"{list(layout.names)}; measure the subject with the layout you process with"
         )
-    return Subject(
-        sub, FapuProfile(**{k: float(v) for k, v in fapu.items()}), data.get("measured", {})
-    )
+    measured = data.get("measured", {})
+    if not isinstance(measured, dict):
+        raise LayoutError(f"subject file {p}: measured = {measured!r} must be a table")
+    return Subject(sub, profile, measured)
 
 
 def take_subject(

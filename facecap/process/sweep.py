@@ -141,6 +141,8 @@ def _number(raw: str, origin: str) -> int | float:
     value = parse_set(f"v={raw}", origin).value
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise ParameterError(f"{origin}: {raw!r} in a range is not a number")
+    if not math.isfinite(value):
+        raise ParameterError(f"{origin}: {raw!r} in a range must be a finite number")
     return value
 
 

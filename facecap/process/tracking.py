@@ -9,13 +9,15 @@ frame, are kept for rectification.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from facecap.errors import FacecapWarning, SessionError
 from facecap.layout import Layout
 from facecap.process.detect import (
     Detections,
@@ -41,6 +43,9 @@ if TYPE_CHECKING:
 
 #: Frames before a late neutral frame are read back this many seconds at a time.
 BACKWARD_BLOCK_S = 10.0
+
+#: The frame rates a session's metadata may give (fps); outside, the record is damaged.
+FPS_RANGE = (1.0, 10_000.0)
 
 
 @dataclass
@@ -165,6 +170,7 @@ class TrackedTake:
     reflection_model: Reflection | None = None
     identity_corrections: int = 0  # frames where the tracker's identities were put right
     neutral_row: int = 0
+    reordered: list[str] = field(default_factory=list)  # frames stored out of capture order
 
     @property
     def dropped(self) -> tuple[int, int]:
@@ -239,6 +245,12 @@ def track_session(
     started = time.perf_counter()
     with open_session(path, image_topic=p.image_topic) as session:
         nominal = session.meta.fps if session.meta is not None else 0.0
+        if nominal and not FPS_RANGE[0] <= nominal <= FPS_RANGE[1]:
+            raise SessionError(
+                f"{path}: its metadata gives fps = {nominal:g}, not a camera's frame rate "
+                f"({FPS_RANGE[0]:g}-{FPS_RANGE[1]:g}); the metadata record is damaged: copy "
+                "the file again from where it was recorded"
+            )
         total = session.frame_count
         frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
@@ -282,6 +294,7 @@ def track_session(
         tracker = new_tracker()
         shape = neutral.frame.image.shape
         index, times = [neutral.frame.index], [neutral.frame.time_ns]
+        sequences = [neutral.frame.sequence]
         first = neutral.xy - bias_at(bias, neutral.xy)
         if p.detect.method is not Method.SEED:
             # The neutral frame measured as every other frame is (the spot model fitted, not
@@ -301,6 +314,7 @@ def track_session(
         for frame, xy, found in _follow(tracker, rest(), neutral.frame, period_ns, skipped):
             index.append(frame.index)
             times.append(frame.time_ns)
+            sequences.append(frame.sequence)
             xys.append(xy)
             founds.append(found)
             if progress is not None:
@@ -316,6 +330,7 @@ def track_session(
             earlier = _backwards(session, t0, neutral.frame.time_ns)
             for frame, xy, found in _follow(back, earlier, neutral.frame, period_ns, skipped):
                 before.append((frame.index, frame.time_ns, xy, found))
+                sequences.insert(0, frame.sequence)
             assert isinstance(back, Tracker)
             corrections += back.identity.corrections
             rescans += back.rescans
@@ -325,6 +340,8 @@ def track_session(
     xys = [b[2] for b in before] + xys
     founds = [b[3] for b in before] + founds
     t = np.array(times, dtype=np.int64)
+    reordered = _out_of_order(np.array(index), np.array(sequences, dtype=np.int64))
+    _warn_skipped(path, skipped, reordered)
     if not nominal and len(t) > 1:
         nominal = float((len(t) - 1) / ((t[-1] - t[0]) / 1e9))
     return TrackedTake(
@@ -344,4 +361,36 @@ def track_session(
         reflection_model=refl_model,
         identity_corrections=corrections,
         neutral_row=len(before),
+        reordered=reordered,
     )
+
+
+def _out_of_order(index: np.ndarray, sequence: np.ndarray) -> list[str]:
+    """The frames (in time order) whose capture counter goes back: their timestamps put them
+    before frames captured earlier, so the reader, which goes by time, re-sorted them."""
+    back = np.flatnonzero(np.diff(sequence) < 0) + 1
+    return [
+        f"frame {index[k]}: sequence {sequence[k]} after {sequence[k - 1]} (timestamps out of "
+        "capture order)"
+        for k in back
+    ]
+
+
+def _warn_skipped(path: Path, skipped: list[str], reordered: list[str]) -> None:
+    """One warning for frames of another size (not tracked), one for frames out of order."""
+    if skipped:
+        warnings.warn(
+            f"{path.name}: {len(skipped)} frame(s) not tracked, of another size than the "
+            f"neutral frame's ({skipped[0]}{', ...' if len(skipped) > 1 else ''}); the report "
+            "lists them (skipped_frames)",
+            FacecapWarning,
+            stacklevel=3,
+        )
+    if reordered:
+        warnings.warn(
+            f"{path.name}: {len(reordered)} frame(s) stored out of capture order, taken in "
+            f"timestamp order ({reordered[0]}{', ...' if len(reordered) > 1 else ''}); the "
+            "report lists them (reordered_frames)",
+            FacecapWarning,
+            stacklevel=3,
+        )
