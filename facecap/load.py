@@ -16,6 +16,7 @@ its text (as ``float``); a file facecap did not write is read if it is plain CSV
 from __future__ import annotations
 
 import json
+import os
 import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -206,7 +207,7 @@ class Take:
         if path is None:
             return None
         try:
-            samples, rate = soundfile.read(path, dtype="float32", always_2d=True)
+            samples, rate = soundfile.read(os.fsencode(path), dtype="float32", always_2d=True)
         except (OSError, soundfile.LibsndfileError) as e:
             raise LoadError(f"cannot read {path} ({e}); process the take again") from None
         return TakeAudio(samples, int(rate))

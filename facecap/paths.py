@@ -34,6 +34,7 @@ __all__ = [
     "check_writable",
     "claim",
     "file_identity",
+    "printable",
     "read_text_file",
     "remove_abandoned",
 ]
@@ -195,3 +196,9 @@ def check_writable(folder: str | os.PathLike[str], option: str = "-o") -> None:
             f"cannot write in output folder {os.fspath(folder)} ({e.strerror or e}); make it "
             f"writable or choose another ({option})"
         ) from None
+
+
+def printable(text: str) -> str:
+    """`text` (a file name) with the bytes a non-UTF-8 name holds written as ``\\xff``: what
+    a UTF-8 file or terminal can hold."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")

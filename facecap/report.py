@@ -270,14 +270,16 @@ def _fap_curves(take: Take) -> FapCurves | None:
 
 def audio_envelope(wav_path: Path, columns: int, block: int = 1 << 18) -> Band | None:
     """The WAV's min/max per column (channels mixed), streamed; None if it has no samples."""
-    info = soundfile.info(str(wav_path))
+    info = soundfile.info(os.fsencode(wav_path))
     total = int(info.frames)
     if total == 0:
         return None
     columns = min(columns, total)
     lo, hi = np.full(columns, np.inf), np.full(columns, -np.inf)
     start = 0
-    for chunk in soundfile.blocks(str(wav_path), blocksize=block, dtype="float32", always_2d=True):
+    for chunk in soundfile.blocks(
+        os.fsencode(wav_path), blocksize=block, dtype="float32", always_2d=True
+    ):
         mono = chunk.mean(axis=1)
         first = start * columns // total
         last = (start + len(mono) - 1) * columns // total

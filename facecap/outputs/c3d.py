@@ -16,6 +16,7 @@ ezc3d 1.7 does not (standard readers find 0 where ezc3d writes a residual).
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 import warnings
 from fractions import Fraction
@@ -26,6 +27,7 @@ import numpy as np
 
 from facecap import __version__
 from facecap.outputs import TakeResults, Writer, register
+from facecap.paths import printable
 
 __all__ = ["audio_for_c3d", "frame_slots", "write"]
 
@@ -100,7 +102,7 @@ def _read_wav(result: TakeResults, tmp_dir: str) -> tuple[np.ndarray, int] | Non
         if export is None:
             return None
         wav = export.path
-    data, rate = soundfile.read(wav, dtype="int16", always_2d=True)
+    data, rate = soundfile.read(os.fsencode(wav), dtype="int16", always_2d=True)
     return data, int(rate)
 
 
@@ -216,7 +218,7 @@ def _add_facecap(
 ) -> None:
     g = w.get_create("FACECAP")
     _add_strings(g, "SOFTWARE", "writer", [f"facecap {__version__}"])
-    _add_strings(g, "SESSION", "session file", [result.session_path.name])
+    _add_strings(g, "SESSION", "session file", [printable(result.session_path.name)])
     _add_strings(g, "Z_SOURCE", "where z comes from", [result.z_source])
     # C3D has no 64-bit numbers.
     _add_strings(g, "FIRST_FRAME_NS", "session time of frame 1, ns", [str(result.first_ns)])

@@ -7,6 +7,7 @@ from pathlib import Path
 
 from facecap.fap import FAP_NAMES
 from facecap.outputs import TakeResults, Writer, register
+from facecap.paths import printable
 
 
 def write(result: TakeResults, path: Path) -> None:
@@ -27,7 +28,7 @@ def write(result: TakeResults, path: Path) -> None:
         shift_mm=result.shift_mm if pose else None,
         diameter_px=result.take.neutral.diameter,
         metadata={
-            "session": str(result.session_path),
+            "session": printable(str(result.session_path)),
             "image_topic": result.take.image_topic,
             "layout": result.layout.name,
         },

@@ -17,6 +17,7 @@ import numpy as np
 
 from facecap.outputs import TakeResults, Writer, register
 from facecap.outputs.c3d import frame_slots
+from facecap.paths import printable
 
 __all__ = ["HEADER_KEYS", "write"]
 
@@ -60,7 +61,7 @@ def write(result: TakeResults, path: Path) -> None:
     known = np.isfinite(xyz).all(axis=2, keepdims=True)  # a point whole or not at all
     grid[slot[rows]] = np.where(known, xyz, np.nan).reshape(len(rows), -1)
     with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(_header(f"{result.stem}.trc", names, result.fps, count))
+        f.write(_header(printable(f"{result.stem}.trc"), names, result.fps, count))
         for start in range(0, count, _CHUNK):
             block = grid[start : start + _CHUNK]
             cells = np.char.mod("%.4f", block)

@@ -204,8 +204,8 @@ def export_wav(
             try:
                 with (
                     atomic_output(out_path) as tmp,
-                    soundfile.SoundFile(
-                        tmp, "w", rate, channels, subtype="PCM_16", format="WAV"
+                    soundfile.SoundFile(  # bytes: soundfile cannot encode a non-UTF-8 name
+                        os.fsencode(tmp), "w", rate, channels, subtype="PCM_16", format="WAV"
                     ) as wav,
                 ):
                     out = _AlignedWriter(wav, channels, skip)
@@ -260,7 +260,7 @@ def find_click(wav_path: str | os.PathLike[str], *, threshold: float = 0.5) -> f
     path = Path(wav_path)
     level = threshold * _FULL_SCALE
     try:
-        with soundfile.SoundFile(path) as wav:
+        with soundfile.SoundFile(os.fsencode(path)) as wav:
             rate, offset = wav.samplerate, 0
             for block in wav.blocks(blocksize=_ZEROS_CHUNK, dtype="int16", always_2d=True):
                 loud = np.flatnonzero(np.any(np.abs(block.astype(np.int32)) > level, axis=1))

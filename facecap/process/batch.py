@@ -34,7 +34,13 @@ from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning, ParameterError
 from facecap.jsonout import to_json_value
 from facecap.outputs import REPORT_SUFFIX, writers
-from facecap.paths import check_not_inputs, check_writable, file_identity, remove_abandoned
+from facecap.paths import (
+    check_not_inputs,
+    check_writable,
+    file_identity,
+    printable,
+    remove_abandoned,
+)
 from facecap.process.fapfile import ExportError, atomic_output
 from facecap.process.pipeline import (
     ProcessParams,
@@ -831,4 +837,4 @@ def write_summary(outcomes: Sequence[TakeOutcome], path: str | Path) -> None:
     for o in outcomes:
         w.writerow(o.row())
     with atomic_output(path) as tmp:
-        tmp.write_text(text.getvalue(), encoding="utf-8")
+        tmp.write_text(printable(text.getvalue()), encoding="utf-8")

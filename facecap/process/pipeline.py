@@ -25,7 +25,7 @@ from facecap.errors import FacecapError, FacecapWarning, ParameterError, check_f
 from facecap.fap import FapuProfile, faps_from_displacements, head_faps
 from facecap.jsonout import strict_json
 from facecap.layout import Layout, load_layout
-from facecap.paths import check_not_inputs, check_writable, read_text_file
+from facecap.paths import check_not_inputs, check_writable, printable, read_text_file
 from facecap.process.detect import DetectParams
 from facecap.process.fapfile import ExportError, atomic_output
 from facecap.process.headpose import PoseQuality
@@ -305,7 +305,9 @@ def compute_take(
         rect=rect,
         profile=profile,
         params=p,
-        subject=take_subject(layout, rect, profile, path.name, known) if pose3d else None,
+        subject=take_subject(layout, rect, profile, printable(path.name), known)
+        if pose3d
+        else None,
         timings={"track": t1 - started, "rectify_and_faps": t2 - t1},
     )
 
@@ -405,7 +407,7 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
     timings = result.timings
     return {
         "software_version": __version__,
-        "input": {"path": str(path), "sha256": _file_hash(path)},
+        "input": {"path": printable(str(path)), "sha256": _file_hash(path)},
         "parameters": _params_dict(p),
         "layout": layout.name,
         "neutral_frame": int(take.neutral.frame.index),
@@ -548,7 +550,7 @@ def calibrate_subject(
     known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     take = track_session(path, layout, p, out_path.parent, progress)
     rect, profile = rectify_take(take, layout, p, known)
-    subject = take_subject(layout, rect, profile, path.name, known)
+    subject = take_subject(layout, rect, profile, printable(path.name), known)
     with atomic_output(out_path) as tmp:
         write_subject(tmp, subject)
     return subject
