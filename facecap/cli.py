@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
 import sys
 import time
 import warnings
@@ -705,7 +706,7 @@ def record(
     being finished only reminds you that it is. Without a camera, --source file:VIDEO or
     synthetic:speech, and --audio file:WAV or synthetic, stand in.
     """
-    from facecap.record import RecordParams, SourceParams, record
+    from facecap.record import RecordParams, SourceParams, StopReason, record
     from facecap.session import Compression
 
     width, height = size if size else (None, None)
@@ -737,6 +738,10 @@ def record(
         result = record(params, on_status=line.status, on_event=line.event)
     finally:
         line.done()
+    if result.stop_reason in (StopReason.INTERRUPTED, StopReason.TERMINATED):
+        # The file is complete and the user asked to quit: a Ctrl-C pressed twice, arriving
+        # as the process exits, must not turn exit 0 into 130.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     _say(ctx, result.summary())
 
 

@@ -415,21 +415,35 @@ def record(
     except BaseException:
         _discard(stream, params.output)
         raise
+    closed = False
     try:
         try:
             recording = _Recording(params, sources, stream, on_event or (lambda line: None))
         except BaseException:
             _discard(stream, params.output)
             raise
-        result = recording.run(on_status, stop, main_cpu_start)
+        # Ctrl-C is the take's until the sources are closed too: a second one while they
+        # close only reminds that the file is complete (not exit 130 after a finished take).
+        with recording._signals():
+            try:
+                result = recording.run(on_status, stop, main_cpu_start)
+            finally:
+                closed = True
+                _close(sources)
     finally:
-        sources.video.close()
-        if sources.audio is not None:
-            sources.audio.close()
+        if not closed:
+            _close(sources)
     if result.stop_reason.is_fault:
         sealed = recording.writer.failed is not None
         raise RecordError(f"{result.stop_detail}; {_kept(result.path, sealed)}", result)
     return result
+
+
+def _close(sources: Sources) -> None:
+    """Release the devices or files."""
+    sources.video.close()
+    if sources.audio is not None:
+        sources.audio.close()
 
 
 def _discard(stream: IO[bytes], path: Path) -> None:
