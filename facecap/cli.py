@@ -21,6 +21,7 @@ import click
 
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning
+from facecap.paths import printable
 
 log = logging.getLogger("facecap")
 
@@ -35,12 +36,12 @@ def _friendly(fn: Callable[..., Any]) -> Callable[..., Any]:
             try:
                 return fn(*args, **kwargs)
             except FacecapError as e:
-                click.echo(f"error: {e}", err=True)
+                click.echo(printable(f"error: {e}"), err=True)
                 sys.exit(1)
             finally:
                 for w in caught:
                     if issubclass(w.category, FacecapWarning):
-                        click.echo(f"warning: {w.message}", err=True)
+                        click.echo(printable(f"warning: {w.message}"), err=True)
                     else:
                         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
@@ -96,7 +97,7 @@ def _camera_settings(camera_path: str | None) -> list[Any]:
 
 def _say(ctx: click.Context, text: str) -> None:
     if not ctx.obj.get("quiet"):
-        click.echo(text)
+        click.echo(printable(text))
 
 
 @main.command()

@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import TextIO
 
 from facecap.jsonout import strict_json
+from facecap.paths import printable
 from facecap.process.batch import BatchEvent, EventKind, TakeOutcome, TakeStatus
 
 __all__ = ["BatchDisplay", "bar", "take_line"]
@@ -74,7 +75,7 @@ class BatchDisplay:
 
     def __call__(self, event: BatchEvent) -> None:
         if self.as_json:
-            self.out.write(strict_json(event.to_dict(), ensure_ascii=False) + "\n")
+            self.out.write(printable(strict_json(event.to_dict(), ensure_ascii=False)) + "\n")
             self.out.flush()
             return
         if self.quiet:
@@ -90,9 +91,9 @@ class BatchDisplay:
             self.running.pop(event.outcome.take, None)
             self.takes_done = event.done
             self._clear()
-            self.out.write(take_line(event.outcome, self.out_dir) + "\n")
+            self.out.write(printable(take_line(event.outcome, self.out_dir)) + "\n")
             for w in event.outcome.warnings:
-                self.out.write(f"{event.outcome.take}: warning: {w}\n")
+                self.out.write(printable(f"{event.outcome.take}: warning: {w}") + "\n")
             self.out.flush()
         elif kind is EventKind.DONE:
             self.close()
@@ -117,7 +118,7 @@ class BatchDisplay:
         if not self.tty or (not force and now - self.drawn_at < 0.1):
             return
         width = shutil.get_terminal_size((100, 20)).columns - 1
-        self.err.write("\r" + self.status()[:width] + "\x1b[K")
+        self.err.write("\r" + printable(self.status()[:width]) + "\x1b[K")
         self.err.flush()
         self.shown, self.drawn_at = True, now
 
