@@ -6,7 +6,6 @@ one-line summary. A user mistake (FacecapError) ends in one line on stderr and e
 
 from __future__ import annotations
 
-import json
 import logging
 import signal
 import sys
@@ -300,11 +299,14 @@ def synth(
 @_friendly
 def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str | None) -> None:
     """Summarize a session file: frames, rate, gaps, audio, sync offset, metadata."""
+    from facecap.jsonout import strict_json
     from facecap.session import open_session
 
     with open_session(file, image_topic=image_topic, audio_topic=audio_topic) as session:
         summary = session.summary()
-    click.echo(json.dumps(summary.to_dict(), indent=2) if as_json else summary.to_text())
+    click.echo(
+        printable(strict_json(summary.to_dict(), indent=2) if as_json else summary.to_text())
+    )
 
 
 @main.command()
