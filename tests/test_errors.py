@@ -226,6 +226,22 @@ def test_unreadable_layout_paths_are_one_line(tmp_path):
         assert str(e.value) == message
 
 
+def test_a_config_file_that_is_a_device_or_folder_is_refused(tmp_path):
+    from facecap.process.config import load_config
+
+    (tmp_path / "s.mcap").write_bytes(b"not read")
+    r = CliRunner().invoke(
+        main, ["process", str(tmp_path / "s.mcap"), "-o", str(tmp_path), "--config", "/dev/zero"]
+    )
+    assert r.exit_code == 1
+    assert r.output.strip() == (
+        "error: config file /dev/zero is not a regular file; check the --config path"
+    )
+    with pytest.raises(ParameterError) as e:
+        load_config(tmp_path)
+    assert str(e.value) == f"config file {tmp_path} is a folder; check the --config path"
+
+
 def test_layout_path_of_a_folder_fails_the_take_in_one_line(tmp_path, take):
     r = CliRunner().invoke(
         main, ["process", str(take), "-o", str(tmp_path), "--set", "layout_path=/dev/zero"]

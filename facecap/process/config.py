@@ -24,6 +24,7 @@ from types import NoneType, UnionType
 from typing import Any
 
 from facecap.errors import ParameterError
+from facecap.paths import read_text_file
 from facecap.process.detect import Method
 from facecap.process.pipeline import ProcessParams
 
@@ -84,16 +85,12 @@ def load_config(path: str | Path) -> list[Setting]:
     Raises
     ------
     ParameterError
-        The file is missing, not TOML, or nests tables deeper than ``[section]``. Unknown keys
-        and bad values are reported by :func:`build_params`.
+        The file is missing, a folder or device, not UTF-8, not TOML, or nests tables deeper
+        than ``[section]``. Unknown keys and bad values are reported by :func:`build_params`.
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"config file {path} not found; check --config") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ParameterError(f"cannot read config file {path}: {e}") from None
+        data = tomllib.loads(read_text_file(path, "config file", "--config"))
     except tomllib.TOMLDecodeError as e:
         raise ParameterError(f"config file {path} is not valid TOML: {e}") from None
     settings = []
