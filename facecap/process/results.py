@@ -45,7 +45,6 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from facecap import __version__
-from facecap.jsonout import strict_json
 from facecap.process.fapfile import atomic_output
 
 __all__ = [
@@ -338,7 +337,7 @@ def write_results(
                 "head_pose": bool(has_pose[k]),
                 "lost_points": name_array[~found[k]].tolist(),
             }
-            writer.add_message(quality_ch, t, strict_json(quality).encode(), t, seq)
+            writer.add_message(quality_ch, t, json.dumps(quality, allow_nan=False).encode(), t, seq)
             if head_ch is not None:
                 writer.add_message(head_ch, t, head_rows(seq, pose[k]), t, seq)
         writer.finish()
