@@ -20,7 +20,7 @@ import click
 
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning
-from facecap.paths import printable
+from facecap.paths import check_not_inputs, printable
 
 log = logging.getLogger("facecap")
 
@@ -805,6 +805,7 @@ def import_(
         notes=notes,
         overwrite=overwrite,
     )
+    check_not_inputs([output], [video] + ([audio] if audio is not None else []))
     _say(ctx, import_video(params).summary())
 
 
@@ -874,7 +875,6 @@ def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool)
 
     Every complete chunk is kept; FILE is not changed.
     """
-    from facecap.paths import check_not_inputs
     from facecap.session import repair as repair_session
 
     out = output or file.with_name(f"{file.stem}.repaired.mcap")
@@ -931,6 +931,7 @@ def calibrate(
     checkerboard held at several angles. `facecap process --camera OUTPUT` then uses them."""
     from facecap.process.calibrate import calibrate as calibrate_camera
 
+    check_not_inputs([output], [source])
     camera = calibrate_camera(source, board=board, square_mm=square_mm, max_frames=max_frames)
     camera.save(output)
     _say(ctx, f"{camera.summary()} → {output}")

@@ -121,6 +121,27 @@ def test_an_output_that_is_a_hard_or_symbolic_link_of_an_input_is_refused(tmp_pa
         check_not_inputs([out / "x.fap"], [x])
 
 
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["import", "v.mp4", "-o", "v.mp4", "--overwrite"],
+        ["calibrate", "v.mp4", "-o", "link.json"],
+        ["subject", "v.mp4", "-o", "./v.mp4"],
+    ],
+)
+def test_commands_that_write_one_file_refuse_their_input_as_output(tmp_path, command):
+    (tmp_path / "v.mp4").write_bytes(b"the take")
+    os.link(tmp_path / "v.mp4", tmp_path / "link.json")
+    args = [str(tmp_path / a) if a.endswith((".mp4", ".json")) else a for a in command]
+    r = CliRunner().invoke(main, args)
+    assert r.exit_code == 1, r.output
+    assert r.output.strip().startswith(f"error: output {args[3]} is ")
+    assert r.output.strip().endswith(
+        f"input {tmp_path / 'v.mp4'} and would be overwritten; choose another output (-o)"
+    )
+    assert (tmp_path / "v.mp4").read_bytes() == b"the take"
+
+
 def test_a_live_runs_temporary_file_survives_another_runs_clean_up(tmp_path):
     final = tmp_path / "s.tracks.csv"
     with atomic_output(final) as tmp:

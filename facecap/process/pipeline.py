@@ -546,6 +546,7 @@ def calibrate_subject(
     if p.rectify.method is not RectifyMethod.POSE3D:
         raise ParameterError("a subject is measured with rectify.method = pose3d")
     path, out_path = Path(path), Path(out_path)
+    check_not_inputs([out_path], [path])
     layout = load_layout(p.layout_path)
     known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     take = track_session(path, layout, p, out_path.parent, progress)
