@@ -6,8 +6,8 @@ one-line summary. A user mistake (FacecapError) ends in one line on stderr and e
 
 from __future__ import annotations
 
-import json
 import logging
+import signal
 import sys
 import time
 import warnings
@@ -20,6 +20,7 @@ import click
 
 from facecap import __version__
 from facecap.errors import FacecapError, FacecapWarning
+from facecap.paths import check_not_inputs, printable
 
 log = logging.getLogger("facecap")
 
@@ -34,12 +35,12 @@ def _friendly(fn: Callable[..., Any]) -> Callable[..., Any]:
             try:
                 return fn(*args, **kwargs)
             except FacecapError as e:
-                click.echo(f"error: {e}", err=True)
+                click.echo(printable(f"error: {e}"), err=True)
                 sys.exit(1)
             finally:
                 for w in caught:
                     if issubclass(w.category, FacecapWarning):
-                        click.echo(f"warning: {w.message}", err=True)
+                        click.echo(printable(f"warning: {w.message}"), err=True)
                     else:
                         warnings.showwarning(w.message, w.category, w.filename, w.lineno)
 
@@ -164,7 +165,7 @@ def _refuse_existing(output: Path, overwrite: bool) -> None:
 
 def _say(ctx: click.Context, text: str) -> None:
     if not ctx.obj.get("quiet"):
-        click.echo(text)
+        click.echo(printable(text))
 
 
 @main.command()
@@ -392,11 +393,14 @@ def synth(
 @_friendly
 def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str | None) -> None:
     """Summarize a session file: frames, rate, gaps, audio, sync offset, metadata."""
+    from facecap.jsonout import strict_json
     from facecap.session import open_session
 
     with open_session(file, image_topic=image_topic, audio_topic=audio_topic) as session:
         summary = session.summary()
-    click.echo(json.dumps(summary.to_dict(), indent=2) if as_json else summary.to_text())
+    click.echo(
+        printable(strict_json(summary.to_dict(), indent=2) if as_json else summary.to_text())
+    )
 
 
 @main.command()
@@ -998,7 +1002,7 @@ def record(
     being finished only reminds you that it is. Without a camera, --source file:VIDEO or
     synthetic:speech, and --audio file:WAV or synthetic, stand in.
     """
-    from facecap.record import RecordParams, SourceParams, record
+    from facecap.record import RecordParams, SourceParams, StopReason, record
     from facecap.record.live import LiveParams
     from facecap.session import Compression
 
@@ -1038,6 +1042,10 @@ def record(
         result = record(params, on_status=line.status, on_event=line.event)
     finally:
         line.done()
+    if result.stop_reason in (StopReason.INTERRUPTED, StopReason.TERMINATED):
+        # The file is complete and the user asked to quit: a Ctrl-C pressed twice, arriving
+        # as the process exits, must not turn exit 0 into 130.
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
     _say(ctx, result.summary())
 
 
@@ -1111,6 +1119,7 @@ def import_(
         notes=notes,
         overwrite=overwrite,
     )
+    check_not_inputs([output], [video] + ([audio] if audio is not None else []))
     _say(ctx, import_video(params).summary())
 
 
@@ -1188,6 +1197,7 @@ def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool)
     from facecap.session import repair as repair_session
 
     out = output or file.with_name(f"{file.stem}.repaired.mcap")
+    check_not_inputs([out], [file])
     r = repair_session(file, out, overwrite=overwrite)
     topics = ", ".join(f"{n} {topic}" for topic, n in sorted(r.messages.items()))
     cut = (
@@ -1247,6 +1257,7 @@ def calibrate(
     checkerboard held at several angles. `facecap process --camera OUTPUT` then uses them."""
     from facecap.process.calibrate import calibrate as calibrate_camera
 
+    check_not_inputs([output], [source])
     _refuse_existing(output, overwrite)
     camera = calibrate_camera(source, board=board, square_mm=square_mm, max_frames=max_frames)
     camera.save(output)
@@ -1290,6 +1301,7 @@ def subject(
     from facecap.process.config import Setting, build_params, parse_set
     from facecap.process.pipeline import calibrate_subject
 
+    check_not_inputs([output], [take])
     _refuse_existing(output, overwrite)
     settings = [] if layout_path is None else [Setting("layout_path", layout_path, "--layout")]
     settings += _camera_settings(camera_path)

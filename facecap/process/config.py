@@ -12,6 +12,7 @@ validation; each message names the key and where it came from (the file or the o
 
 from __future__ import annotations
 
+import math
 import re
 import tomllib
 import typing
@@ -23,6 +24,7 @@ from types import NoneType, UnionType
 from typing import Any
 
 from facecap.errors import ParameterError
+from facecap.paths import read_text_file
 from facecap.process.detect import Method
 from facecap.process.pipeline import ProcessParams
 
@@ -83,16 +85,12 @@ def load_config(path: str | Path) -> list[Setting]:
     Raises
     ------
     ParameterError
-        The file is missing, not TOML, or nests tables deeper than ``[section]``. Unknown keys
-        and bad values are reported by :func:`build_params`.
+        The file is missing, a folder or device, not UTF-8, not TOML, or nests tables deeper
+        than ``[section]``. Unknown keys and bad values are reported by :func:`build_params`.
     """
     path = Path(path)
     try:
-        data = tomllib.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise ParameterError(f"config file {path} not found; check --config") from None
-    except (OSError, UnicodeDecodeError) as e:
-        raise ParameterError(f"cannot read config file {path}: {e}") from None
+        data = tomllib.loads(read_text_file(path, "config file", "--config"))
     except tomllib.TOMLDecodeError as e:
         raise ParameterError(f"config file {path} is not valid TOML: {e}") from None
     settings = []
@@ -202,8 +200,8 @@ def _describe(tp: Any) -> str:
     if typing.get_origin(tp) is tuple:
         args = typing.get_args(tp)
         count = "" if len(args) == 2 and args[1] is Ellipsis else f"{len(args)} "
-        return f"a list of {count}numbers"
-    return {float: "a number", int: "an integer", bool: "true or false", str: "text"}.get(
+        return f"a list of {count}finite numbers"
+    return {float: "a finite number", int: "an integer", bool: "true or false", str: "text"}.get(
         tp, str(tp)
     )
 
@@ -249,7 +247,14 @@ def _convert(value: Any, tp: Any) -> Any:
     if isinstance(value, bool):
         return _BAD
     if tp is float:
-        return float(value) if isinstance(value, (int, float)) else _BAD
+        if not isinstance(value, (int, float)):
+            return _BAD
+        try:
+            number = float(value)
+        except OverflowError:  # an integer beyond float range
+            return _BAD
+        # nan and inf are TOML floats, but no parameter means anything by them
+        return number if math.isfinite(number) else _BAD
     if tp is int:
         return value if isinstance(value, int) else _BAD
     if tp is str:

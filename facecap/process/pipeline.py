@@ -11,22 +11,23 @@ from there on, removes head motion, computes FAPs and writes ``OUT/X.fap``, ``X.
 from __future__ import annotations
 
 import hashlib
-import json
 import time
 import tomllib
 import warnings
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from facecap import __version__
-from facecap.errors import FacecapError, FacecapWarning, ParameterError
+from facecap.errors import FacecapError, FacecapWarning, ParameterError, check_finite
 from facecap.fap import FapuProfile, faps_from_displacements, head_faps
+from facecap.jsonout import strict_json
 from facecap.layout import Layout, load_layout
+from facecap.paths import check_not_inputs, check_writable, printable, read_text_file
 from facecap.process.detect import DetectParams
-from facecap.process.fapfile import atomic_output
+from facecap.process.fapfile import ExportError, atomic_output
 from facecap.process.headpose import PoseQuality
 from facecap.process.rectify import Rectified, RectifyMethod, RectifyParams, rectify
 from facecap.process.subject import (
@@ -70,8 +71,10 @@ class NeutralParams:
     def __post_init__(self) -> None:
         if self.frame is not None and self.frame < 0:
             raise ParameterError(f"neutral.frame = {self.frame} must be ≥ 0")
-        if self.time_s is not None and self.time_s < 0:
-            raise ParameterError(f"neutral.time_s = {self.time_s} must be ≥ 0")
+        if self.time_s is not None and not 0 <= self.time_s < 1e9:
+            raise ParameterError(f"neutral.time_s = {self.time_s} must be ≥ 0 s (a finite time)")
+        if not 0 < self.search_s < 1e9:
+            raise ParameterError(f"neutral.search_s = {self.search_s} must be > 0 s (finite)")
         if not 0 < self.still_px <= 20:
             raise ParameterError(f"neutral.still_px = {self.still_px} must be in (0, 20]")
         if not 1 <= self.still_frames <= 100:
@@ -133,6 +136,8 @@ class ProcessParams:
             raise ParameterError(
                 f"av_offset_ms = {self.av_offset_ms} must be between -10000 and 10000 (ms)"
             )
+        for stage in ("detect", "track", "neutral", "rectify", "fap"):
+            check_finite(getattr(self, stage), f"{stage}.")
         if self.formats is not None:
             from facecap.outputs import parse_formats
 
@@ -207,18 +212,10 @@ def fapu_profile(
         values["mw0_mm"] = float(abs((w3 - w4) @ neutral_mm[:, 0]))
     if path is not None:
         try:
-            data = tomllib.loads(Path(path).read_text("utf-8"))
-        except FileNotFoundError:
-            raise ParameterError(f"subject profile {path} not found; check --profile") from None
+            data = tomllib.loads(read_text_file(path, "subject profile", "--profile"))
         except tomllib.TOMLDecodeError as e:
             raise ParameterError(f"subject profile {path} is not valid TOML: {e}") from None
-        known = {f.name for f in fields(FapuProfile)}
-        bad = sorted(set(data) - known)
-        if bad:
-            raise ParameterError(
-                f"subject profile {path}: unknown key(s) {bad}; use {sorted(known)}"
-            )
-        values.update({k: float(v) for k, v in data.items()})
+        values.update(FapuProfile.from_dict(data, f"subject profile {path}").to_dict())
     return FapuProfile(**values)
 
 
@@ -321,7 +318,9 @@ def compute_take(
         rect=rect,
         profile=profile,
         params=p,
-        subject=take_subject(layout, rect, profile, path.name, known) if pose3d else None,
+        subject=take_subject(layout, rect, profile, printable(path.name), known)
+        if pose3d
+        else None,
         av_sync=av_sync,
         timings={"track": t1 - started, "rectify_and_faps": t2 - t1},
     )
@@ -353,7 +352,14 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, write_outputs, writers
+    from facecap.outputs import (
+        REPORT_SUFFIX,
+        output_paths,
+        parse_formats,
+        partial_export,
+        write_outputs,
+        writers,
+    )
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -363,11 +369,16 @@ def process_session(
             out.mkdir(parents=True)
         except OSError as e:
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
+    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
+    check_not_inputs([*output_paths(out, path.stem).values(), report_path], [path])
+    check_writable(out)
     started = time.perf_counter()
     result = compute_take(path, p, out_dir=out, progress=progress)
     t2 = time.perf_counter()
-    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
-    report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
+    try:
+        report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
+    except OSError as e:
+        raise ExportError(f"cannot replace {report_path} ({e.strerror or e})") from None
     written = write_outputs(result, out, formats)
     skipped = [w.name for w in writers() if w.name in formats and w.pose3d_only]
     if p.formats is not None and skipped and not result.pose3d:
@@ -381,8 +392,11 @@ def process_session(
     result.timings["export"] = seconds - (t2 - started)
     result.timings["total"] = seconds
     result.report = take_report(result, [file.name for file in written])
-    with atomic_output(report_path) as tmp:
-        tmp.write_text(json.dumps(result.report, indent=2), encoding="utf-8")
+    try:
+        with atomic_output(report_path) as tmp:
+            tmp.write_text(strict_json(result.report, indent=2), encoding="utf-8")
+    except ExportError as e:
+        raise partial_export(e, written) from None
     take = result.take
     return ProcessResult(
         result.written.get("tracks", output_paths(out, path.stem, ["tracks"])["tracks"]),
@@ -407,12 +421,13 @@ def take_report(result: TakeResults, outputs: list[str]) -> dict[str, Any]:
     timings = result.timings
     return {
         "software_version": __version__,
-        "input": {"path": str(path), "sha256": _file_hash(path)},
+        "input": {"path": printable(str(path)), "sha256": _file_hash(path)},
         "parameters": _params_dict(p),
         "layout": layout.name,
         "neutral_frame": int(take.neutral.frame.index),
         "frames": int(len(take.frame)),
         "skipped_frames": take.skipped,
+        "reordered_frames": take.reordered,
         # The offset tracking used: the spot model's fit where there is one, which refines the
         # detector's estimate (good to about a pixel), also reported.
         "reflection_offset_px": (
@@ -547,11 +562,12 @@ def calibrate_subject(
     if p.rectify.method is not RectifyMethod.POSE3D:
         raise ParameterError("a subject is measured with rectify.method = pose3d")
     path, out_path = Path(path), Path(out_path)
+    check_not_inputs([out_path], [path])
     layout = load_layout(p.layout_path)
     known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     take = track_session(path, layout, p, out_path.parent, progress)
     rect, profile = rectify_take(take, layout, p, known)
-    subject = take_subject(layout, rect, profile, path.name, known)
+    subject = take_subject(layout, rect, profile, printable(path.name), known)
     with atomic_output(out_path) as tmp:
         write_subject(tmp, subject)
     return subject

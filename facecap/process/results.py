@@ -337,7 +337,7 @@ def write_results(
                 "head_pose": bool(has_pose[k]),
                 "lost_points": name_array[~found[k]].tolist(),
             }
-            writer.add_message(quality_ch, t, json.dumps(quality).encode(), t, seq)
+            writer.add_message(quality_ch, t, json.dumps(quality, allow_nan=False).encode(), t, seq)
             if head_ch is not None:
                 writer.add_message(head_ch, t, head_rows(seq, pose[k]), t, seq)
         writer.finish()
