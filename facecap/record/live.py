@@ -32,8 +32,9 @@ import cv2
 import numpy as np
 
 from facecap.errors import ParameterError
-from facecap.record.recorder import RecordObserver, RecordStatus, _dbfs
+from facecap.record.monitor import dbfs
 from facecap.record.storage import find_bright_spots
+from facecap.record.take import RecordObserver, RecordStatus
 from facecap.session import SessionMeta
 
 __all__ = ["AUDIO_LEVELS_PER_S", "TOPICS", "LiveParams", "LiveView"]
@@ -201,8 +202,8 @@ class LiveView(RecordObserver):
         )
         if self._audio.has_sinks():
             level = {
-                "rms_dbfs": _dbfs(math.sqrt(self._sum_sq / max(self._count, 1))),
-                "peak_dbfs": _dbfs(self._peak),
+                "rms_dbfs": dbfs(math.sqrt(self._sum_sq / max(self._count, 1))),
+                "peak_dbfs": dbfs(self._peak),
                 "samples": self._samples,
             }
             self._audio.log(level, log_time=time_ns + self._origin_ns)

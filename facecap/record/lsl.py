@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from facecap.errors import SourceError
-from facecap.record.recorder import RecordObserver
+from facecap.record.take import RecordObserver
 
 if TYPE_CHECKING:
     import numpy as np

@@ -33,8 +33,6 @@ was kept.
 from __future__ import annotations
 
 import contextlib
-import dataclasses
-import enum
 import errno
 import math
 import queue
@@ -44,43 +42,40 @@ import threading
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import IO, TYPE_CHECKING, Any, NamedTuple
-
-import numpy as np
+from typing import IO, Any
 
 from facecap.errors import (
-    ParameterError,
     RecordError,
     SessionError,
     SourceError,
     StorageError,
 )
 from facecap.record.clock import Clock
+from facecap.record.monitor import Delivered, DriftFit, Monitor
 from facecap.record.sources import (
     AudioChunk,
     AudioSource,
-    SourceParams,
     Sources,
     VideoSource,
     open_sources,
     source_info,
 )
 from facecap.record.storage import (
-    PREVIEW_SUFFIXES,
-    ZSTD_LEVEL,
-    Roi,
     apply_floor,
-    find_bright_spots,
     mcap_writer,
     write_preview,
 )
+from facecap.record.take import (
+    RecordObserver,
+    RecordParams,
+    RecordResult,
+    RecordStatus,
+    StopReason,
+)
 from facecap.session import Compression, SessionMeta, SessionWriter, create_file, open_session
-
-if TYPE_CHECKING:
-    from facecap.record.live import LiveParams
 
 __all__ = [
     "END_METADATA_NAME",
@@ -101,314 +96,6 @@ SECOND_NS = 1_000_000_000
 #: Media time between flushes. The stats message every second keeps media time moving when the
 #: sources are silent, so a flush comes at least once a second: a kill loses at most that.
 FLUSH_INTERVAL_NS = 900_000_000
-
-
-class StopReason(enum.Enum):
-    """Why a recording stopped."""
-
-    DURATION = "duration"  #: --seconds reached
-    INTERRUPTED = "interrupted"  #: Ctrl-C (SIGINT)
-    TERMINATED = "terminated"  #: SIGTERM
-    REQUESTED = "requested"  #: the caller's stop event
-    SOURCE_ENDED = "source_ended"  #: a file (without loop) or the synthetic take ended
-    SOURCE_FAILED = "source_failed"  #: a camera or microphone stopped (unplugged?)
-    DISK_FULL = "disk_full"  #: the disk filled, or free space fell below min_free_mb
-    WRITE_FAILED = "write_failed"  #: another error writing the file
-
-    @property
-    def is_fault(self) -> bool:
-        """The take was cut short by something going wrong (record() raises RecordError)."""
-        return self in (StopReason.SOURCE_FAILED, StopReason.DISK_FULL, StopReason.WRITE_FAILED)
-
-
-@dataclass(frozen=True)
-class RecordParams:
-    """Options of a recording (``facecap record``).
-
-    Parameters
-    ----------
-    output : Path
-        Session file to write; its folder must exist and be writable.
-    sources : SourceParams
-        What to record from, and the format to ask for.
-    duration_s : float, optional
-        Stop after this long (> 0); None records until Ctrl-C, SIGTERM, the ``stop`` event or
-        the end of a file source.
-    pixel_floor : int
-        Pixels below this (8-bit units, 0 to 255) are stored as 0; 0 keeps every pixel
-        (lossless).
-    roi : Roi, optional
-        Keep only this region of each frame.
-    compression : Compression
-        Chunk compression.
-    chunk_size_bytes : int
-        Uncompressed chunk size, 64 KiB to 16 MiB; small chunks bound the write stall.
-    subject, notes : str
-        Stored in the session metadata.
-    overwrite : bool
-        Replace an existing output file.
-    preview : Path, optional
-        Rewrite this image (.png, .jpg, .bmp) once a second with the latest frame.
-    queue_s : float
-        Frames the writer may fall behind before frames are dropped, in seconds of video
-        (0.1 to 60).
-    min_free_mb : float
-        Stop cleanly, with a finished file, when the output disk has less free space (>= 0).
-    stall_timeout_s : float
-        A source that delivers nothing for this long has stopped (>= 0.1).
-    fsync : bool
-        Also sync the file to the disk at every flush (survives a power cut).
-    zstd_level : int
-        Level of zstd chunk compression, 1 to 22: 1 (the default, zstd's fastest) keeps 99 % of
-        the default level 3's ratio on noisy frames for about half its CPU.
-    live : LiveParams, optional
-        Serve the take to Foxglove as it is recorded (:mod:`facecap.record.live`, the ``live``
-        extra).
-    lsl_name : str, optional
-        Publish each frame written (sequence, time) as a Lab Streaming Layer outlet of this
-        name (`facecap.record.lsl`; the ``lsl`` extra); None: no outlet.
-    lsl_wait_s : float
-        With an outlet, wait up to this long for a consumer (LabRecorder) before starting.
-
-    Raises
-    ------
-    ParameterError
-        A value is out of range; the message names the option.
-    """
-
-    output: Path
-    sources: SourceParams = field(default_factory=SourceParams)
-    duration_s: float | None = None
-    pixel_floor: int = 40
-    roi: Roi | None = None
-    compression: Compression = Compression.ZSTD
-    chunk_size_bytes: int = 1 << 20
-    subject: str = ""
-    notes: str = ""
-    overwrite: bool = False
-    preview: Path | None = None
-    queue_s: float = 2.0
-    min_free_mb: float = 200.0
-    stall_timeout_s: float = 2.0
-    fsync: bool = True
-    zstd_level: int = ZSTD_LEVEL
-    live: LiveParams | None = None
-    lsl_name: str | None = None
-    lsl_wait_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "output", Path(self.output))
-        if self.preview is not None:
-            object.__setattr__(self, "preview", Path(self.preview))
-        checks = [
-            (
-                "--seconds",
-                self.duration_s,
-                self.duration_s is None
-                or (math.isfinite(self.duration_s) and 0 < self.duration_s <= 7 * 86_400),
-                "a number of seconds > 0 (up to a week)",
-            ),
-            ("--floor", self.pixel_floor, 0 <= self.pixel_floor <= 255, "0 to 255"),
-            (
-                "--chunk-size",
-                self.chunk_size_bytes,
-                (1 << 16) <= self.chunk_size_bytes <= (1 << 24),
-                "64 KiB to 16 MiB",
-            ),
-            ("--queue", self.queue_s, 0.1 <= self.queue_s <= 60.0, "0.1 to 60 seconds"),
-            ("--min-free", self.min_free_mb, self.min_free_mb >= 0, ">= 0 MB"),
-            ("--stall-timeout", self.stall_timeout_s, self.stall_timeout_s >= 0.1, ">= 0.1 s"),
-            ("zstd_level", self.zstd_level, 1 <= self.zstd_level <= 22, "1 to 22 (1 is fastest)"),
-            ("--lsl-wait", self.lsl_wait_s, 0 <= self.lsl_wait_s <= 3600, "0 to 3600 seconds"),
-            ("--lsl-name", self.lsl_name, self.lsl_name is None or bool(self.lsl_name), "a name"),
-        ]
-        for option, value, ok, want in checks:
-            if not ok:
-                raise ParameterError(f"{option} {value}: must be {want}")
-        if self.preview is not None and self.preview.suffix.lower() not in PREVIEW_SUFFIXES:
-            raise ParameterError(
-                f"--preview {self.preview}: name an image file ending in "
-                f"{', '.join(PREVIEW_SUFFIXES)}"
-            )
-        if self.preview is not None and self.preview.resolve() == self.output.resolve():
-            raise ParameterError("--preview must not be the output file")
-
-
-@dataclass(frozen=True)
-class RecordStatus:
-    """The recorder's health, once a second: what ``/facecap/stats`` and the status line show.
-
-    Attributes
-    ----------
-    elapsed_s : float
-        Since the start of the take.
-    frames : int
-        Frames written.
-    fps : float
-        Frames written per second over the last second.
-    dropped : int
-        Frames dropped because the writer fell behind (queue full).
-    missed : int
-        Frames the source produced but capture was too late for (sequence gaps there).
-    queue_depth, queue_max : int
-        Items waiting for the writer now, and the most since the last status.
-    period_error_ms : float
-        Mean absolute deviation of frame intervals from the nominal period, last second.
-    audio_samples, audio_overruns : int
-        Samples written (per channel); blocks lost or flagged by the device.
-    audio_rms_dbfs, audio_peak_dbfs : float
-        Level over the last second (-120 for silence or no audio).
-    drift_ppm : float or None
-        Audio clock against the recorder's clock (None until 2 s of audio).
-    av_lag_ms : float
-        Latest arrival-based audio time minus its sample-count stamp.
-    markers : int
-        Bright spots in the latest frame (markers, most likely).
-    bytes_written : int
-        File size so far.
-    """
-
-    elapsed_s: float
-    frames: int
-    fps: float
-    dropped: int
-    missed: int
-    queue_depth: int
-    queue_max: int
-    period_error_ms: float
-    audio_samples: int
-    audio_overruns: int
-    audio_rms_dbfs: float
-    audio_peak_dbfs: float
-    drift_ppm: float | None
-    av_lag_ms: float
-    markers: int
-    bytes_written: int
-
-    def to_stats(self) -> dict[str, float | int]:
-        """The ``/facecap/stats`` message (drift left out until it is measured)."""
-        stats = {k: v for k, v in dataclasses.asdict(self).items() if v is not None}
-        return {k: round(v, 4) if isinstance(v, float) else v for k, v in stats.items()}
-
-    def line(self) -> str:
-        """One line for a terminal, e.g. ``00:01:23  30.0 fps  0 dropped  ...``."""
-        minutes, seconds = divmod(int(self.elapsed_s), 60)
-        hours, minutes = divmod(minutes, 60)
-        audio = (
-            f"audio {self.audio_rms_dbfs:.0f} dBFS (peak {self.audio_peak_dbfs:.0f})"
-            if self.audio_samples
-            else "no audio"
-        )
-        drift = f"  drift {self.drift_ppm:+.0f} ppm" if self.drift_ppm is not None else ""
-        clip = "  CLIPPING" if self.audio_peak_dbfs >= -0.1 else ""
-        return (
-            f"{hours:02d}:{minutes:02d}:{seconds:02d}  {self.fps:5.1f} fps  "
-            f"{self.dropped + self.missed} dropped  {audio}{clip}  {self.markers} markers"
-            f"{drift}  {self.bytes_written / 1e6:.1f} MB"
-        )
-
-
-@dataclass(frozen=True)
-class RecordResult:
-    """What a recording wrote.
-
-    Attributes
-    ----------
-    path : Path
-    frames : int
-        Frames in the file.
-    dropped, missed : int
-        As in :class:`RecordStatus`; their sum is the total of the file's sequence gaps.
-    audio_samples, audio_overruns : int
-    audio_rate_hz, audio_channels : int
-        0 without audio.
-    video_s : float
-        Time from the first to just past the last frame (frames / nominal rate if none lost).
-    drift_ppm : float or None
-        Audio clock against the recorder's, fitted over the take (None: under 2 s of audio).
-    stop_reason : StopReason
-    stop_detail : str
-        What happened, in words.
-    bytes_written : int
-    cpu_s : dict[str, float]
-        CPU seconds of each recorder thread (``video``, ``audio``, ``writer``, ``main``).
-    emulation_cpu_s : float
-        Of those, what the sources spent emulating hardware (rendering, decoding).
-    notes : tuple[str, ...]
-        Things the user should know (a format the camera did not grant, ...).
-    measured_fps : float or None
-        Frames the source delivered a second over the take, as stamped, drops in the camera
-        and the recorder included (None with under two frames); a camera's nominal rate is
-        ``fps`` in the session's metadata.
-    """
-
-    path: Path
-    frames: int
-    dropped: int
-    missed: int
-    audio_samples: int
-    audio_overruns: int
-    audio_rate_hz: int
-    audio_channels: int
-    video_s: float
-    drift_ppm: float | None
-    stop_reason: StopReason
-    stop_detail: str
-    bytes_written: int
-    cpu_s: dict[str, float]
-    emulation_cpu_s: float
-    notes: tuple[str, ...] = ()
-    measured_fps: float | None = None
-
-    @property
-    def recorder_cpu_s(self) -> float:
-        """CPU seconds of the recorder itself: its threads minus the emulated hardware."""
-        return sum(self.cpu_s.values()) - self.emulation_cpu_s
-
-    def summary(self) -> str:
-        """One line: what was written and why it stopped."""
-        audio = (
-            f", {self.audio_samples / self.audio_rate_hz:.1f} s of audio"
-            if self.audio_rate_hz
-            else ", no audio"
-        )
-        drift = f", drift {self.drift_ppm:+.1f} ppm" if self.drift_ppm is not None else ""
-        return (
-            f"wrote {self.path}: {self.frames} frames ({self.video_s:.1f} s, "
-            f"{self.dropped + self.missed} dropped){audio}{drift}, "
-            f"{self.bytes_written / 1e6:.1f} MB; stopped: {self.stop_detail}"
-        )
-
-
-class RecordObserver:
-    """Watches a take as it is written: a live view, a Lab Streaming Layer outlet, ...
-
-    The recorder calls :meth:`start` once, before the output file is begun (so an observer
-    that cannot start, e.g. a port in use, stops the take before anything is written); then,
-    from its writer thread, :meth:`frame` for every frame written, :meth:`audio` for every
-    block written and :meth:`status` once a second; and :meth:`close` once at the end, also
-    after a fault or when :meth:`start` was never reached. Those run in the writer's thread:
-    they must return within a fraction of a frame period (hand heavy work to a thread of
-    your own) and must not raise. The methods here do nothing; override those you need. Lines
-    in an optional ``notes`` attribute after :meth:`start` are shown to the user, as sources'
-    are.
-    """
-
-    def start(self, meta: SessionMeta) -> None:
-        """The take's format (size, rate, ``clock_origin_ns``); may raise a FacecapError."""
-
-    def frame(self, sequence: int, time_ns: int, image: np.ndarray) -> None:
-        """A frame as stored (floor applied, region cropped); ``time_ns`` on the recorder's
-        monotonic clock (``+ meta.clock_origin_ns`` is Unix time). Do not modify ``image``."""
-
-    def audio(self, time_ns: int, samples: np.ndarray) -> None:
-        """An audio block as stored, (n, channels) int16, its first sample at ``time_ns``."""
-
-    def status(self, status: RecordStatus) -> None:
-        """The once-a-second :class:`RecordStatus` (also written as ``/facecap/stats``)."""
-
-    def close(self) -> None:
-        """The take has ended; release what :meth:`start` opened."""
 
 
 def record(
@@ -467,11 +154,11 @@ def record(
     """
     main_cpu_start = time.thread_time()
     if params.live is not None:
-        from facecap.record.live import LiveView  # it imports this module
+        from facecap.record.live import LiveView  # only with --live: it needs foxglove-sdk
 
         observers = (*observers, LiveView(params.live))
     if params.lsl_name is not None:
-        from facecap.record.lsl import LslObserver  # it imports this module
+        from facecap.record.lsl import LslObserver  # only with --lsl: it needs pylsl
 
         observers = (*observers, LslObserver(params.lsl_name, params.output, params.lsl_wait_s))
     # The output first: a bad path fails before a camera is opened.
@@ -602,13 +289,13 @@ class _Recording:
         self.audio_start_ns: int | None = None
         self.audio_overruns = 0
         self.audio_ended = False
-        self.drift = _DriftFit()
+        self.drift = DriftFit()
         self.av_lag_ms = 0.0
         self.status: RecordStatus | None = None
         self.cpu_s: dict[str, float] = {}
         self.frames_written = self.audio_written = 0
         self.video_span: tuple[int, int] | None = None  # first, last frame time
-        self.delivered = _Delivered()  # frames the source gave during the take
+        self.delivered = Delivered()  # frames the source gave during the take
 
     # --- set-up ------------------------------------------------------------------------------
 
@@ -924,7 +611,7 @@ class _Recording:
     # --- writing -----------------------------------------------------------------------------
 
     def _write(self) -> None:
-        monitor = _Monitor(self)
+        monitor = Monitor(self)
         try:
             while True:
                 try:
@@ -958,7 +645,7 @@ class _Recording:
         while self.queue.get() is not _FINAL:
             pass
 
-    def _write_item(self, item: tuple[Any, ...], monitor: _Monitor) -> None:
+    def _write_item(self, item: tuple[Any, ...], monitor: Monitor) -> None:
         if item[0] is _VIDEO:
             _, sequence, time_ns, image = item
             stored = apply_floor(image, self.params.pixel_floor)
@@ -977,7 +664,7 @@ class _Recording:
             for observer in self.observers:
                 observer.audio(time_ns, block)
 
-    def _once_a_second(self, monitor: _Monitor) -> None:
+    def _once_a_second(self, monitor: Monitor) -> None:
         """Stats (whose message also triggers the writer's flush), preview, free space."""
         now = self.clock.now_ns()
         self.status = monitor.status(now)
@@ -1018,141 +705,5 @@ class _Recording:
 _VIDEO, _AUDIO, _FINAL = object(), object(), object()
 
 
-class _Delivered(NamedTuple):
-    """Frames a source delivered, and the span of their stamps."""
-
-    frames: int = 0
-    first_ns: int = 0
-    last_ns: int = 0
-
-    def add(self, time_ns: int) -> _Delivered:
-        return _Delivered(self.frames + 1, self.first_ns if self.frames else time_ns, time_ns)
-
-    def fps(self) -> float | None:
-        span_ns = self.last_ns - self.first_ns
-        return (self.frames - 1) * 1e9 / span_ns if self.frames >= 2 and span_ns > 0 else None
-
-
 def _is_disk_full(error: StorageError) -> bool:
     return error.errno == errno.ENOSPC
-
-
-class _Line(NamedTuple):
-    """A least-squares line through points added one at a time (Welford's update: exact over
-    hours, where sums of squares would lose the slope)."""
-
-    n: int = 0
-    mean_x: float = 0.0
-    mean_y: float = 0.0
-    sxx: float = 0.0
-    sxy: float = 0.0
-
-    def add(self, x: float, y: float) -> _Line:
-        n = self.n + 1
-        dx = x - self.mean_x
-        mean_x = self.mean_x + dx / n
-        mean_y = self.mean_y + (y - self.mean_y) / n
-        return _Line(n, mean_x, mean_y, self.sxx + dx * (x - mean_x), self.sxy + dx * (y - mean_y))
-
-    def slope(self) -> float | None:
-        return self.sxy / self.sxx if self.n >= 3 and self.sxx > 0 else None
-
-
-class _DriftFit:
-    """Drift of the audio clock: the slope of audio lag against elapsed time.
-
-    x: a block's arrival-based time since the audio start (s); y: that time minus the block's
-    sample-count stamp (s). Arrival is late by a varying amount but never early, so the line
-    goes through each second's smallest lag. The lag shrinks when the sound card's clock runs
-    fast: the drift is minus the slope.
-    """
-
-    def __init__(self) -> None:
-        self.line = _Line()
-        self.window: tuple[int, float, float] | None = None  # second, x, smallest y
-
-    def add(self, x: float, y: float) -> None:
-        second = int(x)
-        if self.window is not None and self.window[0] != second:
-            self.line = self.line.add(*self.window[1:])
-            self.window = None
-        if self.window is None or y < self.window[2]:
-            self.window = (second, x, y)
-
-    def ppm(self) -> float | None:
-        """Drift in parts per million (+: the sound card runs fast); None before 3 seconds."""
-        line = self.line if self.window is None else self.line.add(*self.window[1:])
-        slope = line.slope()
-        return None if slope is None else -slope * 1e6
-
-
-class _Monitor:
-    """What the writer thread tallies between two statuses."""
-
-    def __init__(self, recording: _Recording) -> None:
-        self.r = recording
-        self.next_ns = recording.t0_ns + SECOND_NS
-        self.last_ns = recording.t0_ns
-        self.last_frames = 0
-        self.period_ns = 1e9 / recording.video.fps
-        self.prev: tuple[int, int] | None = None  # sequence, time of the previous frame
-        self.period_errors: list[float] = []
-        self.queue_max = 0
-        self.sum_sq = 0.0
-        self.count = 0
-        self.peak = 0
-        self.rms_dbfs = self.peak_dbfs = -120.0
-        self.last_image: np.ndarray | None = None
-        self.spots = np.empty((0, 2))
-
-    def frame(self, sequence: int, time_ns: int, image: np.ndarray) -> None:
-        if self.prev is not None and sequence > self.prev[0]:
-            interval = (time_ns - self.prev[1]) / (sequence - self.prev[0])
-            self.period_errors.append(abs(interval - self.period_ns))
-        self.prev = (sequence, time_ns)
-        self.last_image = image
-        self.queue_max = max(self.queue_max, self.r.queue.qsize())
-
-    def audio(self, block: np.ndarray) -> None:
-        wide = block.astype(np.float64)
-        self.sum_sq += float(np.sum(wide * wide))
-        self.count += block.size
-        self.peak = max(self.peak, int(np.abs(wide).max()))
-
-    def status(self, now_ns: int) -> RecordStatus:
-        r = self.r
-        seconds = max((now_ns - self.last_ns) / 1e9, 1e-9)
-        if self.count:
-            self.rms_dbfs = _dbfs(math.sqrt(self.sum_sq / self.count))
-            self.peak_dbfs = _dbfs(self.peak)
-        if self.last_image is not None:
-            self.spots = find_bright_spots(self.last_image)
-        status = RecordStatus(
-            elapsed_s=max(0.0, (now_ns - r.t0_ns) / 1e9),
-            frames=r.frames_written,
-            fps=(r.frames_written - self.last_frames) / seconds,
-            dropped=r.dropped,
-            missed=r.missed,
-            queue_depth=r.queue.qsize(),
-            queue_max=self.queue_max,
-            period_error_ms=float(np.mean(self.period_errors)) / 1e6 if self.period_errors else 0.0,
-            audio_samples=r.audio_written,
-            audio_overruns=r.audio_overruns,
-            audio_rms_dbfs=self.rms_dbfs,
-            audio_peak_dbfs=self.peak_dbfs,
-            drift_ppm=r.drift.ppm(),
-            av_lag_ms=r.av_lag_ms,
-            markers=len(self.spots),
-            bytes_written=r.writer.bytes_written,
-        )
-        self.last_ns, self.last_frames = now_ns, r.frames_written
-        self.next_ns = max(self.next_ns + SECOND_NS, now_ns + SECOND_NS // 2)
-        self.period_errors.clear()
-        self.queue_max = 0
-        self.sum_sq, self.count, self.peak = 0.0, 0, 0
-        return status
-
-
-def _dbfs(level: float) -> float:
-    """Level of int16 samples in dB relative to full scale (-120 for silence)."""
-    return max(-120.0, 20 * math.log10(level / 32768.0)) if level > 0 else -120.0
