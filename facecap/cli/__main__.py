@@ -1,0 +1,5 @@
+"""``python -m facecap.cli``: the ``facecap`` command."""
+
+from facecap.cli import main
+
+main()
