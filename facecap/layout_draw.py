@@ -18,8 +18,7 @@ import numpy as np
 
 from facecap.layout import Layout
 from facecap.layout_check import DEFAULT_MARKER_MM
-from facecap.plot import INK, PALETTE, PlotFormat, require, save_png
-from facecap.process.fapfile import atomic_output
+from facecap.plot import INK, PALETTE, PlotFormat, require, rgb, save_mpl, save_png
 
 __all__ = ["draw_layout", "write_layout"]
 
@@ -176,15 +175,7 @@ def write_layout(layout: Layout, path: str | Path, marker_mm: float = DEFAULT_MA
     import matplotlib as mpl
 
     with mpl.rc_context({"svg.fonttype": "none", "svg.hashsalt": "facecap", "pdf.fonttype": 42}):
-        fig = _mpl_layout(layout, marker_mm)
-        with atomic_output(path) as tmp:
-            stamp = "Date" if fmt is PlotFormat.SVG else "CreationDate"
-            fig.savefig(tmp, format=fmt.value, metadata={stamp: None})
-    return Path(path)
-
-
-def _rgb(bgr: tuple[int, int, int]) -> tuple[float, float, float]:
-    return bgr[2] / 255.0, bgr[1] / 255.0, bgr[0] / 255.0
+        return save_mpl(_mpl_layout(layout, marker_mm), path, fmt)
 
 
 def _mpl_layout(layout: Layout, marker_mm: float) -> Any:
@@ -205,14 +196,14 @@ def _mpl_layout(layout: Layout, marker_mm: float) -> Any:
         members = layout.section_index == k
         if members.any():
             top, bottom = xy[members, 1].max() + 6.0, xy[members, 1].min() - 6.0
-            ax.axhspan(bottom, top, color=_rgb(_BANDS[k % 2]), zorder=0)
+            ax.axhspan(bottom, top, color=rgb(_BANDS[k % 2]), zorder=0)
             ax.text(lo[0], (top + bottom) / 2, section + " ", ha="right", va="center")
     rigid = xy[layout.rigid]
     if len(rigid) >= 3:
         centre = rigid.mean(axis=0)
         order = np.argsort(np.arctan2(*(rigid - centre).T[::-1]))
         grown = rigid[order] + np.sign(rigid[order] - centre) * marker_mm
-        ax.add_patch(Polygon(grown, color=_rgb(_PLATE), zorder=1))
+        ax.add_patch(Polygon(grown, color=rgb(_PLATE), zorder=1))
         ax.text(
             centre[0],
             grown[:, 1].min() - 3,
@@ -223,11 +214,11 @@ def _mpl_layout(layout: Layout, marker_mm: float) -> Any:
         )
     for fp, names in layout.derived_points.items():
         at = np.mean([xy[layout.index(n)] for n in names], axis=0)
-        ax.plot(*at, "+", color=_rgb(INK), markersize=10, zorder=2)
+        ax.plot(*at, "+", color=rgb(INK), markersize=10, zorder=2)
         ax.text(at[0] + 1.5, at[1] + 1.5, fp, fontsize=7)
     radius = max(marker_mm / 2, 1.5)
     for i, m in enumerate(layout.markers):
-        color = _rgb(_ROLES[_role(layout, i)][1])
+        color = rgb(_ROLES[_role(layout, i)][1])
         ax.add_patch(Circle(tuple(xy[i]), radius, color=color, zorder=3))
         ax.text(
             xy[i, 0],
@@ -241,7 +232,7 @@ def _mpl_layout(layout: Layout, marker_mm: float) -> Any:
         )
         if m.fp:
             ax.text(xy[i, 0], xy[i, 1] - radius - 0.8, m.fp, ha="center", va="top", fontsize=6)
-    ax.plot([lo[0] + 2, lo[0] + 12], [lo[1] + 3, lo[1] + 3], color=_rgb(INK), lw=2)
+    ax.plot([lo[0] + 2, lo[0] + 12], [lo[1] + 3, lo[1] + 3], color=rgb(INK), lw=2)
     ax.text(
         lo[0] + 14,
         lo[1] + 3,

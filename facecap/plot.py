@@ -568,14 +568,20 @@ def save_figure(path: str | Path, figure: Chart | Figure, fmt: PlotFormat | None
             "pdf.fonttype": 42,  # TrueType: text stays text
         }
     ):
-        fig = _mpl_figure(rows)
-        with atomic_output(path) as tmp:
-            stamp = "Date" if fmt is PlotFormat.SVG else "CreationDate"
-            fig.savefig(tmp, format=fmt.value, metadata={stamp: None})
+        return save_mpl(_mpl_figure(rows), path, fmt)
+
+
+def save_mpl(fig: Any, path: str | Path, fmt: PlotFormat) -> Path:
+    """Write a matplotlib figure as SVG or PDF without a date in it (the same figure, the same
+    bytes), atomically; call inside the rc context that made it."""
+    with atomic_output(path) as tmp:
+        stamp = "Date" if fmt is PlotFormat.SVG else "CreationDate"
+        fig.savefig(tmp, format=fmt.value, metadata={stamp: None})
     return Path(path)
 
 
-def _rgb(bgr: tuple[int, int, int]) -> tuple[float, float, float]:
+def rgb(bgr: tuple[int, int, int]) -> tuple[float, float, float]:
+    """An OpenCV (b, g, r) 0-255 colour as matplotlib's (r, g, b) 0-1."""
     return bgr[2] / 255.0, bgr[1] / 255.0, bgr[0] / 255.0
 
 
@@ -621,7 +627,7 @@ def _mpl_line(fig: Any, ax: Any, chart: LineChart, band_gid: str) -> None:
             np.asarray(band.x, np.float64),
             np.asarray(band.lo, np.float64),
             np.asarray(band.hi, np.float64),
-            color=_rgb(BAND),
+            color=rgb(BAND),
             linewidth=0,
             label=band.label,
         )
@@ -640,7 +646,7 @@ def _mpl_line(fig: Any, ax: Any, chart: LineChart, band_gid: str) -> None:
     lines = []
     for s, color in zip(chart.series, chart.colors(), strict=True):
         x, y = np.asarray(s.x, np.float64), np.asarray(s.y, np.float64)
-        (line,) = ax.plot(x, y, color=_rgb(color), linewidth=1.0, label=s.label)
+        (line,) = ax.plot(x, y, color=rgb(color), linewidth=1.0, label=s.label)
         lines.append(line)
         ok = np.isfinite(x) & np.isfinite(y)
         # matplotlib draws no segment for a lone point between gaps: mark it (and every point
@@ -648,16 +654,16 @@ def _mpl_line(fig: Any, ax: Any, chart: LineChart, band_gid: str) -> None:
         lone = [a for a, b in _runs(ok) if b - a == 1]
         marked = np.flatnonzero(ok) if s.dots else np.array(lone, dtype=np.intp)
         if len(marked):
-            ax.plot(x[marked], y[marked], "o", color=_rgb(color), markersize=3 if s.dots else 1.5)
+            ax.plot(x[marked], y[marked], "o", color=rgb(color), markersize=3 if s.dots else 1.5)
     ax.set_xlim(xmin, xmax)
     ax.set_ylim(ymin, ymax)
     xt, yt = nice_ticks(xmin, xmax, 10), nice_ticks(ymin, ymax, 5)
     ax.set_xticks(xt, tick_labels(xt))
     ax.set_yticks(yt, tick_labels(yt))
-    ax.grid(True, color=_rgb(GRID), linewidth=0.6)
+    ax.grid(True, color=rgb(GRID), linewidth=0.6)
     ax.set_axisbelow(True)
     if ymin < 0 < ymax:
-        ax.axhline(0.0, color=_rgb((170, 170, 170)), linewidth=0.6, zorder=1.5)
+        ax.axhline(0.0, color=rgb((170, 170, 170)), linewidth=0.6, zorder=1.5)
     ax.set_title(chart.title)
     ax.set_xlabel(chart.xlabel)
     ax.set_ylabel(chart.ylabel)
@@ -676,7 +682,7 @@ def _mpl_line(fig: Any, ax: Any, chart: LineChart, band_gid: str) -> None:
 
 def _mpl_bars(ax: Any, chart: BarChart) -> None:
     values = np.asarray(chart.values, dtype=np.float64)
-    colors = [_rgb(chart.colors[k] if chart.colors else PALETTE[0]) for k in range(len(values))]
+    colors = [rgb(chart.colors[k] if chart.colors else PALETTE[0]) for k in range(len(values))]
     where = np.arange(len(values))
     ax.barh(where, np.nan_to_num(values), height=0.7, color=colors)
     for k, v in enumerate(values.tolist()):
@@ -686,7 +692,7 @@ def _mpl_bars(ax: Any, chart: BarChart) -> None:
     ax.set_ylim(len(values) - 0.5, -0.5)  # the first label on top
     ax.set_xlim(*chart.xlim)
     ax.set_xticks(*chart.tick_values())
-    ax.grid(True, axis="x", color=_rgb(GRID), linewidth=0.6)
+    ax.grid(True, axis="x", color=rgb(GRID), linewidth=0.6)
     ax.set_axisbelow(True)
     ax.set_title(chart.title)
     ax.set_xlabel(chart.xlabel)
