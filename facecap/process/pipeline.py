@@ -215,7 +215,8 @@ def fapu_profile(
             data = tomllib.loads(read_text_file(path, "subject profile", "--profile"))
         except tomllib.TOMLDecodeError as e:
             raise ParameterError(f"subject profile {path} is not valid TOML: {e}") from None
-        values.update(FapuProfile.from_dict(data, f"subject profile {path}").to_dict())
+        checked = FapuProfile.from_dict(data, f"subject profile {path}").to_dict()
+        values.update({k: checked[k] for k in data})  # the file's own keys; the rest as above
     return FapuProfile(**values)
 
 
