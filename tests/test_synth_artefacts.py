@@ -398,11 +398,13 @@ def test_cli_writes_a_take_with_its_artefacts_named(tmp_path):
         assert session.meta.extra["synth.artefacts"] == "spots,blinks"
     truth = GroundTruth.load(tmp_path / "take.truth.npz")
     assert truth.meta["artefacts"]["names"] == ["spots", "blinks"]
-    # A take too short to show the hand is refused, in one line, rather than shown without it.
+    # A take too short to show the hand is refused (a bad option: a usage error, exit 2, with
+    # one line saying why) rather than shown without it.
     short = tmp_path / "short.mcap"
     run = CliRunner().invoke(
         main, ["synth", "still", "-o", str(short), "--seconds", "2", "--artefacts", "hand"]
     )
-    assert run.exit_code != 0
-    assert "hand ≥ 4.5 s" in run.output and len(run.output.strip().splitlines()) == 1
+    assert run.exit_code == 2
+    reason = [line for line in run.output.splitlines() if line.startswith("Error:")]
+    assert len(reason) == 1 and "hand ≥ 4.5 s" in reason[0]
     assert not short.exists()
