@@ -297,12 +297,22 @@ def synth(
 @click.option("--audio-topic", help="Audio channel to use when the file has several.")
 @_friendly
 def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str | None) -> None:
-    """Summarize a session file: frames, rate, gaps, audio, sync offset, metadata."""
+    """Summarize a session file: frames, rate, gaps, audio, sync offset, metadata.
+
+    Every chunk and frame is read and checked; damage is listed, and then the exit code is 1.
+    """
     from facecap.session import open_session
+
+    from facecap.errors import SessionError
 
     with open_session(file, image_topic=image_topic, audio_topic=audio_topic) as session:
         summary = session.summary()
     click.echo(json.dumps(summary.to_dict(), indent=2) if as_json else summary.to_text())
+    if summary.damage:
+        raise SessionError(
+            f"{file} is damaged ({len(summary.damage)} problems, listed above); "
+            f"`facecap repair {file}` writes a copy with every intact chunk"
+        )
 
 
 @main.command()
@@ -862,9 +872,9 @@ def frames(
 @click.pass_context
 @_friendly
 def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool) -> None:
-    """Rewrite a session cut short (a recorder killed) into a complete, indexed file.
+    """Rewrite a session cut short (a recorder killed) or damaged into a complete, indexed file.
 
-    Every complete chunk is kept; FILE is not changed.
+    Every intact chunk is kept, every damaged one listed as lost; FILE is not changed.
     """
     from facecap.session import repair as repair_session
 
@@ -876,7 +886,10 @@ def repair(ctx: click.Context, file: Path, output: Path | None, overwrite: bool)
         if r.source_truncated
         else "; it was complete"
     )
-    _say(ctx, f"wrote {r.path} ({topics or 'no messages'}) from {r.source}{cut}")
+    for line in r.lost:
+        click.echo(f"lost: {line}", err=True)
+    lost = f"; {len(r.lost)} damaged parts lost (listed above)" if r.lost else ""
+    _say(ctx, f"wrote {r.path} ({topics or 'no messages'}) from {r.source}{cut}{lost}")
 
 
 # --- calibration ------------------------------------------------------------------------------

@@ -929,6 +929,7 @@ def test_frames_read_from_chunks_in_order_or_not(tmp_path, compression):
     for name, order in (
         ("in-order", range(12)),
         ("shuffled", [3, 0, 1, 2, 7, 4, 5, 6, 11, 8, 9, 10]),
+        ("overlapping", [0, 4, 8, 1, 5, 9, 2, 6, 10, 3, 7, 11]),  # chunks interleave in time
     ):
         path = tmp_path / f"{name}.mcap"
         with open(path, "wb") as f:
@@ -942,7 +943,6 @@ def test_frames_read_from_chunks_in_order_or_not(tmp_path, compression):
                 writer.add_message(channel, time_ns, data, time_ns, sequence=i)
             writer.finish()
         with open_session(path) as reader:
-            assert reader._in_order == (name == "in-order")
             frames = list(reader.frames())
         assert [f.sequence for f in frames] == list(range(12))
         assert [int(f.image[0, 0]) for f in frames] == list(range(12))

@@ -3,14 +3,18 @@ JSON-encoded Foxglove messages and foxglove.CompressedImage, to gray arrays."""
 
 import base64
 import json
+import struct
 from types import SimpleNamespace
 from typing import Any
 
 import cv2
 import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from google.protobuf.message import DecodeError
 
 from facecap.errors import SessionError
-from facecap.session.meta import COMPRESSED_IMAGE
+from facecap.session.chunks import ReadLimits
+from facecap.session.meta import COMPRESSED_IMAGE, RAW_IMAGE
 
 # RawImage encoding -> (pixel dtype as stored, channels, cv2 conversion to gray or None).
 # The aliases are the ROS names the Foxglove schema documents for the same layouts.
@@ -104,8 +108,47 @@ def _decode_json(data: bytes) -> SimpleNamespace:
     return SimpleNamespace(**fields)
 
 
-def _to_gray(message: Any, schema: str, where: str) -> np.ndarray:
-    """Turn a decoded RawImage or CompressedImage into a (height, width) gray array."""
+def image_size(data: bytes) -> tuple[int, int] | None:
+    """The (width, height) a PNG or JPEG stream's header declares, read without decoding;
+    None if the header cannot be read."""
+    head = bytes(data[:24])
+    if head.startswith(b"\x89PNG\r\n\x1a\n"):
+        if len(head) < 24 or head[12:16] != b"IHDR":
+            return None
+        width, height = struct.unpack_from(">II", head, 16)
+        return width, height
+    if not head.startswith(b"\xff\xd8"):
+        return None
+    i, n = 2, len(data)
+    while i + 4 <= n:
+        if data[i] != 0xFF:
+            return None
+        marker = data[i + 1]
+        if marker == 0xFF:
+            i += 1
+            continue
+        if marker in _JPEG_STANDALONE:
+            i += 2
+            continue
+        (length,) = struct.unpack_from(">H", data, i + 2)
+        if marker in _JPEG_FRAME_MARKERS:
+            if i + 9 > n:
+                return None
+            height, width = struct.unpack_from(">HH", data, i + 5)
+            return width, height
+        i += 2 + length
+    return None
+
+
+#: JPEG markers without a length (SOI, TEM, RST0-7), and the start-of-frame markers.
+_JPEG_STANDALONE = frozenset({0xD8, 0x01, *range(0xD0, 0xD8)})
+_JPEG_FRAME_MARKERS = frozenset(range(0xC0, 0xD0)) - {0xC4, 0xC8, 0xCC}
+
+
+def _to_gray(message: Any, schema: str, where: str, limits: ReadLimits | None = None) -> np.ndarray:
+    """Turn a decoded RawImage or CompressedImage into a (height, width) gray array; a frame
+    larger than ``limits`` is refused before its pixels are allocated."""
+    limits = limits if limits is not None else ReadLimits()
     if schema == COMPRESSED_IMAGE:
         fmt = message.format.lower()
         if fmt not in _COMPRESSED_FORMATS:
@@ -113,6 +156,10 @@ def _to_gray(message: Any, schema: str, where: str) -> np.ndarray:
                 f"{where} has encoding {message.format!r}; supported: {_SUPPORTED_IMAGES}"
             )
         data = message.data
+        size = image_size(data) if data else None
+        if size is None or min(size) < 1:
+            raise SessionError(f"{where}: its {fmt} data cannot be decoded; the file is damaged")
+        limits.check_frame(*size, where)
         image = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
         if image is None:
             raise SessionError(f"{where}: its {fmt} data cannot be decoded; the file is damaged")
@@ -129,6 +176,8 @@ def _to_gray(message: Any, schema: str, where: str) -> np.ndarray:
     width, height, data = message.width, message.height, message.data
     row = width * channels * dtype.itemsize
     step = message.step or row
+    if width >= 1 and height >= 1:
+        limits.check_frame(width, height, where)
     if width < 1 or height < 1 or step < row or len(data) < step * (height - 1) + row:
         raise SessionError(
             f"{where}: {len(data)} bytes do not hold a {width}x{height} {message.encoding} image "
@@ -144,3 +193,39 @@ def _to_gray(message: Any, schema: str, where: str) -> np.ndarray:
     if code is None:
         return pixels[:, :, 0].astype(dtype.newbyteorder("="))
     return np.asarray(cv2.cvtColor(np.ascontiguousarray(pixels), code))
+
+
+def check_frame_message(
+    data: bytes, schema: str, message_encoding: str, limits: ReadLimits, where: str
+) -> None:
+    """Check that an image message would decode to a frame within ``limits``, without
+    decoding compressed pixels (their header gives the size): what `repair` keeps.
+
+    Raises
+    ------
+    SessionError
+        The message does not parse, has an unsupported encoding, is too large, or its raw
+        pixels do not fit its size; the message names ``where``.
+    """
+    try:
+        if message_encoding == "json":
+            message: Any = _decode_json(data)
+        elif schema == RAW_IMAGE:
+            message = _decode_raw_image(data)
+        else:
+            parsed = CompressedImage.FromString(bytes(data))
+            message = SimpleNamespace(format=parsed.format, data=parsed.data)
+    except (DecodeError, ValueError) as error:
+        raise SessionError(f"{where} cannot be decoded ({error}); the file is damaged") from None
+    if schema == RAW_IMAGE:
+        _to_gray(message, schema, where, limits)
+        return
+    fmt = message.format.lower()
+    if fmt not in _COMPRESSED_FORMATS:
+        raise SessionError(
+            f"{where} has encoding {message.format!r}; supported: {_SUPPORTED_IMAGES}"
+        )
+    size = image_size(message.data) if message.data else None
+    if size is None or min(size) < 1:
+        raise SessionError(f"{where}: its {fmt} data cannot be decoded; the file is damaged")
+    limits.check_frame(*size, where)

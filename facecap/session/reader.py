@@ -1,7 +1,6 @@
 """Reading a session: :func:`open_session` and :class:`SessionReader` stream frames and audio
 out of a facecap session or any MCAP with Foxglove images, truncated files included."""
 
-import itertools
 import os
 import struct
 import warnings
@@ -9,12 +8,11 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any, NamedTuple, Self, cast
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 from google.protobuf.message import DecodeError
 from mcap.exceptions import McapError
-from mcap.reader import NonSeekingReader
 from mcap.records import (
     Channel,
     Message,
@@ -23,14 +21,14 @@ from mcap_protobuf.decoder import DecoderFactory
 
 from facecap.errors import FacecapWarning, ParameterError, SessionError
 from facecap.session.chunks import (
-    _CHUNK_OPCODE,
-    _DAMAGED,
-    _MESSAGE_OPCODE,
-    _indexed_reader,
-    _lz4_decompress,
-    _open_mcap,
-    _scan,
-    _zstd_decompressor,
+    ChunkDamage,
+    ReadLimits,
+    frames_in_chunk,
+    indexed_messages,
+    indexed_reader,
+    open_mcap,
+    scan_file,
+    stream_messages,
 )
 from facecap.session.decode import _decode_json, _decode_raw_image, _to_gray
 from facecap.session.meta import (
@@ -102,9 +100,10 @@ def open_session(
     *,
     image_topic: str | None = None,
     audio_topic: str | None = None,
+    limits: ReadLimits | None = None,
 ) -> "SessionReader":
     """Open a session (or any MCAP with Foxglove images) for reading; see :class:`SessionReader`."""
-    return SessionReader(path, image_topic=image_topic, audio_topic=audio_topic)
+    return SessionReader(path, image_topic=image_topic, audio_topic=audio_topic, limits=limits)
 
 
 class SessionReader:
@@ -123,6 +122,16 @@ class SessionReader:
     image_topic, audio_topic : str, optional
         Channels to read. By default the only image (audio) channel, else ``/camera/image``
         (``/audio``) if it is one of several.
+    limits : ReadLimits, optional
+        Largest frame and chunk accepted (default :class:`~facecap.session.chunks.ReadLimits`:
+        4096 x 4096 pixels, or ``FACECAP_MAX_FRAME_PIXELS``).
+
+    Notes
+    -----
+    Nothing read is taken on trust: every chunk's size is checked before it is decompressed
+    and its CRC after; a damaged chunk makes :meth:`frames` and :meth:`audio_blocks` raise a
+    :class:`~facecap.errors.SessionError` naming its frames (docs/integrity.md: a damaged take
+    fails, `facecap repair` keeps its intact chunks).
 
     Attributes
     ----------
@@ -145,8 +154,8 @@ class SessionReader:
     ------
     SessionError
         The file is missing, a directory, not an MCAP file, truncated before anything readable,
-        has no (or an ambiguous, or a missing chosen) image or audio channel, or an unsupported
-        message encoding.
+        has no (or an ambiguous, or a missing chosen) image or audio channel, an unsupported
+        message encoding, or a damaged metadata record.
     """
 
     def __init__(
@@ -155,9 +164,11 @@ class SessionReader:
         *,
         image_topic: str | None = None,
         audio_topic: str | None = None,
+        limits: ReadLimits | None = None,
     ) -> None:
         self.path = Path(path)
-        self._file = _open_mcap(self.path)
+        self.limits = limits if limits is not None else ReadLimits()
+        self._file = open_mcap(self.path)
         self._protobuf = DecoderFactory()
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         try:
@@ -167,31 +178,31 @@ class SessionReader:
             raise
 
     def _init(self, image_topic: str | None, audio_topic: str | None) -> None:
-        indexed = _indexed_reader(self._file)
+        indexed, index_damaged = indexed_reader(self._file)
         summary = indexed.get_summary() if indexed is not None else None
-        # Iterate through the index only when it has chunks: without, mcap falls back to
-        # streaming on the shared file handle, which interleaved iterators would disturb.
-        self._indexed = indexed if summary is not None and summary.chunk_indexes else None
-        # Chunks that follow one another in time are read by `_chunk_messages`.
-        self._chunk_index = sorted(
-            summary.chunk_indexes if self._indexed is not None and summary else [],
-            key=lambda c: c.chunk_start_offset,
-        )
-        self._in_order = bool(self._chunk_index) and all(
-            a.message_end_time <= b.message_start_time
-            for a, b in itertools.pairwise(self._chunk_index)
-        )
-        self._channels = summary.channels if summary is not None else {}
+        # Read through the index only when it has chunks; else every record in file order.
+        self._chunk_index = list(summary.chunk_indexes) if summary is not None else []
+        self._indexed = indexed if self._chunk_index else None
+        self.damage: list[ChunkDamage] = []
         if indexed is not None and summary is not None:
             schemas, channels = summary.schemas, summary.channels
-            records = list(indexed.iter_metadata())
+            try:
+                records = list(indexed.iter_metadata())
+            except (McapError, struct.error, UnicodeDecodeError, ValueError) as error:
+                raise SessionError(
+                    f"{self.path} is damaged: a metadata record cannot be read ({error}); "
+                    f"`facecap repair {self.path}` keeps every intact record"
+                ) from None
             self.truncated = False
         else:
-            schemas, channels, records, self.truncated = _scan(self._file)
+            scan = scan_file(self._file, self.limits)
+            schemas, channels, records = scan.schemas, scan.channels, scan.metadata
+            self.truncated, self.damage = scan.truncated, scan.damage
             if self.truncated and not (channels or records):
                 raise SessionError(
                     f"{self.path} is truncated inside its header: nothing can be read from it"
                 )
+        self._channels = channels
         self._schemas = schemas
         self.metadata = {record.name: dict(record.metadata) for record in records}
         self.meta = None
@@ -202,7 +213,14 @@ class SessionReader:
                 raise SessionError(
                     f"{self.path} has a bad {METADATA_NAME} record: {error}"
                 ) from None
-        if self.truncated:
+        if index_damaged:
+            warnings.warn(
+                f"{self.path} has a damaged index (it fails its CRC): reading its records in "
+                "file order; `facecap repair` rewrites it",
+                FacecapWarning,
+                stacklevel=3,
+            )
+        elif self.truncated:
             warnings.warn(
                 f"{self.path} is truncated (no index; a recorder was killed?): reading up to the "
                 "last complete chunk; `facecap repair` rewrites it",
@@ -249,19 +267,23 @@ class SessionReader:
         SessionError
             A frame has an unsupported encoding or damaged data; the message names its index.
         """
-        for index, (channel, message) in enumerate(
-            self._messages([self.image_topic], stop_ns=stop_ns)
-        ):
-            if start_ns is not None and message.log_time < start_ns:
-                continue
-            where = f"frame {index} in {self.path}"
-            decoded = self._decode(channel, message, where)
-            yield Frame(
-                index,
-                message.sequence,
-                message.log_time,
-                _to_gray(decoded, self.image_schema, where),
-            )
+        index = -1
+        try:
+            for index, (channel, message) in enumerate(
+                self._messages([self.image_topic], stop_ns=stop_ns)
+            ):
+                if start_ns is not None and message.log_time < start_ns:
+                    continue
+                where = f"frame {index} in {self.path}"
+                decoded = self._decode(channel, message, where)
+                yield Frame(
+                    index,
+                    message.sequence,
+                    message.log_time,
+                    _to_gray(decoded, self.image_schema, where, self.limits),
+                )
+        except ChunkDamage as damage:
+            raise self._damaged(damage, index if index >= 0 else None) from None
 
     def audio_blocks(
         self, *, start_ns: int | None = None, stop_ns: int | None = None
@@ -280,26 +302,60 @@ class SessionReader:
         """
         if self.audio_topic is None:
             return
-        for channel, message in self._messages(
-            [self.audio_topic], start_ns=start_ns, stop_ns=stop_ns
-        ):
-            yield self._audio_block(channel, message)
+        try:
+            for channel, message in self._messages(
+                [self.audio_topic], start_ns=start_ns, stop_ns=stop_ns
+            ):
+                yield self._audio_block(channel, message)
+        except ChunkDamage as damage:
+            raise self._damaged(damage, None) from None
 
-    def summary(self) -> SessionSummary:
-        """Count frames, gaps and audio in one pass, decoding only the first frame.
+    def summary(self, *, verify: bool = True) -> SessionSummary:
+        """Count frames, gaps and audio in one pass; with ``verify``, decode every frame.
 
-        Frame times and sequences come from the MCAP message records; only the small audio
-        messages are decoded, for their sample counts.
+        Every chunk is read and checked either way. A damaged chunk does not stop the count:
+        it is listed in :attr:`SessionSummary.damage` (which frames it held, and why) and its
+        messages are left out. Frame times and sequences come from the MCAP message records.
+
+        Parameters
+        ----------
+        verify : bool
+            Decode every frame (a frame that cannot be decoded is listed as damage); without,
+            only the first frame is decoded, for the size and encoding.
         """
         topics = [self.image_topic] + ([self.audio_topic] if self.audio_topic else [])
         frames, first_ns, last_ns, previous = 0, None, None, None
         gaps: list[tuple[int, int]] = []
-        first_frame: tuple[Channel, Message] | None = None
-        audio_samples, audio_rate, audio_channels, audio_first_ns = 0, 0, 0, None
-        for channel, message in self._messages(topics):
+        damage: list[str] = [f"{d}" for d in self.damage]
+        size: tuple[int, int] | None = None
+        encoding = ""
+        audio_samples, audio_first_ns = 0, None
+        rates: dict[int, int] = {}  # samples at each rate, in the order the rates are met
+        layouts: dict[int, None] = {}
+
+        def damaged(chunk: ChunkDamage) -> None:
+            damage.append(
+                f"{chunk}, holding {self.describe(chunk, frames - 1 if frames else None)}"
+            )
+
+        for channel, message in self._messages(topics, on_damage=damaged):
             if channel.topic == self.image_topic:
-                if first_frame is None:
-                    first_frame, first_ns = (channel, message), message.log_time
+                if first_ns is None:
+                    first_ns = message.log_time
+                if size is None or verify:
+                    where = f"frame {frames} in {self.path}"
+                    try:
+                        decoded = self._decode(channel, message, where)
+                        height, width = _to_gray(
+                            decoded, self.image_schema, where, self.limits
+                        ).shape
+                    except SessionError as error:
+                        damage.append(str(error))
+                    else:
+                        if size is None:
+                            size = (width, height)
+                            raw = self.image_schema == RAW_IMAGE
+                            encoding = decoded.encoding if raw else decoded.format
                 if previous is not None and message.sequence > previous + 1:
                     gaps.append((previous, message.sequence - previous - 1))
                 previous, last_ns = message.sequence, message.log_time
@@ -308,17 +364,12 @@ class SessionReader:
                 block = self._audio_block(channel, message)
                 if audio_first_ns is None:
                     audio_first_ns = block.time_ns
-                    audio_rate, audio_channels = block.sample_rate_hz, block.samples.shape[1]
+                rate = block.sample_rate_hz
+                rates[rate] = rates.get(rate, 0) + len(block.samples)
+                layouts.setdefault(block.samples.shape[1])
                 audio_samples += len(block.samples)
-        width = height = None
-        encoding = ""
-        if first_frame is not None:
-            where = f"frame 0 in {self.path}"
-            decoded = self._decode(*first_frame, where)
-            encoding = decoded.encoding if self.image_schema == RAW_IMAGE else decoded.format
-            height, width = _to_gray(decoded, self.image_schema, where).shape
-        elif self.meta is not None:
-            width, height = self.meta.width, self.meta.height
+        if size is None and self.meta is not None:
+            size = (self.meta.width, self.meta.height)
         span_s = (last_ns - first_ns) / 1e9 if first_ns is not None and last_ns is not None else 0.0
         return SessionSummary(
             path=str(self.path),
@@ -328,22 +379,25 @@ class SessionReader:
             duration_s=span_s,
             measured_fps=(frames - 1) / span_s if span_s > 0 else 0.0,
             nominal_fps=self.meta.fps if self.meta is not None else None,
-            width=width,
-            height=height,
+            width=size[0] if size is not None else None,
+            height=size[1] if size is not None else None,
             encoding=encoding,
             image_topic=self.image_topic,
             sequence_gaps=tuple(gaps),
             dropped_frames=sum(n for _, n in gaps),
             audio_topic=self.audio_topic,
             audio_samples=audio_samples,
-            audio_sample_rate_hz=audio_rate,
-            audio_channels=audio_channels,
-            audio_duration_s=audio_samples / audio_rate if audio_rate else 0.0,
+            audio_sample_rate_hz=next(iter(rates), 0),
+            audio_channels=next(iter(layouts), 0),
+            audio_duration_s=sum(n / rate for rate, n in rates.items() if rate > 0),
             av_offset_ms=(audio_first_ns - first_ns) / 1e6
             if audio_first_ns is not None and first_ns is not None
             else None,
             truncated=self.truncated,
             metadata={name: dict(values) for name, values in self.metadata.items()},
+            audio_sample_rates_hz=tuple(rates),
+            audio_channel_counts=tuple(layouts),
+            damage=tuple(damage),
         )
 
     def close(self) -> None:
@@ -362,113 +416,65 @@ class SessionReader:
         self.close()
 
     def _messages(
-        self, topics: list[str], *, start_ns: int | None = None, stop_ns: int | None = None
+        self,
+        topics: list[str],
+        *,
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+        on_damage: Callable[[ChunkDamage], None] | None = None,
     ) -> Iterator[tuple[Channel, Message]]:
         """Yield the raw messages of ``topics``: in log-time order through the index, else in
-        file order (the same for any recorder that writes in capture order)."""
-        if self._indexed is not None and self._in_order:
-            try:
-                yield from self._chunk_messages(topics, start_ns, stop_ns)
-            except _DAMAGED as e:
-                raise self._damaged(e) from None
-            return
+        file order (the same for any recorder that writes in capture order). A damaged chunk
+        raises :class:`ChunkDamage`, or is passed to ``on_damage`` and skipped."""
+        wanted = {i: c for i, c in self._channels.items() if c.topic in topics}
         if self._indexed is not None:
-            # log_time_order=False would read every chunk before yielding anything (mcap 1.6
-            # queues all chunk indexes ahead of their messages); time order streams.
-            try:
-                for _, channel, message in self._indexed.iter_messages(
-                    topics, log_time_order=True, starting_at=start_ns, ending_before=stop_ns
-                ):
-                    yield channel, message
-            except _DAMAGED as e:
-                raise self._damaged(e) from None
+            yield from indexed_messages(
+                self._file, self._chunk_index, wanted, self.limits, start_ns, stop_ns, on_damage
+            )
             return
         # Streaming: a handle of our own, so that several iterators can run side by side.
         with open(self.path, "rb") as f:
-            stream = NonSeekingReader(f).iter_messages(
-                topics, log_time_order=False, starting_at=start_ns, ending_before=stop_ns
-            )
-            try:
-                for _, channel, message in stream:
-                    yield channel, message
-            except (McapError, struct.error):
-                return  # the cut: every complete chunk has been yielded (warned at open)
+            yield from stream_messages(f, wanted, self.limits, start_ns, stop_ns, on_damage)
 
-    def _damaged(self, error: Exception) -> SessionError:
+    def describe(self, damage: ChunkDamage, after_frame: int | None) -> str:
+        """Say which frames a damaged chunk held: ``"frames 42-71 (1.400-2.367 s)"``.
+
+        ``after_frame`` is the index of the last frame read before it (None: none was), for a
+        file read without its index; through the index, the frames are counted there.
+        """
+        if self._indexed is not None:  # chunks are merged in time: count through the index
+            first = self._frames_before(damage.offset)
+        else:
+            first = 0 if after_frame is None else after_frame + 1
+        count = None
+        chunk = next((c for c in self._chunk_index if c.chunk_start_offset == damage.offset), None)
+        image = next((c.id for c in self._channels.values() if c.topic == self.image_topic), None)
+        if chunk is not None and image is not None:
+            count = frames_in_chunk(self._file, chunk, image)
+        if count == 0:
+            frames = "no frames"
+        elif count is not None:
+            frames = f"frames {first}-{first + count - 1}"
+        else:
+            frames = f"the frames from {first}"
+        if damage.start_ns is not None and damage.end_ns is not None and self._chunk_index:
+            t0 = min(c.message_start_time for c in self._chunk_index)
+            frames += f" ({(damage.start_ns - t0) / 1e9:.3f}-{(damage.end_ns - t0) / 1e9:.3f} s)"
+        return frames
+
+    def _frames_before(self, offset: int) -> int:
+        """Frames in the chunks before the one at ``offset`` (0 without an index)."""
+        image = next((c.id for c in self._channels.values() if c.topic == self.image_topic), None)
+        chunks = [c for c in self._chunk_index if c.chunk_start_offset < offset]
+        if image is None:
+            return 0
+        return sum(frames_in_chunk(self._file, c, image) or 0 for c in chunks)
+
+    def _damaged(self, damage: ChunkDamage, after_frame: int | None) -> SessionError:
         return SessionError(
-            f"{self.path} is damaged: a chunk cannot be read ({type(error).__name__}: {error}); "
-            "copy the file again from where it was recorded"
+            f"{self.path} is damaged: {damage}, holding {self.describe(damage, after_frame)}; "
+            f"`facecap repair {self.path}` writes a copy with every intact chunk"
         )
-
-    def _chunk_messages(
-        self, topics: list[str], start_ns: int | None, stop_ns: int | None
-    ) -> Iterator[tuple[Channel, Message]]:
-        """`_messages` through the index when its chunks follow one another in time (what
-        every recorder that writes in capture order makes): each chunk read, decompressed and
-        its message records parsed here, in log-time order — what mcap's reader yields, at a
-        third of its cost per frame (it merges the chunks in a heap and parses record by
-        record through a stream)."""
-        wanted = {i: c for i, c in self._channels.items() if c.topic in topics}
-        zstd = None
-        for chunk in self._chunk_index:
-            if not wanted.keys() & chunk.message_index_offsets.keys():
-                continue
-            if stop_ns is not None and chunk.message_start_time >= stop_ns:
-                break
-            if start_ns is not None and chunk.message_end_time < start_ns:
-                continue
-            self._file.seek(chunk.chunk_start_offset)
-            record = self._file.read(chunk.chunk_length)
-            if len(record) < chunk.chunk_length or record[0] != _CHUNK_OPCODE:
-                raise McapError(f"no chunk record at offset {chunk.chunk_start_offset}")
-            size = struct.unpack_from("<Q", record, 25)[0]
-            name_length = struct.unpack_from("<I", record, 37)[0]
-            compression = record[41 : 41 + name_length].decode()
-            at = 41 + name_length
-            (length,) = struct.unpack_from("<Q", record, at)
-            body = record[at + 8 : at + 8 + length]
-            if compression == "zstd":
-                zstd = zstd or _zstd_decompressor()
-                data = zstd.decompress(body, max_output_size=size)
-            elif compression == "lz4":
-                data = _lz4_decompress(body)
-            elif compression == "":
-                data = body
-            else:
-                raise McapError(f"unknown chunk compression {compression!r}")
-            found = []
-            view = memoryview(data)  # payloads are views: a frame's pixels are not copied
-            i, end = 0, len(data)
-            while i + 9 <= end:
-                opcode = data[i]
-                (length,) = struct.unpack_from("<Q", data, i + 1)
-                if opcode == _MESSAGE_OPCODE:
-                    channel_id, sequence, log_time, publish_time = struct.unpack_from(
-                        "<HIQQ", data, i + 9
-                    )
-                    channel = wanted.get(channel_id)
-                    if (
-                        channel is not None
-                        and (start_ns is None or log_time >= start_ns)
-                        and (stop_ns is None or log_time < stop_ns)
-                    ):
-                        payload = view[i + 31 : i + 9 + length]
-                        message = Message(
-                            channel_id=channel_id,
-                            sequence=sequence,
-                            log_time=log_time,
-                            publish_time=publish_time,
-                            # A view, not bytes: `_decode`'s readers all take the buffer.
-                            data=cast(bytes, payload),
-                        )
-                        found.append((log_time, channel, message))
-                i += 9 + length
-            if i != end:
-                raise McapError(f"the chunk at offset {chunk.chunk_start_offset} is cut short")
-            if any(a[0] > b[0] for a, b in itertools.pairwise(found)):
-                found.sort(key=lambda m: m[0])  # stable: ties keep the file's order
-            for _, channel, message in found:
-                yield channel, message
 
     def _choose(self, channels: list[Channel], topic: str | None, kind: _Kind) -> Channel | None:
         """Pick the channel to read: the chosen topic, the only candidate, or the default."""

@@ -14,6 +14,11 @@ class SessionSummary:
     Times are MCAP log times in ns; a sequence gap ``(s, k)`` means the frame after sequence
     ``s`` has sequence ``s + k + 1``: k frames were dropped. ``av_offset_ms`` is the first audio
     block's time minus the first frame's; None without audio or frames.
+
+    ``audio_sample_rate_hz`` and ``audio_channels`` are the first block's;
+    ``audio_sample_rates_hz`` and ``audio_channel_counts`` list every value met, in order
+    (more than one: mixed blocks, and ``audio_duration_s`` sums each block at its own rate).
+    ``damage`` says, one line each, which chunks or frames could not be read and why.
     """
 
     path: str
@@ -37,6 +42,9 @@ class SessionSummary:
     av_offset_ms: float | None
     truncated: bool
     metadata: dict[str, dict[str, str]]
+    audio_sample_rates_hz: tuple[int, ...] = ()
+    audio_channel_counts: tuple[int, ...] = ()
+    damage: tuple[str, ...] = ()
 
     def to_dict(self) -> dict[str, Any]:
         """Return the fields as a JSON-serialisable dict (gaps as lists of pairs)."""
@@ -66,7 +74,11 @@ class SessionSummary:
             offset = (
                 f"  A/V offset {self.av_offset_ms:+.2f} ms" if self.av_offset_ms is not None else ""
             )
-            rate = f"{self.audio_sample_rate_hz} Hz x{self.audio_channels}"
+            rates = self.audio_sample_rates_hz or (self.audio_sample_rate_hz,)
+            counts = self.audio_channel_counts or (self.audio_channels,)
+            rate = "/".join(map(str, rates)) + " Hz x" + "/".join(map(str, counts))
+            if len(rates) > 1 or len(counts) > 1:
+                rate += " (mixed blocks)"
             lines.append(
                 f"audio    {self.audio_topic}  {rate}  {self.audio_samples} samples  "
                 f"{self.audio_duration_s:.2f} s{offset}"
@@ -79,4 +91,8 @@ class SessionSummary:
             lines.append(
                 "session  " + "  ".join(f"{k} {session[k]}" for k in keys if session.get(k))
             )
+        for line in self.damage[:20]:
+            lines.append(f"DAMAGED  {line}")
+        if len(self.damage) > 20:
+            lines.append(f"DAMAGED  ... {len(self.damage) - 20} more")
         return "\n".join(lines)
