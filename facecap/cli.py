@@ -301,9 +301,8 @@ def inspect(file: Path, as_json: bool, image_topic: str | None, audio_topic: str
 
     Every chunk and frame is read and checked; damage is listed, and then the exit code is 1.
     """
-    from facecap.session import open_session
-
     from facecap.errors import SessionError
+    from facecap.session import open_session
 
     with open_session(file, image_topic=image_topic, audio_topic=audio_topic) as session:
         summary = session.summary()

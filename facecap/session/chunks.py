@@ -204,9 +204,15 @@ def decompress_chunk(body: bytes, offset: int, limits: ReadLimits) -> bytes:
         raise ChunkDamage(offset, f"has unknown compression {compression!r}", start, end)
     if len(data) != size:
         raise ChunkDamage(offset, f"holds {len(data)} bytes, not the {size} it claims", start, end)
-    if crc != 0 and zlib.crc32(data) != crc:
+    if crc != 0 and not _crc_ok(data, crc):
         raise ChunkDamage(offset, "fails its CRC (its bytes changed since writing)", start, end)
     return data
+
+
+def _crc_ok(data: bytes, crc: int) -> bool:
+    """Whether ``data`` has CRC-32 ``crc`` (one function: benchmarks/bench_integrity.py times
+    reading with and without it)."""
+    return zlib.crc32(data) == crc
 
 
 def _zstd(data: memoryview, size: int, offset: int, start: int, end: int) -> bytes:
@@ -589,8 +595,9 @@ def scan_file(f: io.BufferedReader, limits: ReadLimits) -> Scan:
                         _declare(
                             scan, parse_record(RawRecord(opcode, record.offset, data[start:end]))
                         )
-            elif record.opcode == _FOOTER_OPCODE:
-                scan.truncated = False
+            elif record.opcode in (_DATA_END_OPCODE, _FOOTER_OPCODE):
+                scan.truncated = False  # the summary after it is the index, not trusted here
+                break
             else:
                 parsed = parse_record(record)
                 _declare(scan, parsed)
@@ -643,6 +650,8 @@ def stream_messages(
             report(ChunkDamage(offset, f"begins {resumed - offset} unreadable bytes"))
 
     for record in scan_records(f, limits, skipped):
+        if record.opcode in (_DATA_END_OPCODE, _FOOTER_OPCODE):
+            return
         if record.opcode == _CHUNK_OPCODE:
             try:
                 data = decompress_chunk(record.body, record.offset, limits)

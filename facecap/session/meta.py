@@ -3,8 +3,10 @@
 
 import dataclasses
 import enum
+import json
 import math
 import operator
+import zlib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -153,7 +155,8 @@ class SessionMeta:
 
     @classmethod
     def from_record(cls, rec: Mapping[str, str]) -> "SessionMeta":
-        """Inverse of :meth:`to_record`; keys that are not fields go to ``extra``.
+        """Inverse of :meth:`to_record`; keys that are not fields go to ``extra`` (except the
+        record's CRC, :data:`METADATA_CRC_KEY`, checked by the reader).
 
         Raises
         ------
@@ -174,5 +177,31 @@ class SessionMeta:
                 raise ParameterError(
                     f"{METADATA_NAME} record has {key} = {rec[key]!r}, not a number"
                 ) from None
-        extra = {key: value for key, value in rec.items() if key not in names}
+        extra = {
+            key: value for key, value in rec.items() if key not in names and key != METADATA_CRC_KEY
+        }
         return cls(**values, extra=extra)
+
+
+#: The key of the CRC facecap adds to every metadata record it writes: MCAP guards chunks and
+#: the index with CRCs but not metadata records, which say what a session is (its frame rate).
+METADATA_CRC_KEY = "facecap.crc32"
+
+
+def _record_crc(name: str, values: Mapping[str, str]) -> str:
+    text = json.dumps([name, sorted(values.items())], ensure_ascii=False)
+    return f"{zlib.crc32(text.encode()):08x}"
+
+
+def sign_record(name: str, values: Mapping[str, str]) -> dict[str, str]:
+    """``values`` with :data:`METADATA_CRC_KEY` added: the CRC of the name, keys and values."""
+    return dict(values) | {METADATA_CRC_KEY: _record_crc(name, values)}
+
+
+def check_record(name: str, values: Mapping[str, str]) -> dict[str, str] | None:
+    """``values`` without their CRC key if it matches (or there is none: other writers);
+    None if the record's name, keys or values changed since it was written."""
+    rest = {k: v for k, v in values.items() if k != METADATA_CRC_KEY}
+    if METADATA_CRC_KEY in values and values[METADATA_CRC_KEY] != _record_crc(name, rest):
+        return None
+    return rest

@@ -39,6 +39,7 @@ from facecap.session.meta import (
     RAW_AUDIO,
     RAW_IMAGE,
     SessionMeta,
+    check_record,
 )
 from facecap.session.summary import SessionSummary
 
@@ -204,7 +205,15 @@ class SessionReader:
                 )
         self._channels = channels
         self._schemas = schemas
-        self.metadata = {record.name: dict(record.metadata) for record in records}
+        self.metadata = {}
+        for record in records:
+            values = check_record(record.name, record.metadata)
+            if values is None:
+                raise SessionError(
+                    f"{self.path} is damaged: its metadata record {record.name!r} fails its CRC; "
+                    f"`facecap repair {self.path}` keeps every intact record"
+                )
+            self.metadata[record.name] = values
         self.meta = None
         if METADATA_NAME in self.metadata:
             try:
@@ -520,7 +529,7 @@ class SessionReader:
                 decoder = self._protobuf.decoder_for(
                     channel.message_encoding, self._schemas.get(channel.schema_id)
                 )
-            except (McapError, DecodeError) as error:
+            except (McapError, DecodeError, TypeError) as error:  # TypeError: a bad descriptor
                 raise SessionError(
                     f"{channel.topic} in {self.path} has a broken protobuf schema ({error})"
                 ) from None

@@ -36,7 +36,7 @@ from facecap.session.chunks import (
     scan_records,
 )
 from facecap.session.decode import check_frame_message
-from facecap.session.meta import COMPRESSED_IMAGE, IMAGE_TOPIC, RAW_IMAGE, Compression
+from facecap.session.meta import COMPRESSED_IMAGE, IMAGE_TOPIC, RAW_IMAGE, Compression, check_record
 from facecap.session.writer import _close_quietly, _create, _utc_now
 
 
@@ -278,6 +278,11 @@ class _Copier:
             )
             self.counts[topic] = self.counts.get(topic, 0) + 1
         elif isinstance(parsed, Metadata):
+            if check_record(parsed.name, parsed.metadata) is None:
+                self.lost.append(
+                    f"the metadata record {parsed.name!r} at byte {record.offset} fails its CRC"
+                )
+                return
             w.add_metadata(parsed.name, dict(parsed.metadata))
             self.metadata += 1
         elif record.opcode == 0x09:  # attachment

@@ -37,6 +37,7 @@ from facecap.session.meta import (
     STATS_TOPIC,
     Compression,
     SessionMeta,
+    sign_record,
 )
 
 
@@ -182,7 +183,9 @@ class SessionWriter:
                     "facecap.Stats", "jsonschema", _STATS_SCHEMA
                 )
                 self._stats_channel = self._mcap.register_channel(STATS_TOPIC, "json", stats_schema)
-                self._mcap.add_metadata(METADATA_NAME, self.meta.to_record())
+                self._mcap.add_metadata(
+                    METADATA_NAME, sign_record(METADATA_NAME, self.meta.to_record())
+                )
                 self.flush()  # header and metadata on disk now, before the first frame
         except StorageError:
             # Not even the header fits: leave no half-written file behind.
@@ -332,7 +335,7 @@ class SessionWriter:
         if not all(isinstance(k, str) and isinstance(v, str) for k, v in record.items()):
             raise ParameterError(f"metadata {name!r} must map str to str")
         with self._guard():
-            self._mcap.add_metadata(name, record)
+            self._mcap.add_metadata(name, sign_record(name, record))
 
     def flush(self) -> None:
         """Close the open chunk and hand everything to the OS (and the disk, if ``fsync``)."""

@@ -69,12 +69,12 @@ def chunk_offsets(path: Path) -> list[tuple[int, int]]:
     return sorted((c.chunk_start_offset, c.chunk_length) for c in summary.chunk_indexes)
 
 
-def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
+def mutate(data: bytes, kind: str, rng: np.random.Generator, *, max_zeros_mib: int = 20) -> bytes:
     """Damage ``data`` (a whole file's bytes) one way of :data:`MUTATIONS`.
 
     ``flip``: 1 to 8 bytes xor-ed with a random non-zero byte; ``truncate``: cut at a random
-    offset; ``zero_tail``: cut, then 1 to 20 MiB of zeros (a crash before the blocks were
-    written).
+    offset; ``zero_tail``: cut, then 1 to ``max_zeros_mib`` MiB of zeros (a crash before the
+    blocks were written).
     """
     if kind == "flip":
         out = bytearray(data)
@@ -85,7 +85,7 @@ def mutate(data: bytes, kind: str, rng: np.random.Generator) -> bytes:
     if kind == "truncate":
         return data[:cut]
     if kind == "zero_tail":
-        return data[:cut] + bytes(int(rng.integers(1, 21)) << 20)
+        return data[:cut] + bytes(int(rng.integers(1, max_zeros_mib + 1)) << 20)
     raise ValueError(f"unknown mutation {kind!r}")
 
 
@@ -210,6 +210,23 @@ def _metadata_length(path: Path) -> None:
     _patch(path, at, struct.pack("<I", 0x7FFFFFF0))
 
 
+def _lz4_claim(path: Path) -> None:
+    # An lz4 chunk whose record claims one byte less than its frame holds.
+    small_session(path, compression=Compression.LZ4)
+    offset, _ = chunk_offsets(path)[1]
+    with open(path, "rb") as f:
+        f.seek(offset + 9 + 16)
+        size = struct.unpack("<Q", f.read(8))[0]
+    _chunk_field(path, 1, 16, struct.pack("<Q", size - 1))
+
+
+def _metadata_value(path: Path) -> None:
+    # The frame rate changed from 30 to 90 fps: valid text, a different session.
+    small_session(path)
+    data = path.read_bytes()
+    _patch(path, data.find(b"30.0"), b"90.0")
+
+
 def _time_2_64(path: Path) -> None:
     def write(writer: Writer, raw: int, _: int) -> None:
         channel = writer.register_channel("/camera/image", "protobuf", raw)
@@ -279,11 +296,13 @@ CRAFTED: dict[str, Callable[[Path], None]] = {
     "claim_tib": _claim_tib,
     "zstd_garbage": _zstd_garbage,
     "lz4_tib": _lz4_tib,
+    "lz4_claim": _lz4_claim,
     "huge_raw": _huge_raw,
     "huge_png": _huge_png,
     "huge_jpeg": _huge_jpeg,
     "bad_metadata": _bad_metadata,
     "metadata_length": _metadata_length,
+    "metadata_value": _metadata_value,
     "time_2_64": _time_2_64,
     "zero_tail": _zero_tail,
     "bad_index": _bad_index,
