@@ -74,8 +74,10 @@ class Tally:
     runs: list[Run] = field(default_factory=list)
 
 
-def run_command(args: list[str], log: Path) -> tuple[int, float, int, str]:
-    """Run ``facecap ARGS`` with the timeout; (exit code, seconds, peak RSS, output)."""
+def run_command(
+    args: list[str], log: Path, timeout_s: float = TIMEOUT_S
+) -> tuple[int, float, int, str]:
+    """Run ``facecap ARGS`` with a timeout; (exit code, seconds, peak RSS, output)."""
     env = dict(os.environ)
     with open(log, "w+b") as out:
         start = time.perf_counter()
@@ -86,7 +88,7 @@ def run_command(args: list[str], log: Path) -> tuple[int, float, int, str]:
             pid, status, usage = os.wait4(p.pid, os.WNOHANG)
             if pid:
                 break
-            if time.perf_counter() - start > TIMEOUT_S:
+            if time.perf_counter() - start > timeout_s:
                 p.kill()
                 pid, status, usage = os.wait4(p.pid, 0)
                 break
@@ -224,11 +226,16 @@ def main() -> None:
             work = root / f"clean-{base.stem}"
             work.mkdir()
             results: dict[str, str | None] = {}
-            _, _, _, text = run_command(["inspect", "--json", str(base)], work / "i.log")
+            # No timeout here: the first run compiles (and caches) facecap's numba kernels.
+            _, _, _, text = run_command(["inspect", "--json", str(base)], work / "i.log", 600)
             results["inspect"] = inspect_result(text)
-            run_command(["repair", str(base), "-o", str(work / "r.mcap")], work / "r.log")
+            run_command(["repair", str(base), "-o", str(work / "r.mcap")], work / "r.log", 600)
             results["repair"] = messages_digest(work / "r.mcap")
-            run_command(["process", str(base), "-o", str(work)], work / "p.log")
+            code, _, _, text = run_command(
+                ["process", str(base), "-o", str(work)], work / "p.log", 600
+            )
+            if code != 0:
+                raise SystemExit(f"the undamaged take does not process: {text}")
             results["process"] = process_result(work, base.stem)
             clean[base] = results
         data = {base: base.read_bytes() for base in bases}
