@@ -17,6 +17,7 @@ Modules: :mod:`~facecap.session.meta` (names, :class:`SessionMeta`),
 :mod:`~facecap.session.summary` (``inspect``) and :mod:`~facecap.session.repair`.
 """
 
+from facecap.session.chunks import MAX_FRAME_PIXELS, ChunkDamage, ReadLimits
 from facecap.session.decode import _decode_raw_image as _decode_raw_image  # tests use it
 from facecap.session.meta import (
     AUDIO_TOPIC,
@@ -40,14 +41,17 @@ __all__ = [
     "COMPRESSED_IMAGE",
     "FORMAT_VERSION",
     "IMAGE_TOPIC",
+    "MAX_FRAME_PIXELS",
     "METADATA_NAME",
     "RAW_AUDIO",
     "RAW_IMAGE",
     "STATS_TOPIC",
     "AudioBlock",
+    "ChunkDamage",
     "Compression",
     "Frame",
     "McapWriter",
+    "ReadLimits",
     "RepairResult",
     "SessionMeta",
     "SessionReader",

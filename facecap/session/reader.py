@@ -127,13 +127,6 @@ class SessionReader:
         Largest frame and chunk accepted (default :class:`~facecap.session.chunks.ReadLimits`:
         4096 x 4096 pixels, or ``FACECAP_MAX_FRAME_PIXELS``).
 
-    Notes
-    -----
-    Nothing read is taken on trust: every chunk's size is checked before it is decompressed
-    and its CRC after; a damaged chunk makes :meth:`frames` and :meth:`audio_blocks` raise a
-    :class:`~facecap.errors.SessionError` naming its frames (docs/integrity.md: a damaged take
-    fails, `facecap repair` keeps its intact chunks).
-
     Attributes
     ----------
     path : Path
@@ -150,6 +143,10 @@ class SessionReader:
         The file has no summary and ends inside a record.
     frame_count : int or None
         Video frames in the file, from its index; None in a file without one.
+    limits : ReadLimits
+        The limits in force.
+    damage : list of ChunkDamage
+        Damage found while opening a file without an index (its records were all read).
 
     Raises
     ------
@@ -157,6 +154,13 @@ class SessionReader:
         The file is missing, a directory, not an MCAP file, truncated before anything readable,
         has no (or an ambiguous, or a missing chosen) image or audio channel, an unsupported
         message encoding, or a damaged metadata record.
+
+    Notes
+    -----
+    Nothing read is taken on trust: every chunk's size is checked before it is decompressed
+    and its CRC after; a damaged chunk makes :meth:`frames` and :meth:`audio_blocks` raise a
+    :class:`~facecap.errors.SessionError` naming its frames (docs/integrity.md: a damaged take
+    fails, `facecap repair` keeps its intact chunks).
     """
 
     def __init__(
