@@ -259,3 +259,12 @@ def test_process_of_a_take_with_a_damaged_chunk_fails_naming_it(face_take, tmp_p
     assert result.exit_code == 1
     assert f"FAILED: {path} is damaged: the chunk at byte {offset} " in result.output
     assert f"`facecap repair {path}` writes a copy with every intact chunk" in result.output
+    assert not list((tmp_path / "out").glob("bad.*"))  # no outputs for a failed take
+    # Repaired, the take processes, the lost chunk's frames reported as a gap.
+    fixed = tmp_path / "fixed.mcap"
+    result = _run("repair", str(path), "-o", str(fixed))
+    lost = re.search(r"lost: .*, (\d+) frames at", result.output)
+    assert result.exit_code == 0 and lost is not None, result.output
+    result = _run("process", str(fixed), "-o", str(tmp_path / "out"))
+    assert result.exit_code == 0, result.output
+    assert f"warning: {lost.group(1)} frames " in result.output and "missing" in result.output

@@ -193,7 +193,7 @@ class SessionReader:
             schemas, channels = summary.schemas, summary.channels
             try:
                 records = list(indexed.iter_metadata())
-            except (McapError, struct.error, UnicodeDecodeError, ValueError) as error:
+            except (McapError, struct.error, UnicodeDecodeError, ValueError, OSError) as error:
                 raise SessionError(
                     f"{self.path} is damaged: a metadata record cannot be read ({error}); "
                     f"`facecap repair {self.path}` keeps every intact record"
