@@ -15,8 +15,10 @@ Counted per command, against the targets of issue 16 (all 0):
   damage (``warning:``, ``lost``, ``damaged`` or ``truncated``). The result is, for `inspect`
   its ``--json`` summary (path left out); for `repair` every message of the file it wrote
   (topic, log time, bytes), read back with mcap's own reader; for `process` the bytes of the
-  ``.fap``, ``.tracks.csv`` and ``.wav`` it wrote. A crafted file has no undamaged twin: any
-  exit 0 without the damage named counts;
+  ``.fap``, ``.tracks.csv`` and ``.wav`` it wrote. A crafted file is compared with the small
+  session it was made from (``facecap.synth.damage.small_session``); one made from nothing
+  (the huge frames, the times near 2**64) has no twin, and any exit 0 without the damage named
+  counts. The mixed-audio-rates file is not damaged: it only must not fail;
 - **input changed**: the damaged file's SHA-256 after the command differs from before.
 
     python benchmarks/fuzz_campaign.py [--files 1000] [--process-files 300] [--seed 16]
@@ -47,7 +49,7 @@ import numpy as np
 
 from facecap.session import Compression, SessionWriter, open_session
 from facecap.synth import SynthParams, synthesize
-from facecap.synth.damage import CRAFTED, chunk_offsets, craft, mutate
+from facecap.synth.damage import CRAFTED, chunk_offsets, craft, mutate, small_session
 
 KINDS = ("flip", "truncate", "zero_tail", "bomb", "crafted")
 SHARES = (0.55, 0.15, 0.1, 0.1, 0.1)
@@ -159,7 +161,9 @@ def check(
                 result = messages_digest(repaired)
             else:
                 result = process_result(out, path.stem)
-            run.silent = kind == "crafted" or result != clean[command]
+            # Without an undamaged twin (reference None), any exit 0 not naming damage counts.
+            reference = clean.get(command)
+            run.silent = kind != "undamaged" and (reference is None or result != reference)
         run.changed = hashlib.sha256(path.read_bytes()).hexdigest() != digest
         runs.append(run)
     for leftover in work.glob(f"{path.stem}.*"):
@@ -208,6 +212,9 @@ def main() -> None:
     parser.add_argument("--process-files", type=int, default=300)
     parser.add_argument("--seed", type=int, default=16)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument(
+        "--kinds", default=",".join(KINDS), help="Damage kinds to draw from (their shares kept)."
+    )
     parser.add_argument("--json", type=Path, default=None, help="Write every run here.")
     parser.add_argument("--keep", type=Path, default=None, help="Keep failing files here.")
     args = parser.parse_args()
@@ -238,14 +245,28 @@ def main() -> None:
                 raise SystemExit(f"the undamaged take does not process: {text}")
             results["process"] = process_result(work, base.stem)
             clean[base] = results
+        # The crafted files built on facecap.synth.damage.small_session have it as their twin;
+        # the others have none, and mixed audio rates are not damage (inspect must sum them).
+        small = small_session(root / "small.mcap")
+        twin: dict[str, str | None] = {}
+        _, _, _, text = run_command(["inspect", "--json", str(small)], root / "s.log", 600)
+        twin["inspect"] = inspect_result(text)
+        run_command(["repair", str(small), "-o", str(root / "s.r.mcap")], root / "s.log", 600)
+        twin["repair"] = messages_digest(root / "s.r.mcap")
+        no_twin = {"huge_raw", "huge_png", "huge_jpeg", "time_2_64", "mixed_rates"}
         data = {base: base.read_bytes() for base in bases}
         offsets = {base: chunk_offsets(base) for base in bases}
         crafted = sorted(CRAFTED)
         work = root / "runs"
         work.mkdir()
+        chosen = args.kinds.split(",")
+        shares = np.array(
+            [share if k in chosen else 0.0 for k, share in zip(KINDS, SHARES, strict=True)]
+        )
+        shares /= shares.sum()
         jobs = []
         for i in range(args.files):
-            kind = KINDS[int(rng.choice(len(KINDS), p=SHARES))]
+            kind = KINDS[int(rng.choice(len(KINDS), p=shares))]
             base = bases[int(rng.integers(len(bases)))]
             commands = ["inspect", "repair"] + (["process"] if i < args.process_files else [])
             jobs.append((i, kind, base, commands))
@@ -268,7 +289,13 @@ def main() -> None:
         def one(job: tuple[int, str, Path, list[str]]) -> list[Run]:
             i, kind, base, commands = job
             path = make(i, kind, base)
-            runs = check(path, kind, commands, clean[base], work)
+            if kind == "crafted":
+                name = crafted[i % len(crafted)]
+                kind = "undamaged" if name == "mixed_rates" else kind
+                reference = {} if name in no_twin else twin
+            else:
+                reference = clean[base]
+            runs = check(path, kind, commands, reference, work)
             bad = any(
                 r.traceback or r.silent or r.changed or r.seconds > TIMEOUT_S or r.rss_bytes > GB
                 for r in runs
