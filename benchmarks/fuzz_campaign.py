@@ -118,6 +118,20 @@ def messages_digest(path: Path) -> str | None:
     return h.hexdigest()
 
 
+def named(text: str) -> bool:
+    """Whether an output names damage: outside a JSON summary (whose keys include
+    ``truncated``), a matching line; inside one, a non-empty ``damage`` or ``truncated``."""
+    start, end = text.find("{"), text.rfind("}")
+    if start < 0 or end < start:
+        return bool(NAMED.search(text))
+    try:
+        summary = json.loads(text[start : end + 1])
+    except ValueError:
+        return bool(NAMED.search(text))
+    rest = text[:start] + text[end + 1 :]
+    return bool(NAMED.search(rest) or summary.get("damage") or summary.get("truncated"))
+
+
 def inspect_result(text: str) -> str | None:
     start, end = text.find("{"), text.rfind("}")
     try:
@@ -154,7 +168,7 @@ def check(
         code, seconds, rss, text = run_command(args, work / f"{path.stem}.{command}.log")
         run = Run(command, kind, code, seconds, rss, text)
         run.traceback = "Traceback" in text or "internal error" in text or code not in (0, 1, 2, -9)
-        if code == 0 and not NAMED.search(text):
+        if code == 0 and not named(text):
             if command == "inspect":
                 result = inspect_result(text)
             elif command == "repair":
@@ -327,7 +341,7 @@ def main() -> None:
             continue
         print(
             f"{command:8s} {len(rs):5d} {sum(r.code == 0 for r in rs):6d} "
-            f"{sum(r.code == 0 and bool(NAMED.search(r.output)) for r in rs):6d} "
+            f"{sum(r.code == 0 and named(r.output) for r in rs):6d} "
             f"{sum(r.code == 1 for r in rs):6d} {sum(r.traceback for r in rs):9d} "
             f"{sum(r.seconds > TIMEOUT_S for r in rs):6d} {sum(r.rss_bytes > GB for r in rs):6d} "
             f"{sum(r.silent for r in rs):6d} {sum(r.changed for r in rs):7d} "
