@@ -192,7 +192,11 @@ def test_mutated_files_are_never_silently_different(kind, count, tmp_path):
         digest = hashlib.sha256(damaged).digest()
         code, text, summary = _inspect_json(path)
         assert code in (0, 1), text
-        if code == 0 and summary != clean_summary and not _NAMED.search(text):
+        # Named: a warning line outside the JSON (its keys include "truncated"), or the
+        # summary's own damage list or truncated flag.
+        warned = _NAMED.search(text[: text.find("{")] + text[text.rfind("}") + 1 :])
+        named = warned or (summary is not None and (summary["damage"] or summary["truncated"]))
+        if code == 0 and summary != clean_summary and not named:
             silent.append(("inspect", i))
         fixed = tmp_path / f"{kind}{i}.fixed.mcap"
         result = _run("repair", str(path), "-o", str(fixed))
