@@ -81,7 +81,8 @@ def test_a_crafted_file_gives_its_one_line_and_repair_keeps_the_rest(kind, tmp_p
     assert result.exit_code == code, result.output
     assert says in result.output
     if code:
-        assert result.output.strip().splitlines()[-1].startswith(f"error: {path} is damaged")
+        errors = [line for line in result.output.splitlines() if line.startswith("error: ")]
+        assert len(errors) == 1 and errors[0].startswith(f"error: {path} is damaged")
     fixed = tmp_path / "fixed.mcap"
     result = _run("repair", str(path), "-o", str(fixed))
     assert result.exit_code == 0, result.output

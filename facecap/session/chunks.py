@@ -596,7 +596,11 @@ def scan_file(f: io.BufferedReader, limits: ReadLimits) -> Scan:
                             scan, parse_record(RawRecord(opcode, record.offset, data[start:end]))
                         )
             elif record.opcode in (_DATA_END_OPCODE, _FOOTER_OPCODE):
-                scan.truncated = False  # the summary after it is the index, not trusted here
+                # The summary after the data end is the index, not trusted here; the file is
+                # whole if it ends in a footer and the magic.
+                f.seek(max(0, size - FOOTER_SIZE - MAGIC_SIZE))
+                tail = f.read()
+                scan.truncated = not (tail.endswith(MCAP0_MAGIC) and tail.startswith(_FOOTER_HEAD))
                 break
             else:
                 parsed = parse_record(record)
