@@ -273,3 +273,18 @@ def test_process_of_a_take_with_a_damaged_chunk_fails_naming_it(face_take, tmp_p
     result = _run("process", str(fixed), "-o", str(tmp_path / "out"))
     assert result.exit_code == 0, result.output
     assert f"warning: {lost.group(1)} frames " in result.output and "missing" in result.output
+
+
+def test_repair_refuses_to_write_over_its_input_through_a_link(tmp_path):
+    path = small_session(tmp_path / "x.mcap")
+    before = path.read_bytes()
+    (tmp_path / "hard.mcap").hardlink_to(path)
+    (tmp_path / "soft.mcap").symlink_to(path)
+    for link in ("hard.mcap", "soft.mcap"):
+        result = _run("repair", str(path), "-o", str(tmp_path / link), "--overwrite")
+        assert result.exit_code == 1
+        assert result.output.strip() == (
+            f"error: repair writes a new file: pass an output other than {path} "
+            "(-o take.repaired.mcap)"
+        )
+    assert path.read_bytes() == before
