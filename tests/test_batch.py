@@ -162,7 +162,10 @@ def test_a_corrupt_take_fails_alone_and_a_rerun_skips_the_finished(takes, refere
     rows = summary(out)
     assert [rows[t]["status"] for t in ("t1", "t2", "t3", "t4")] == ["ok"] * 4
     assert rows["bad"]["status"] == "failed" and rows["bad"]["frames"] == ""
-    assert "bad.mcap is damaged: a chunk cannot be read" in rows["bad"]["error"]
+    assert re.search(
+        r"bad\.mcap is damaged: the chunk at byte \d+ .*, holding frames \d+-\d+ ",
+        rows["bad"]["error"],
+    )
     assert not [f for f in out.iterdir() if f.name.startswith("bad.")]
     assert output_digests(out) == output_digests(reference[0])
     assert bad.read_bytes() == damaged_copy(takes[1], tmp_path / "again.mcap").read_bytes()
