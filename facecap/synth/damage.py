@@ -13,6 +13,7 @@ import struct
 import zlib
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -34,7 +35,11 @@ PERIOD = 33_333_333
 
 
 def small_session(
-    path: Path, *, frames: int = 20, compression: Compression = Compression.ZSTD, size=(32, 24)
+    path: Path,
+    *,
+    frames: int = 20,
+    compression: Compression = Compression.ZSTD,
+    size: tuple[int, int] = (32, 24),
 ) -> Path:
     """A facecap session of ``frames`` gray frames (a moving gradient) and 8 kHz audio, in
     chunks of about four frames, with a ``facecap.session.end`` record after them."""
@@ -126,7 +131,7 @@ def _with_records(
     path: Path,
     write: Callable[[Writer, int, int], None],
     *,
-    compression=None,
+    compression: CompressionType | None = None,
     chunk_size: int = 1 << 20,
 ) -> None:
     """An MCAP of other producers' shape: one image channel (RawImage or CompressedImage)."""
@@ -139,7 +144,7 @@ def _with_records(
         writer.finish()
 
 
-def _schema(writer: Writer, message_class) -> int:
+def _schema(writer: Writer, message_class: Any) -> int:
     descriptor = build_file_descriptor_set(message_class=message_class)
     return writer.register_schema(
         message_class.DESCRIPTOR.full_name, "protobuf", descriptor.SerializeToString()
