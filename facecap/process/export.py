@@ -15,6 +15,7 @@ frame; z is the marker's neutral depth), ``cx,cy,cz`` in the camera's (x right, 
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TextIO
@@ -26,16 +27,17 @@ TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status,hx,hy,hz,cx,cy,cz,sigma_px,si
 EXTRA_COLUMNS = 8
 
 
-def _num(v: float, digits: int = 3) -> str:
-    """A number with 3 decimals (1/1000 px) or `digits` (uncertainties of hundredths: 4), empty
-    for NaN."""
-    return "" if v != v else f"{v:.{digits}f}"
-
-
 def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
     """Numbers with 3 decimals (1/1000 px) or `digits`, empty strings for NaN."""
     out = np.char.mod(f"%.{digits}f", np.nan_to_num(v))
     return np.where(np.isnan(v), "", out)
+
+
+#: A ``tracks.csv`` row after the marker's name: x … ry, status, hx … cz with 3 decimals
+#: (1/1000 px, µm), the uncertainties with 4 (they are hundredths).
+_TAIL = "%.3f," * 4 + "%s," + "%.3f," * 6 + "%.4f,%.4f"
+#: A number field that is NaN (formatted ``nan``), written empty.
+_NAN_FIELD = re.compile(r"(?<![^,\n])nan(?=[,\n]|$)")
 
 
 class TracksWriter:
@@ -73,19 +75,28 @@ class TracksWriter:
             self._flush()
 
     def _flush(self) -> None:
-        # Plain string formatting: about 4x faster than NumPy's char functions for this.
-        lines = []
-        for frame, time_s, xy, rxy, found, extra in self._rows:
+        # One %-format per row's numbers (the same float formatting as f-strings), NaN fields
+        # emptied in one pass: a few times faster than formatting each number on its own.
+        if not self._rows:
+            return
+        k, n = len(self._rows), len(self._names)
+        nums = np.empty((k, n, 12))
+        found = np.empty((k, n), dtype=bool)
+        prefixes = []
+        for i, (frame, time_s, xy, rxy, ok, extra) in enumerate(self._rows):
+            nums[i, :, 0:2], nums[i, :, 2:4], nums[i, :, 4:] = xy, rxy, extra
+            found[i] = ok
             head = f"{frame},{time_s:.6f},"
-            for name, (x, y), (rx, ry), ok, more in zip(
-                self._names, xy.tolist(), rxy.tolist(), found.tolist(), extra.tolist(), strict=True
-            ):
-                tail = ",".join([*map(_num, more[:6]), *(_num(v, 4) for v in more[6:])])
-                lines.append(
-                    f"{head}{name},{_num(x)},{_num(y)},{_num(rx)},{_num(ry)},"
-                    f"{'tracked' if ok else 'lost'},{tail}\n"
-                )
-        self._fh.write("".join(lines))
+            prefixes += [f"{head}{name}," for name in self._names]
+        words = np.where(found, "tracked", "lost").reshape(-1).tolist()
+        tails = "\n".join(
+            [
+                _TAIL % (v[0], v[1], v[2], v[3], word, *v[4:])
+                for v, word in zip(nums.reshape(-1, 12).tolist(), words, strict=True)
+            ]
+        )
+        cleaned = _NAN_FIELD.sub("", tails).split("\n")
+        self._fh.write("".join([f"{p}{t}\n" for p, t in zip(prefixes, cleaned, strict=True)]))
         self._rows.clear()
 
     def close(self) -> None:
