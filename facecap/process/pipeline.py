@@ -339,7 +339,8 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, write_outputs, writers
+    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, writers
+    from facecap.process.helper import OutputJobs
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -350,11 +351,13 @@ def process_session(
         except OSError as e:
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
     started = time.perf_counter()
-    result = compute_take(path, p, out_dir=out, progress=progress)
-    t2 = time.perf_counter()
-    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
-    report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
-    written = write_outputs(result, out, formats)
+    # The WAV, and later some outputs, written by a helper process alongside (on a 2nd core).
+    with OutputJobs(path, out, formats) as jobs:
+        result = compute_take(path, p, out_dir=out, progress=progress)
+        t2 = time.perf_counter()
+        report_path = out / f"{path.stem}{REPORT_SUFFIX}"
+        report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
+        written = jobs.write(result)
     skipped = [w.name for w in writers() if w.name in formats and w.pose3d_only]
     if p.formats is not None and skipped and not result.pose3d:
         warnings.warn(
