@@ -13,7 +13,7 @@ import numpy as np
 
 from facecap.fap import FAP_NAMES
 from facecap.outputs import TakeResults, Writer, register
-from facecap.process.export import _fmt
+from facecap.process.export import NAN_FIELD
 
 
 def column_names(numbers: list[int]) -> list[str]:
@@ -21,14 +21,23 @@ def column_names(numbers: list[int]) -> list[str]:
 
 
 def write(result: TakeResults, path: Path) -> None:
-    cols = [np.asarray(result.frame).astype(str), np.char.mod("%.6f", result.time_s)]
-    cols += [_fmt(result.fap_values[:, i], 4) for i in range(result.fap_values.shape[1])]
-    lines = cols[0]
-    for c in cols[1:]:
-        lines = np.char.add(np.char.add(lines, ","), c)
+    k = result.fap_values.shape[1]
+    # One %-format per row, NaN fields emptied after (as `facecap.process.export` does).
+    row = "%d,%.6f" + ",%.4f" * k
+    lines = "\n".join(
+        [
+            row % (f, t, *v)
+            for f, t, v in zip(
+                np.asarray(result.frame).tolist(),
+                np.asarray(result.time_s).tolist(),
+                result.fap_values.tolist(),
+                strict=True,
+            )
+        ]
+    )
     header = ",".join(["frame", "time", *column_names(result.fap_numbers)])
     with open(path, "w", newline="", encoding="utf-8") as fh:
-        fh.write(header + "\n" + "\n".join(lines.tolist()) + "\n")
+        fh.write(header + "\n" + NAN_FIELD.sub("", lines) + "\n")
 
 
 register(Writer("faps", ".faps.csv", write))

@@ -37,7 +37,7 @@ def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
 #: (1/1000 px, µm), the uncertainties with 4 (they are hundredths).
 _TAIL = "%.3f," * 4 + "%s," + "%.3f," * 6 + "%.4f,%.4f"
 #: A number field that is NaN (formatted ``nan``), written empty.
-_NAN_FIELD = re.compile(r"(?<![^,\n])nan(?=[,\n]|$)")
+NAN_FIELD = re.compile(r"(?<![^,\n])nan(?=[,\n]|$)")
 
 
 class TracksWriter:
@@ -95,7 +95,7 @@ class TracksWriter:
                 for v, word in zip(nums.reshape(-1, 12).tolist(), words, strict=True)
             ]
         )
-        cleaned = _NAN_FIELD.sub("", tails).split("\n")
+        cleaned = NAN_FIELD.sub("", tails).split("\n")
         self._fh.write("".join([f"{p}{t}\n" for p, t in zip(prefixes, cleaned, strict=True)]))
         self._rows.clear()
 

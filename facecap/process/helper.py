@@ -191,7 +191,7 @@ class Helper:
 
 #: Formats the helper writes once the take is computed (the rest are written here meanwhile):
 #: together about as long as the others.
-HELPER_FORMATS = ("results",)
+HELPER_FORMATS = ("results", "c3d")
 
 
 class OutputJobs:

@@ -1,0 +1,109 @@
+"""Work done alongside: frames read ahead by a thread, outputs written by a helper process.
+
+Both must change nothing but the time taken: the same frames in the same order, the same bytes
+in every output file, and errors raised to the caller as without them.
+"""
+
+import threading
+
+import numpy as np
+import pytest
+
+from facecap.errors import SessionError
+from facecap.outputs import write_outputs
+from facecap.process.audio import export_wav
+from facecap.process.export import NAN_FIELD, write_tracks
+from facecap.process.fapfile import ExportError
+from facecap.process.helper import Helper
+from facecap.process.pipeline import compute_take
+from facecap.process.readahead import ReadAhead
+from facecap.session import open_session
+from facecap.synth import SynthParams, synthesize
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    root = tmp_path_factory.mktemp("overlap")
+    return synthesize("speech", root / "take.mcap", SynthParams(seconds=2.0, seed=7)).session_path
+
+
+def test_read_ahead_yields_every_frame_in_order(session):
+    with open_session(session) as s:
+        plain = [(f.index, f.image.copy()) for f in s.frames()]
+    with open_session(session) as s, ReadAhead(s.frames(), depth=3) as frames:
+        ahead = [(f.index, f.image) for f in frames]
+    assert [i for i, _ in ahead] == [i for i, _ in plain] == list(range(len(plain)))
+    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(ahead, plain, strict=True))
+
+
+def test_read_ahead_raises_the_readers_error_at_its_item():
+    def items():
+        yield 1
+        yield 2
+        raise SessionError("frame 2 in x.mcap cannot be decoded; the file is damaged")
+
+    got = []
+    with pytest.raises(SessionError, match=r"frame 2 in x\.mcap"), ReadAhead(items()) as it:
+        for v in it:
+            got.append(v)
+    assert got == [1, 2]
+
+
+def test_read_ahead_left_early_stops_its_reader_and_closes_the_items():
+    closed = threading.Event()
+
+    def items():
+        try:
+            yield from range(10_000)
+        finally:
+            closed.set()
+
+    with ReadAhead(items(), depth=2) as it:
+        assert next(it) == 0
+    assert closed.is_set()
+    assert not any(t.name == "facecap-readahead" for t in threading.enumerate())
+
+
+def test_nan_fields_are_emptied_but_not_names_or_numbers():
+    assert NAN_FIELD.sub("", "nan,1.0,nan\nnan,banana,nan") == ",1.0,\n,banana,"
+    assert NAN_FIELD.sub("", "0,0.1,m,nan,-nan,inf") == "0,0.1,m,,-nan,inf"
+
+
+def test_tracks_csv_leaves_lost_points_empty_and_keeps_a_marker_named_nan(tmp_path):
+    xy = np.array([[[1.23456, 2.0], [np.nan, np.nan]]])
+    extra = np.full((1, 2, 8), np.nan)
+    extra[0, 0, 6:] = [0.01234, 0.5]
+    path = tmp_path / "t.csv"
+    write_tracks(
+        path, ["nan", "b"], np.array([4]), np.array([0.5]), xy, None, ~np.isnan(xy[..., 0]), extra
+    )
+    lines = path.read_text().splitlines()
+    assert lines[1] == "4,0.500000,nan,1.235,2.000,,,tracked,,,,,,,0.0123,0.5000"
+    assert lines[2] == "4,0.500000,b,,,,,lost,,,,,,,,"
+
+
+def test_the_helpers_wav_and_outputs_are_the_files_written_here(session, tmp_path):
+    here, there = tmp_path / "here", tmp_path / "there"
+    here.mkdir()
+    there.mkdir()
+    helper = Helper.start()
+    assert helper is not None
+    with helper:
+        helper.export_wav(session, there / "take.wav")
+        result = compute_take(session, out_dir=tmp_path)
+        audio = helper.wav()
+        local = export_wav(session, here / "take.wav", first_frame_ns=result.first_ns)
+        assert audio is not None and local is not None
+        assert audio.start_ns == result.first_ns == local.start_ns
+        assert (there / "take.wav").read_bytes() == (here / "take.wav").read_bytes()
+        result.written["wav"], result.audio = local.path, local
+        helper.write(result, there, ["results", "c3d", "tracks"])
+        written = helper.written()
+        write_outputs(result, here, ["results", "c3d", "tracks"])
+        for name in ("results", "c3d", "tracks"):
+            assert written[name].parent == there
+            assert written[name].read_bytes() == result.written[name].read_bytes(), name
+        # A user error in the helper is raised here, with its message.
+        helper.write(result, tmp_path / "missing", ["tracks"])
+        with pytest.raises(ExportError, match="missing"):
+            helper.written()
