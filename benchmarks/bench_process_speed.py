@@ -14,9 +14,11 @@ alternately with this one, in the same run. Rows:
 - read and decode the session alone;
 - SimpleBlobDetector ``detect()`` alone on the decoded frames (the baseline);
 - facecap tracking alone: session file → ``X.tracks.csv`` (no head-motion removal or FAPs);
-- ``process_session`` with all default outputs, wall and CPU time (all threads and worker
-  processes), and its stages from ``X.report.json``; the same call again in the same process
-  (``warm``: the difference is the per-process start, mostly loading the compiled kernels);
+- ``process_session`` with all default outputs, without and with its helper process
+  (``helper=False`` / ``True``; the ``--before`` code as it runs), wall and CPU time (all
+  threads and the helper), and its stages from ``X.report.json``; the same call again in the
+  same process (``warm``: the difference is the per-process start, mostly loading the compiled
+  kernels);
 - the imports ``facecap process`` pays before it starts (``facecap.process.pipeline``).
 
 Ratios are "× SimpleBlobDetector": its wall time over the row's, both medians of this run (> 1:
@@ -45,6 +47,9 @@ from typing import Any
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 STAGES = ("track", "rectify_and_faps", "export")
+#: Rows in measuring order; this code's, and the other checkout's (``--before``).
+KINDS = ("decode", "sbd", "track", "process-helper", "process", "process+helper")
+KINDS_HERE = ("decode", "sbd", "track", "process-helper", "process+helper")
 
 
 def _cpu_s() -> float:
@@ -159,10 +164,12 @@ def worker(kind: str, session: Path, out: Path) -> dict[str, Any]:
         csv = out / f"{session.stem}.tracks.csv"
         write_tracks(csv, layout.names, take.frame, take.time_s, take.xy, None, take.found)
         return {"wall": time.perf_counter() - t0, "cpu": _cpu_s() - c0}
+    # "process": as it decides; "process+helper" / "process-helper": helper process on / off.
+    how = {} if kind == "process" else {"helper": kind == "process+helper"}
     runs = []
     for _ in range(2):  # cold (as `facecap process` runs), then warm in the same process
         t0, c0 = time.perf_counter(), _cpu_s()
-        res = process_session(session, out)
+        res = process_session(session, out, **how)
         runs.append(
             {
                 "wall": time.perf_counter() - t0,
@@ -213,15 +220,14 @@ def main() -> None:
         folder.mkdir(parents=True, exist_ok=True)
         takes = make_takes(folder, args.ref_seconds, args.own_seconds, args.seed)
         loads.append(os.getloadavg())
-        kinds = ("decode", "sbd", "track", "process")
         runs: dict[tuple[str, str, str], list[dict[str, Any]]] = {}
         imports: dict[str, list[dict[str, Any]]] = {name: [] for name, _ in codes}
         for _ in range(args.repeat):
             for take in takes:
-                for kind in kinds:
+                for kind in KINDS:
                     for name, code in codes:
-                        if kind in ("decode", "sbd") and name != "this code":
-                            continue  # facecap's code does not enter these rows
+                        if (name == "this code") != (kind in KINDS_HERE):
+                            continue
                         out = tmp / "out" / name.replace(" ", "_") / take.stem
                         r = measure(code, kind, take, out)
                         runs.setdefault((take.name, kind, name), []).append(r)
@@ -277,13 +283,19 @@ def print_table(
         dec = runs[(take.name, "decode", "this code")]
         row("read + decode the session alone", "", _median(dec, "wall"), _median(dec, "cpu"))
         row("**SimpleBlobDetector detect() alone** (baseline)", "", sbd_wall, _median(sbd, "cpu"))
-        for name, _ in codes:
-            tr = runs[(take.name, "track", name)]
-            wall, cpu = _median(tr, "wall"), _median(tr, "cpu")
-            row("facecap tracking alone → tracks.csv", name, wall, cpu)
-            pr = runs[(take.name, "process", name)]
+        tr = runs[(take.name, "track", "this code")]
+        row("facecap tracking alone → tracks.csv", "", _median(tr, "wall"), _median(tr, "cpu"))
+        processes = [
+            ("before", "process", "**facecap process, default outputs**"),
+            ("this code", "process-helper", "**facecap process, default outputs**, no helper"),
+            ("this code", "process+helper", "**facecap process, default outputs**, helper"),
+        ]
+        for name, kind, label in processes:
+            pr = runs.get((take.name, kind, name))
+            if pr is None:
+                continue
             wall = _median(pr, "wall")
-            row("**facecap process, default outputs**", name, wall, _median(pr, "cpu"))
+            row(label, name, wall, _median(pr, "cpu"))
             for stage in STAGES:
                 s = statistics.median(r["stages"][stage] for r in pr)
                 row(f"  stage: {stage}", name, s, None)

@@ -1,23 +1,17 @@
-"""Work done alongside: frames read ahead by a thread, outputs written by a helper process.
-
-Both must change nothing but the time taken: the same frames in the same order, the same bytes
-in every output file, and errors raised to the caller as without them.
+"""Outputs written faster: tracks.csv formatted a row at a time, some outputs written by a
+helper process. Neither may change anything but the time taken: the same bytes in every output
+file, and errors raised to the caller as without them.
 """
-
-import threading
 
 import numpy as np
 import pytest
 
-from facecap.errors import SessionError
 from facecap.outputs import write_outputs
 from facecap.process.audio import export_wav
 from facecap.process.export import NAN_FIELD, write_tracks
 from facecap.process.fapfile import ExportError
 from facecap.process.helper import Helper
 from facecap.process.pipeline import compute_take
-from facecap.process.readahead import ReadAhead
-from facecap.session import open_session
 from facecap.synth import SynthParams, synthesize
 
 
@@ -25,43 +19,6 @@ from facecap.synth import SynthParams, synthesize
 def session(tmp_path_factory):
     root = tmp_path_factory.mktemp("overlap")
     return synthesize("speech", root / "take.mcap", SynthParams(seconds=2.0, seed=7)).session_path
-
-
-def test_read_ahead_yields_every_frame_in_order(session):
-    with open_session(session) as s:
-        plain = [(f.index, f.image.copy()) for f in s.frames()]
-    with open_session(session) as s, ReadAhead(s.frames(), depth=3) as frames:
-        ahead = [(f.index, f.image) for f in frames]
-    assert [i for i, _ in ahead] == [i for i, _ in plain] == list(range(len(plain)))
-    assert all(np.array_equal(a, b) for (_, a), (_, b) in zip(ahead, plain, strict=True))
-
-
-def test_read_ahead_raises_the_readers_error_at_its_item():
-    def items():
-        yield 1
-        yield 2
-        raise SessionError("frame 2 in x.mcap cannot be decoded; the file is damaged")
-
-    got = []
-    with pytest.raises(SessionError, match=r"frame 2 in x\.mcap"), ReadAhead(items()) as it:
-        for v in it:
-            got.append(v)
-    assert got == [1, 2]
-
-
-def test_read_ahead_left_early_stops_its_reader_and_closes_the_items():
-    closed = threading.Event()
-
-    def items():
-        try:
-            yield from range(10_000)
-        finally:
-            closed.set()
-
-    with ReadAhead(items(), depth=2) as it:
-        assert next(it) == 0
-    assert closed.is_set()
-    assert not any(t.name == "facecap-readahead" for t in threading.enumerate())
 
 
 def test_nan_fields_are_emptied_but_not_names_or_numbers():

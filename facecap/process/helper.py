@@ -54,13 +54,19 @@ class _Reply:
 
 
 def worthwhile() -> bool:
-    """A helper can run on a core of its own: more than one CPU is ours, and this is not a
-    batch's worker (whose siblings use the other cores)."""
+    """A helper would have a core to itself: more than one CPU is ours, the machine's load
+    leaves one free, and this is not a batch's worker (whose siblings use the other cores).
+    On a busy machine the helper's start (about 1.5 s of CPU: an interpreter and the
+    pipeline's imports) would only add to the work."""
     try:
         cpus = len(os.sched_getaffinity(0))
     except AttributeError:  # not Linux
         cpus = os.cpu_count() or 1
-    return cpus > 1 and multiprocessing.parent_process() is None
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # not measurable here
+        load = 0.0
+    return cpus > 1 and load <= cpus - 1 and multiprocessing.parent_process() is None
 
 
 class Helper:
@@ -195,16 +201,20 @@ HELPER_FORMATS = ("results", "c3d")
 
 
 class OutputJobs:
-    """A take's outputs, written with a helper when one is `worthwhile`: the WAV from the
-    start (while the take is computed), then `HELPER_FORMATS` there and the rest here.
+    """A take's outputs, written with a helper when one is `worthwhile` (or as `helper`
+    says): the WAV from the start (while the take is computed), then `HELPER_FORMATS` there
+    and the rest here.
 
     Use as a context manager around computing the take and `write`; leaving it stops the
     helper and removes a WAV not used.
     """
 
-    def __init__(self, session: Path, out_dir: Path, formats: list[str]):
+    def __init__(
+        self, session: Path, out_dir: Path, formats: list[str], *, helper: bool | None = None
+    ):
         self._out, self._formats = out_dir, formats
-        self._helper = Helper.start() if worthwhile() else None
+        use = worthwhile() if helper is None else helper
+        self._helper = Helper.start() if use else None
         self._staged: Path | None = None
         if self._helper is not None and "wav" in formats:
             self._staged = out_dir / f".{session.stem}.wav.{os.getpid()}.staged"

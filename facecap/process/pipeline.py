@@ -319,6 +319,7 @@ def process_session(
     params: ProcessParams | None = None,
     *,
     progress: Progress | None = None,
+    helper: bool | None = None,
 ) -> ProcessResult:
     """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.faps.csv``,
     ``X.head.csv``, ``X.subject.toml``, ``X.wav``, ``X.results.mcap`` (the formats
@@ -332,6 +333,10 @@ def process_session(
     ----------
     progress : callable, optional
         Called as ``progress(frames_read, frames_total)`` after each tracked frame.
+    helper : bool, optional
+        Write the WAV, ``X.results.mcap`` and ``X.c3d`` in a helper process alongside
+        (`facecap.process.helper`; the files are the same). By default only when the machine
+        has a core to spare and this is not a batch's worker.
 
     Raises
     ------
@@ -352,7 +357,7 @@ def process_session(
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
     started = time.perf_counter()
     # The WAV, and later some outputs, written by a helper process alongside (on a 2nd core).
-    with OutputJobs(path, out, formats) as jobs:
+    with OutputJobs(path, out, formats, helper=helper) as jobs:
         result = compute_take(path, p, out_dir=out, progress=progress)
         t2 = time.perf_counter()
         report_path = out / f"{path.stem}{REPORT_SUFFIX}"

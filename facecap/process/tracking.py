@@ -32,7 +32,6 @@ from facecap.process.identify import (
     identify,
     identify_by_sort,
 )
-from facecap.process.readahead import ReadAhead
 from facecap.process.spotmodel import Reflection, bias_at, centre_bias
 from facecap.process.track import SeedTracker, Tracker
 from facecap.session import IMAGE_TOPIC, Frame, open_session
@@ -238,12 +237,10 @@ def track_session(
 ) -> TrackedTake:
     """Find the neutral frame and track every marker through the take (streamed)."""
     started = time.perf_counter()
-    with (
-        open_session(path, image_topic=p.image_topic) as session,
-        ReadAhead(session.frames()) as frames,
-    ):
+    with open_session(path, image_topic=p.image_topic) as session:
         nominal = session.meta.fps if session.meta is not None else 0.0
         total = session.frame_count
+        frames = session.frames()
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
         bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 1, 2)), None, None
         floor = 0.0
