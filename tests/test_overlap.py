@@ -64,3 +64,20 @@ def test_the_helpers_wav_and_outputs_are_the_files_written_here(session, tmp_pat
         helper.write(result, tmp_path / "missing", ["tracks"])
         with pytest.raises(ExportError, match="missing"):
             helper.written()
+
+
+@pytest.mark.parametrize("formats", [None, "tracks,results,c3d"])
+def test_process_with_a_helper_writes_what_it_writes_without(session, tmp_path, formats):
+    from facecap.process.pipeline import ProcessParams, process_session
+
+    p = ProcessParams(formats=formats)
+    alone = process_session(session, tmp_path / "alone", p, helper=False)
+    helped = process_session(session, tmp_path / "helped", p, helper=True)
+    assert sorted(helped.paths) == sorted(alone.paths)
+    for name, path in alone.paths.items():
+        assert helped.paths[name].read_bytes() == path.read_bytes(), name
+    assert helped.report["outputs"] == alone.report["outputs"]
+    # Nothing of the helper's is left behind (its staged WAV, temporary files).
+    assert sorted(f.name for f in (tmp_path / "helped").iterdir()) == sorted(
+        f.name for f in (tmp_path / "alone").iterdir()
+    )

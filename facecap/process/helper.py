@@ -12,8 +12,10 @@ Messages are pickled over the helper's stdin and stdout. A user error raised in 
 cannot start, or dies, its jobs are done here instead (`None` from `Helper.start`, or the
 caller's fallback).
 
-Not inside a batch's worker process (`facecap.process.batch`): the batch already keeps every
-core busy with a take each.
+By default (`worthwhile`) only where it has a core to itself: more than one CPU, a load
+average that leaves one free, and not inside a batch's worker process (the batch keeps every
+core busy with a take each). On a busy machine its start, about 1.5 s of CPU (an interpreter
+and the pipeline's imports, which unpickling a `TakeResults` needs), only slows the take.
 """
 
 from __future__ import annotations
@@ -152,8 +154,12 @@ class Helper:
         sample 0 at the first video frame); `wav` gives the result."""
         self._submit("wav", session, out_path)
 
+    def load(self) -> None:
+        """Start loading the pipeline's modules, and nothing else; `wav` gives its answer."""
+        self._submit("load")
+
     def wav(self) -> AudioExport | None:
-        """The `export_wav` job's result (raises what it raised; HelperGone)."""
+        """The `export_wav` (or `load`) job's result (raises what it raised; HelperGone)."""
         return self._result()
 
     def write(self, result: TakeResults, out_dir: Path, names: list[str]) -> None:
@@ -203,7 +209,8 @@ HELPER_FORMATS = ("results", "c3d")
 class OutputJobs:
     """A take's outputs, written with a helper when one is `worthwhile` (or as `helper`
     says): the WAV from the start (while the take is computed), then `HELPER_FORMATS` there
-    and the rest here.
+    and the rest here. A helper not ready when the take is computed is not waited for,
+    unless asked for (`helper` True).
 
     Use as a context manager around computing the take and `write`; leaving it stops the
     helper and removes a WAV not used.
@@ -214,27 +221,34 @@ class OutputJobs:
     ):
         self._out, self._formats = out_dir, formats
         use = worthwhile() if helper is None else helper
+        self._wait = helper is True  # asked for: waited for, however long it takes to start
         self._helper = Helper.start() if use else None
         self._staged: Path | None = None
-        if self._helper is not None and "wav" in formats:
-            self._staged = out_dir / f".{session.stem}.wav.{os.getpid()}.staged"
-            self._helper.export_wav(session, self._staged)
+        if self._helper is not None:
+            if "wav" in formats:
+                self._staged = out_dir / f".{session.stem}.wav.{os.getpid()}.staged"
+                self._helper.export_wav(session, self._staged)
+            else:
+                self._helper.load()
+
+    def _helper_ready(self) -> bool:
+        """The helper answered its first job (and has the pipeline loaded), or is to be waited
+        for; if not (a short take, or a busy machine), it is stopped and everything is written
+        here rather than waited for."""
+        if self._helper is not None and not self._wait and not self._helper.ready():
+            self._helper.close()
+            self._helper = None
+        return self._helper is not None
 
     def _staged_wav(self, result: TakeResults) -> bool:
         """Put the helper's WAV in place if it is the one `result` needs; False: write it
         here (the helper failed, or began the audio elsewhere)."""
         from facecap.outputs import output_paths
 
-        if self._staged is None or self._helper is None:
-            return False
-        if not self._helper.ready():
-            # Not done yet (a short take, or a busy machine): everything is written here
-            # rather than waited for.
-            self._helper.close()
-            self._helper = None
+        if self._staged is None or not self._helper_ready():
             return False
         try:
-            audio = self._helper.wav()
+            audio = self._helper.wav()  # type: ignore[union-attr]
         except HelperGone:
             self._helper = None
             return False
@@ -260,6 +274,11 @@ class OutputJobs:
         here = list(self._formats)
         if self._staged_wav(result):
             here.remove("wav")
+        elif self._staged is None and self._helper_ready():
+            try:
+                self._helper.wav()  # type: ignore[union-attr]  # the `load` job's answer
+            except HelperGone:
+                self._helper = None
         there = [f for f in HELPER_FORMATS if f in here] if self._helper is not None else []
         if there:
             try:
@@ -297,6 +316,8 @@ class OutputJobs:
 
 
 def _do(job: str, args: tuple[Any, ...]) -> Any:
+    if job == "load":
+        return None  # `serve` preloads after the first job
     if job == "wav":
         from facecap.process.audio import export_wav
 

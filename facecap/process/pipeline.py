@@ -336,7 +336,8 @@ def process_session(
     helper : bool, optional
         Write the WAV, ``X.results.mcap`` and ``X.c3d`` in a helper process alongside
         (`facecap.process.helper`; the files are the same). By default only when the machine
-        has a core to spare and this is not a batch's worker.
+        has a core to spare and this is not a batch's worker, and only if the helper is
+        ready when the take is computed; True: waited for.
 
     Raises
     ------
