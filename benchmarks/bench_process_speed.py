@@ -14,11 +14,9 @@ alternately with this one, in the same run. Rows:
 - read and decode the session alone;
 - SimpleBlobDetector ``detect()`` alone on the decoded frames (the baseline);
 - facecap tracking alone: session file → ``X.tracks.csv`` (no head-motion removal or FAPs);
-- ``process_session`` with all default outputs, without and with its helper process
-  (``helper=False`` / ``True``; the ``--before`` code as it runs), wall and CPU time (all
-  threads and the helper), and its stages from ``X.report.json``; the same call again in the
-  same process (``warm``: the difference is the per-process start, mostly loading the compiled
-  kernels);
+- ``process_session`` with all default outputs, wall and CPU time, and its stages from
+  ``X.report.json``; the same call again in the same process (``warm``: the difference is the
+  per-process start, mostly loading the compiled kernels);
 - the imports ``facecap process`` pays before it starts (``facecap.process.pipeline``).
 
 Ratios are "× SimpleBlobDetector": its wall time over the row's, both medians of this run (> 1:
@@ -47,9 +45,9 @@ from typing import Any
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 STAGES = ("track", "rectify_and_faps", "export")
-#: Rows in measuring order; this code's, and the other checkout's (``--before``).
-KINDS = ("decode", "sbd", "track", "process-helper", "process", "process+helper")
-KINDS_HERE = ("decode", "sbd", "track", "process-helper", "process+helper")
+#: Rows in measuring order, and those measured on this code only (not on ``--before``).
+KINDS = ("decode", "sbd", "track", "process")
+KINDS_HERE = ("decode", "sbd", "track")
 
 
 def _cpu_s() -> float:
@@ -164,12 +162,10 @@ def worker(kind: str, session: Path, out: Path) -> dict[str, Any]:
         csv = out / f"{session.stem}.tracks.csv"
         write_tracks(csv, layout.names, take.frame, take.time_s, take.xy, None, take.found)
         return {"wall": time.perf_counter() - t0, "cpu": _cpu_s() - c0}
-    # "process": as it decides; "process+helper" / "process-helper": helper process on / off.
-    how = {} if kind == "process" else {"helper": kind == "process+helper"}
     runs = []
     for _ in range(2):  # cold (as `facecap process` runs), then warm in the same process
         t0, c0 = time.perf_counter(), _cpu_s()
-        res = process_session(session, out, **how)
+        res = process_session(session, out)
         runs.append(
             {
                 "wall": time.perf_counter() - t0,
@@ -226,7 +222,7 @@ def main() -> None:
             for take in takes:
                 for kind in KINDS:
                     for name, code in codes:
-                        if (name == "this code") != (kind in KINDS_HERE):
+                        if name != "this code" and kind in KINDS_HERE:
                             continue
                         out = tmp / "out" / name.replace(" ", "_") / take.stem
                         r = measure(code, kind, take, out)
@@ -285,15 +281,9 @@ def print_table(
         row("**SimpleBlobDetector detect() alone** (baseline)", "", sbd_wall, _median(sbd, "cpu"))
         tr = runs[(take.name, "track", "this code")]
         row("facecap tracking alone → tracks.csv", "", _median(tr, "wall"), _median(tr, "cpu"))
-        processes = [
-            ("before", "process", "**facecap process, default outputs**"),
-            ("this code", "process-helper", "**facecap process, default outputs**, no helper"),
-            ("this code", "process+helper", "**facecap process, default outputs**, helper"),
-        ]
-        for name, kind, label in processes:
-            pr = runs.get((take.name, kind, name))
-            if pr is None:
-                continue
+        for name, _ in codes:
+            pr = runs[(take.name, "process", name)]
+            label = "**facecap process, default outputs**"
             wall = _median(pr, "wall")
             row(label, name, wall, _median(pr, "cpu"))
             for stage in STAGES:

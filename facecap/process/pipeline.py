@@ -319,7 +319,6 @@ def process_session(
     params: ProcessParams | None = None,
     *,
     progress: Progress | None = None,
-    helper: bool | None = None,
 ) -> ProcessResult:
     """Process session `path` into ``OUT/X.fap``, ``X.tracks.csv``, ``X.faps.csv``,
     ``X.head.csv``, ``X.subject.toml``, ``X.wav``, ``X.results.mcap`` (the formats
@@ -333,11 +332,6 @@ def process_session(
     ----------
     progress : callable, optional
         Called as ``progress(frames_read, frames_total)`` after each tracked frame.
-    helper : bool, optional
-        Write the WAV, ``X.results.mcap`` and ``X.c3d`` in a helper process alongside
-        (`facecap.process.helper`; the files are the same). By default only when the machine
-        has a core to spare and this is not a batch's worker, and only if the helper is
-        ready when the take is computed; True: waited for.
 
     Raises
     ------
@@ -345,8 +339,7 @@ def process_session(
     IdentifyError : the layout is not found (the message names the frame and a PNG).
     ParameterError : bad parameters.
     """
-    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, writers
-    from facecap.process.helper import OutputJobs
+    from facecap.outputs import REPORT_SUFFIX, output_paths, parse_formats, write_outputs, writers
 
     p = params or ProcessParams()
     path, out = Path(path), Path(out_dir)
@@ -357,13 +350,11 @@ def process_session(
         except OSError as e:
             raise FacecapError(f"cannot create output folder {out}: {e.strerror}") from None
     started = time.perf_counter()
-    # The WAV, and later some outputs, written by a helper process alongside (on a 2nd core).
-    with OutputJobs(path, out, formats, helper=helper) as jobs:
-        result = compute_take(path, p, out_dir=out, progress=progress)
-        t2 = time.perf_counter()
-        report_path = out / f"{path.stem}{REPORT_SUFFIX}"
-        report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
-        written = jobs.write(result)
+    result = compute_take(path, p, out_dir=out, progress=progress)
+    t2 = time.perf_counter()
+    report_path = out / f"{path.stem}{REPORT_SUFFIX}"
+    report_path.unlink(missing_ok=True)  # it would describe outputs about to be replaced
+    written = write_outputs(result, out, formats)
     skipped = [w.name for w in writers() if w.name in formats and w.pose3d_only]
     if p.formats is not None and skipped and not result.pose3d:
         warnings.warn(
