@@ -127,6 +127,7 @@ def test_an_output_that_is_a_hard_or_symbolic_link_of_an_input_is_refused(tmp_pa
         ["import", "v.mp4", "-o", "v.mp4", "--overwrite"],
         ["calibrate", "v.mp4", "-o", "link.json"],
         ["subject", "v.mp4", "-o", "./v.mp4"],
+        ["sync", "v.mp4", "-o", "./v.mp4", "--overwrite"],
     ],
 )
 def test_commands_that_write_one_file_refuse_their_input_as_output(tmp_path, command):

@@ -369,8 +369,8 @@ def sync(
     except FacecapError as error:
         raise click.UsageError(str(error)) from None
     path = output or sync_path_for(take)
-    if path.exists() and not overwrite:
-        raise FacecapError(f"{path} exists; pass --overwrite to replace it")
+    check_not_inputs([path], [take])
+    refuse_existing(path, overwrite)
     measurement = measure_sync(take, params)
     write_sync(measurement, path)
     say(ctx, f"{measurement.line()}; wrote {path}")
