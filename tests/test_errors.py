@@ -432,3 +432,16 @@ def test_two_ctrl_c_while_recording_give_a_complete_file_and_exit_0(tmp_path):
     assert "stopped: Ctrl-C" in stdout
     r = CliRunner().invoke(main, ["inspect", str(out)])
     assert r.exit_code == 0 and "truncated" not in r.output
+
+
+def test_record_refuses_to_write_over_the_video_it_reads(tmp_path):
+    """`record --source file:VIDEO -o VIDEO --overwrite` would truncate the video it reads."""
+    video = tmp_path / "v.mp4"
+    video.write_bytes(b"the archived take")
+    r = CliRunner().invoke(
+        main,
+        ["record", "--source", f"file:{video}", "--audio", "none", "-o", str(video), "--overwrite"],
+    )
+    assert r.exit_code == 1, r.output
+    assert r.output.strip().startswith(f"error: output {video} is input {video}")
+    assert video.read_bytes() == b"the archived take"

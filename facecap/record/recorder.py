@@ -53,13 +53,19 @@ from facecap.errors import (
     SourceError,
     StorageError,
 )
+from facecap.paths import check_not_inputs
 from facecap.record.clock import Clock
 from facecap.record.monitor import Delivered, DriftFit, Monitor
 from facecap.record.sources import (
     AudioChunk,
+    AudioKind,
     AudioSource,
+    AudioSpec,
+    SourceParams,
     Sources,
+    VideoKind,
     VideoSource,
+    VideoSpec,
     open_sources,
     source_info,
 )
@@ -161,7 +167,8 @@ def record(
         from facecap.record.lsl import LslObserver  # only with --lsl: it needs pylsl
 
         observers = (*observers, LslObserver(params.lsl_name, params.output, params.lsl_wait_s))
-    # The output first: a bad path fails before a camera is opened.
+    # The output first: a bad path fails before a camera is opened; never a file it reads.
+    check_not_inputs([params.output], _input_files(params.sources))
     stream = (opener or create_file)(params.output, params.overwrite)
     try:
         if sources is None:
@@ -198,6 +205,17 @@ def record(
         sealed = recording.writer.failed is not None
         raise RecordError(f"{result.stop_detail}; {_kept(result.path, sealed)}", result)
     return result
+
+
+def _input_files(sources: SourceParams) -> list[str]:
+    """The files a take reads: a video or WAV source's."""
+    video, audio = sources.video, sources.audio  # parsed by SourceParams
+    files = []
+    if isinstance(video, VideoSpec) and video.kind is VideoKind.FILE:
+        files.append(video.target)
+    if isinstance(audio, AudioSpec) and audio.kind is AudioKind.FILE:
+        files.append(audio.target)
+    return files
 
 
 def _close(sources: Sources) -> None:
