@@ -16,6 +16,7 @@ is gone.
 from __future__ import annotations
 
 import os
+import re
 import stat
 import time
 from collections.abc import Iterable
@@ -41,6 +42,8 @@ __all__ = [
 
 #: A leftover temporary file younger than this is left alone (its run may be starting), s.
 FRESH_S = 10.0
+#: A temporary output's name ends with the writing process's pid and a random tag.
+_TMP_PID = re.compile(r"\.(\d+)-[0-9a-f]+\.tmp$")
 
 #: The largest parameter, layout or profile file read (a layout of 23 markers is ~5 KB).
 MAX_TEXT_BYTES = 16 << 20
@@ -153,7 +156,8 @@ def remove_abandoned(paths: Iterable[Path]) -> list[Path]:
     """Remove the temporary files among `paths` that no running process holds (a killed run's).
 
     A file claimed by a live run (:func:`claim`), or created in the last :data:`FRESH_S`
-    seconds, is kept; so is one that cannot be removed. Returns the paths removed.
+    seconds by a process that still runs (the name says which: ``….PID-XXXX.tmp``), is kept; so
+    is one that cannot be removed. Returns the paths removed.
     """
     removed = []
     for p in paths:
@@ -162,7 +166,7 @@ def remove_abandoned(paths: Iterable[Path]) -> list[Path]:
         except OSError:
             continue
         try:
-            if time.time() - os.fstat(fd).st_mtime < FRESH_S:
+            if time.time() - os.fstat(fd).st_mtime < FRESH_S and _writer_may_run(Path(p)):
                 continue
             if fcntl is not None:
                 try:
@@ -176,6 +180,21 @@ def remove_abandoned(paths: Iterable[Path]) -> list[Path]:
         finally:
             os.close(fd)
     return removed
+
+
+def _writer_may_run(path: Path) -> bool:
+    """Whether the process whose pid a temporary file's name carries may still be running (it
+    may be between creating and claiming it); True when the name carries none."""
+    found = _TMP_PID.search(path.name)
+    if found is None:
+        return True
+    try:
+        os.kill(int(found.group(1)), 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # alive, another user's
+    return True
 
 
 def check_writable(folder: str | os.PathLike[str], option: str = "-o") -> None:

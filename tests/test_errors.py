@@ -445,3 +445,19 @@ def test_record_refuses_to_write_over_the_video_it_reads(tmp_path):
     assert r.exit_code == 1, r.output
     assert r.output.strip().startswith(f"error: output {video} is input {video}")
     assert video.read_bytes() == b"the archived take"
+
+
+def test_a_fresh_leftover_of_a_process_that_has_exited_is_removed(tmp_path):
+    """Within FRESH_S a leftover is kept while its writer may still be between creating and
+    claiming it; once the pid in its name has exited (a killed batch worker) it is abandoned."""
+    import subprocess
+    import sys
+
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)  # fmt: skip
+    dead = tmp_path / f".s.c3d.{int(gone.stdout)}-e5bfd031.tmp"
+    alive = tmp_path / f".s.wav.{os.getpid()}-e5bfd031.tmp"
+    for p in (dead, alive):
+        p.write_text("half")  # fresh: just written
+    assert remove_abandoned(sorted(tmp_path.glob(".s.*.tmp"))) == [dead]
+    assert alive.exists()

@@ -626,6 +626,10 @@ def process_batch(
         if _main_thread():
             signal.signal(signal.SIGTERM, previous)
     outcomes = [batch.outcomes.get(i) or _unfinished(t, wall_start) for i, t in enumerate(takes)]
+    if interrupted:  # the workers have stopped: what they were writing is abandoned
+        for take, outcome in zip(takes, outcomes, strict=True):
+            if outcome.status is TakeStatus.FAILED:
+                _clear_partials(take)
     summary = out / SUMMARY_NAME
     write_summary(outcomes, summary)
     result = BatchResult(outcomes, summary, time.perf_counter() - started, interrupted)
