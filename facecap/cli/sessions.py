@@ -106,7 +106,6 @@ def import_(
         notes=notes,
         overwrite=overwrite,
     )
-    check_not_inputs([output], [video] + ([audio] if audio is not None else []))
     say(ctx, import_video(params).summary())
 
 

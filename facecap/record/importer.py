@@ -19,6 +19,7 @@ import numpy as np
 import soundfile
 
 from facecap.errors import ParameterError, SourceError
+from facecap.paths import check_not_inputs
 from facecap.record.sources import open_audio_file, open_video_file, read_frame
 from facecap.record.storage import Roi, apply_floor
 from facecap.session import Compression, SessionMeta, SessionWriter
@@ -130,10 +131,12 @@ def import_video(params: ImportParams) -> ImportResult:
         The video or audio cannot be read, is empty, or the video states no frame rate (pass
         ``fps``).
     ParameterError
-        The region of interest does not fit the frames.
+        The region of interest does not fit the frames, or the output is the video or the WAV
+        (by file identity: links too).
     SessionError
         The output exists (without ``overwrite``) or cannot be created.
     """
+    check_not_inputs([params.output], [params.video, *([params.audio] if params.audio else [])])
     started = time.perf_counter()
     with contextlib.ExitStack() as files:
         info = open_video_file(params.video)
