@@ -4,7 +4,10 @@ against the layout and the face, so a gap of dropped frames never leaves two mar
 The checks, the cheaper one every frame:
 
 - **The face.** An affine camera is fitted to the face above the mouth (reference, brows,
-  cheeks, nose: what neither the jaw nor the lips move) on the layout's 3-D positions, and each
+  cheeks, nose: what neither the jaw nor the lips move) on the layout's 3-D positions moved to
+  where this subject's neutral frame has them (a face unlike the layout's would otherwise image
+  the lower face tens of pixels apart under cameras fitted to different subsets of markers),
+  held toward the last frame's camera where the markers found hardly spread in depth, and each
   moving marker's point is expressed as its offset (mm, in the face's plane) from where that
   camera images the marker's layout position. Where each marker was last seen on the face is
   remembered. If the points are much better explained with identities exchanged — a marker
@@ -48,22 +51,41 @@ SWAP_REACH = 0.4
 NEAR_SHARE = 0.2
 #: The face camera is fitted again without its worst marker if that one is off by more (px).
 REFIT_PX = 1.0
+#: The face camera's linear part is held toward the last frame's with the weight of markers
+#: spread this much (mm², summed over them) in every direction.
+CAMERA_PRIOR_MM2 = 100.0
 #: A point within this (px) of the rule's is the rule's.
 SAME_PX = 1.0
 
 
 @njit(cache=True, nogil=True)
-def affine_camera(xyz: np.ndarray, xy: np.ndarray, use: np.ndarray, refit_px: float) -> np.ndarray:
+def affine_camera(
+    xyz: np.ndarray,
+    xy: np.ndarray,
+    use: np.ndarray,
+    refit_px: float,
+    prior: np.ndarray,
+    prior_mm2: float,
+) -> np.ndarray:
     """(4, 2) least-squares affine camera, image = [X 1] @ m, from the markers `use` (n,) bool
     of 3-D positions `xyz` (n, 3) and image points `xy` (n, 2); fitted again without the worst
-    one if it is off by more than `refit_px` and 7 or more are used. All NaN with fewer than 6
-    or a degenerate set."""
+    one if it is off by more than `refit_px` and 7 or more are used. The camera's linear part
+    is held toward `prior` (4, 2; NaN: none) with the weight of `prior_mm2` (mm², a sum of
+    squared spreads): where the markers used hardly spread in some direction (the nose and
+    cheeks hidden leave the forehead's plane), the prior, not noise, tells how that direction
+    images. All NaN with fewer than 6 or a degenerate set."""
     n = xyz.shape[0]
     out = np.full((4, 2), np.nan)
     keep = use.copy()
+    held = not np.isnan(prior[0, 0])
     for _ in range(2):
         ata = np.zeros((4, 4))
         atb = np.zeros((4, 2))
+        if held:
+            for a in range(3):
+                ata[a, a] += prior_mm2
+                atb[a, 0] += prior_mm2 * prior[a, 0]
+                atb[a, 1] += prior_mm2 * prior[a, 1]
         count = 0
         for i in range(n):
             if not keep[i]:
@@ -168,6 +190,7 @@ class IdentityCheck:
         lower = layout.section_index[layout.follows_jaw | layout.jaw]
         self.upper = layout.section_index < (lower.min() if len(lower) else len(layout.sections))
         self.soft = ~layout.rigid
+        self.xyz = self._fitted_to(np.asarray(neutral_xy, dtype=np.float64))
         gap = np.linalg.norm(self.xyz[:, None, :2] - self.xyz[None, :, :2], axis=-1)
         np.fill_diagonal(gap, np.inf)
         self.spacing_mm = gap.min(axis=1)
@@ -178,11 +201,36 @@ class IdentityCheck:
         # moves on the face, which bounds where it can be after it was lost for a while.
         self.seen_lo, self.seen_hi = np.zeros((n, 2)), np.zeros((n, 2))
         self.corrections = 0  # frames where identities were put right
+        self.prior = np.full((4, 2), np.nan)  # the last frame's face camera
         self.update(np.asarray(neutral_xy, dtype=np.float64), np.ones(n, dtype=bool))
+
+    def _fitted_to(self, neutral_xy: np.ndarray) -> np.ndarray:
+        """(n, 3) the layout's positions moved in the face's plane to where this subject's
+        neutral frame has them, as the upper face's camera sees it (the layout's depths kept).
+        A face unlike the layout's leaves every camera fitted to a different subset of its
+        markers imaging the lower face tens of pixels apart; fitted to the subject's own, they
+        agree, and a marker's place on the face stays comparable from frame to frame."""
+        none = np.full((4, 2), np.nan)
+        cam = affine_camera(
+            self.xyz, np.ascontiguousarray(neutral_xy), self.upper, np.inf, none, 0.0
+        )
+        if np.isnan(cam[0, 0]):
+            return self.xyz
+        at = self.xyz @ cam[:3] + cam[3]
+        out = self.xyz.copy()
+        out[:, :2] += (neutral_xy - at) @ np.linalg.inv(cam[:2])
+        return out
 
     def camera(self, xy: np.ndarray, found: np.ndarray) -> np.ndarray | None:
         """(4, 2) affine camera of the upper face (`affine_camera`); None when too few."""
-        m = affine_camera(self.xyz, np.ascontiguousarray(xy), found & self.upper, REFIT_PX)
+        m = affine_camera(
+            self.xyz,
+            np.ascontiguousarray(xy),
+            found & self.upper,
+            REFIT_PX,
+            self.prior,
+            CAMERA_PRIOR_MM2,
+        )
         return None if np.isnan(m[0, 0]) else m
 
     def offsets(self, cam: np.ndarray, xy: np.ndarray) -> np.ndarray:
@@ -250,6 +298,7 @@ class IdentityCheck:
         cam = self.camera(xy, found)
         if cam is None or not found.any():
             return
+        self.prior = cam
         which = np.flatnonzero(found)
         self.last[which] = self._own(cam, xy, which)
         self.seen_lo[which] = np.minimum(self.seen_lo[which], self.last[which])

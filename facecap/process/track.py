@@ -412,7 +412,7 @@ class Tracker:
         # sub-pixel phase.
         seen = found & enough
         self.area[seen] += AREA_UPDATE * (area[seen] - self.area[seen])
-        self.identity.update(xy, found)
+        self.identity.update(xy, found & (how != FIT_FAILED))
         # A fitted centre has no bias; a centroid has its peak fraction's.
         bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
         bias[how == FITTED] = 0.0
