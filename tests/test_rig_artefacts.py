@@ -88,3 +88,13 @@ def test_a_hand_over_the_mouth_and_a_marker_falling_off(tmp_path):
     assert all(b0 / fps > 1.5 for _, b0 in runs)  # the neutral start was measured throughout
     corr = np.array([f.correlation for f in acc.faps])
     assert np.nanmedian(corr) >= 0.95
+
+
+def test_the_first_lip_spot_back_from_under_a_hand_is_not_taken_for_another(tmp_path):
+    # A face unlike the layout's: the lip corner comes out from under the hand first, a frame
+    # before the lower lip beside it, and must not be taken for the lower lip's spot.
+    _, _, acc = run(tmp_path, "speech", 1103, ("hand",))
+    t = acc.tracking
+    assert t.switches == 0
+    assert t.on_hidden == 0
+    assert t.lost_pct <= 1.0

@@ -54,6 +54,10 @@ REFIT_PX = 1.0
 #: The face camera's linear part is held toward the last frame's with the weight of markers
 #: spread this much (mm², summed over them) in every direction.
 CAMERA_PRIOR_MM2 = 100.0
+#: ... a camera becomes that prior only where the markers it was fitted to spread this much in
+#: depth (mm, root of their summed squares), as with the nose and cheeks: one held by its prior
+#: would carry its own error on.
+PRIOR_SPREAD_MM = 20.0
 #: A point within this (px) of the rule's is the rule's.
 SAME_PX = 1.0
 
@@ -268,8 +272,10 @@ class IdentityCheck:
         was last seen on the face (within ``SWAP_REACH`` of its spacing, times the root of the
         `frames` since: one for all, or (k,) one each), within that reach of every place it has
         been seen at (the longer it was lost the farther it may have gone, but not beyond where
-        it moves), and clearly nearer where it was than where any other moving marker was
-        (``SWAP_SHARE`` of the squared distance; the upper face's camera from the `found`)."""
+        it moves), clearly nearer where it was than where any other moving marker was
+        (``SWAP_SHARE`` of the squared distance; the upper face's camera from the `found`),
+        and not within that reach of where a moving marker without a point in this frame has
+        been seen (the first spot back from under a hand may be either's)."""
         cam = self.camera(xy, found)
         if cam is None or len(which) == 0:
             return np.zeros(len(which), dtype=bool)
@@ -281,11 +287,26 @@ class IdentityCheck:
         mine = cost[k, own].copy()
         cost[k, own] = np.inf
         reach2 = (SWAP_REACH * self.spacing_mm[which]) ** 2
-        at, lo, hi = off[k, which], self.seen_lo[which], self.seen_hi[which]
-        beyond = ((np.maximum(lo - at, 0.0) + np.maximum(at - hi, 0.0)) ** 2).sum(axis=-1)
+        at = off[k, which]
+        beyond = self._beyond(at, which)
+        # A spot where a marker without a point this frame has been seen on the face may be
+        # that one's (the first lip spot back from under a hand, say): told apart by neither.
+        absent = np.flatnonzero(self.soft & ~found)
+        theirs = (SWAP_REACH * self.spacing_mm[absent]) ** 2
+        shared = (self._beyond(off[:, absent], absent) <= theirs).any(axis=1)
         return (
-            (mine <= SWAP_SHARE * cost.min(axis=1)) & (mine <= reach2 * frames) & (beyond <= reach2)
+            (mine <= SWAP_SHARE * cost.min(axis=1))
+            & (mine <= reach2 * frames)
+            & (beyond <= reach2)
+            & ~shared
         )
+
+    def _beyond(self, at: np.ndarray, which: np.ndarray) -> np.ndarray:
+        """(...) squared distance (mm²) of offsets `at` (..., 2), taken as the markers `which`
+        (indices, the last axis of `at` but one), from the box of every place each has been
+        seen at on the face."""
+        lo, hi = self.seen_lo[which], self.seen_hi[which]
+        return np.asarray(((np.maximum(lo - at, 0.0) + np.maximum(at - hi, 0.0)) ** 2).sum(-1))
 
     def confirms(self, xy: np.ndarray) -> bool:
         """The layout's rule identifies the points `xy` (n, 2), one for each marker, completely
@@ -298,7 +319,10 @@ class IdentityCheck:
         cam = self.camera(xy, found)
         if cam is None or not found.any():
             return
-        self.prior = cam
+        use = found & self.upper
+        spread = np.linalg.svd(self.xyz[use] - self.xyz[use].mean(axis=0), compute_uv=False)
+        if spread[-1] >= PRIOR_SPREAD_MM:
+            self.prior = cam
         which = np.flatnonzero(found)
         self.last[which] = self._own(cam, xy, which)
         self.seen_lo[which] = np.minimum(self.seen_lo[which], self.last[which])
