@@ -29,6 +29,7 @@ from enum import IntEnum
 
 import cv2
 import numpy as np
+from numba import njit
 from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.spatial.transform import Rotation
 
@@ -210,6 +211,47 @@ def _accel_costs(
     return cost
 
 
+@njit(cache=True, nogil=True)
+def _min2(x0: float, x1: float) -> tuple[float, int]:
+    """The smaller of two costs and its index, as NumPy's min and argmin take them (NaN wins,
+    the first of equals)."""
+    if np.isnan(x0):
+        return x0, 0
+    if np.isnan(x1) or x1 < x0:
+        return x1, 1
+    return x0, 0
+
+
+@njit(cache=True, nogil=True)
+def _viterbi_passes(node: np.ndarray, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The forward pass (fwd (M, a, b), back (M, b, c) int8) and backward pass (bwd (M, a, b))
+    of `_viterbi` over pair states (candidate at j-1, candidate at j); M ≥ 2."""
+    m = len(node)
+    fwd = np.empty((m, 2, 2))
+    back = np.zeros((m, 2, 2), dtype=np.int8)
+    for a in range(2):
+        for b in range(2):
+            fwd[1, a, b] = node[0, a] + node[1, b]
+    for j in range(2, m):
+        for b in range(2):
+            for c in range(2):
+                low, arg = _min2(
+                    fwd[j - 1, 0, b] + acc[j, 0, b, c], fwd[j - 1, 1, b] + acc[j, 1, b, c]
+                )
+                back[j, b, c] = arg
+                fwd[j, b, c] = low + node[j, c]
+    bwd = np.zeros((m, 2, 2))
+    for j in range(m - 2, 0, -1):
+        for b in range(2):
+            for c in range(2):
+                low, _ = _min2(
+                    acc[j + 1, b, c, 0] + (node[j + 1, 0] + bwd[j + 1, c, 0]),
+                    acc[j + 1, b, c, 1] + (node[j + 1, 1] + bwd[j + 1, c, 1]),
+                )
+                bwd[j, b, c] = low
+    return fwd, back, bwd
+
+
 def _viterbi(
     chi2: np.ndarray, acc: np.ndarray, anchor: int, anchor_c: int
 ) -> tuple[np.ndarray, float, np.ndarray]:
@@ -223,18 +265,7 @@ def _viterbi(
     node[anchor, 1 - anchor_c] = np.inf
     if m == 1:
         return np.array([anchor_c]), float(node[0, anchor_c]), node
-    # States: (candidate at j-1, candidate at j).
-    fwd = np.empty((m, 2, 2))
-    back = np.zeros((m, 2, 2), dtype=np.int8)
-    fwd[1] = node[0][:, None] + node[1][None, :]
-    for j in range(2, m):
-        tot = fwd[j - 1][:, :, None] + acc[j]  # (a, b, c)
-        back[j] = np.argmin(tot, axis=0)
-        fwd[j] = np.min(tot, axis=0) + node[j][None, :]
-    bwd = np.zeros((m, 2, 2))
-    for j in range(m - 2, 0, -1):
-        tot = acc[j + 1] + (node[j + 1][None, None, :] + bwd[j + 1][None, :, :])  # (b, c, d)
-        bwd[j] = np.min(tot, axis=2)
+    fwd, back, bwd = _viterbi_passes(node, np.ascontiguousarray(acc, dtype=np.float64))
     through = np.full((m, 2), np.inf)
     both = fwd + bwd  # (M, a, b): the cheapest path through the pair at (j-1, j)
     through[1:] = np.min(both[1:], axis=1)
@@ -323,30 +354,48 @@ def _noise_from_changes(residual: np.ndarray) -> float:
     return float(np.sqrt(np.sum(per[keep]) / np.sum(dof[keep])))
 
 
-def solve_head_pose(
+@dataclass(frozen=True)
+class ChosenPoses:
+    """The candidate chosen in every posed frame, before smoothing (`choose_poses`).
+
+    Attributes
+    ----------
+    raw_rot : (F, 3, 3), raw_trans_mm : (F, 3) the chosen poses (NaN where there is none).
+    noise_px : float, the tracking noise (`HeadPose.noise_px`).
+    """
+
+    raw_rot: np.ndarray
+    raw_trans_mm: np.ndarray
+    noise_px: float
+
+
+@dataclass(frozen=True)
+class _Choice:
+    """What `solve_head_pose` judges the chosen poses by: the candidates (`candidate_poses`),
+    the posed frames `idx` and the markers `seen` in them, the path's choice there, the
+    cheapest costs through each candidate, the neutral anchors' runs (cost, path, through),
+    cheapest first, and the margin between them."""
+
+    chosen: ChosenPoses
+    rot_c: np.ndarray
+    sse: np.ndarray
+    idx: np.ndarray
+    seen: np.ndarray
+    path: np.ndarray
+    through: np.ndarray
+    runs: list[tuple[float, np.ndarray, np.ndarray]]
+    margin: float
+
+
+def _choose(
     model: np.ndarray,
     xy: np.ndarray,
     k_mat: np.ndarray,
     neutral_index: int,
     fps: float,
     settings: PoseSettings,
-) -> HeadPose:
-    """The head pose of every frame from the rigid markers (see the module notes).
-
-    Parameters
-    ----------
-    model : (m, 3) rigid markers in head coordinates, mm (m ≥ 4).
-    xy : (F, m, 2) their undistorted image positions, px, NaN where not seen.
-    k_mat : (3, 3) intrinsics.
-    neutral_index : the neutral frame (must have a pose).
-    fps : frame rate (the continuity and smoothing scales are in seconds).
-    settings : PoseSettings
-
-    Raises
-    ------
-    ValueError
-        The neutral frame has fewer than 4 rigid markers.
-    """
+) -> _Choice:
+    """Steps 1 and 2 of the module notes: the candidates and the cheapest path through them."""
     f_n = len(xy)
     rot_c, trans_c, sse, residual = candidate_poses(model, xy, k_mat)
     posed = np.isfinite(sse[:, 0])
@@ -389,8 +438,61 @@ def solve_head_pose(
     raw_t = np.full((f_n, 3), np.nan)
     raw_r[idx] = rot_c[idx, path]
     raw_t[idx] = trans_c[idx, path]
+    chosen = ChosenPoses(raw_r, raw_t, noise)
+    return _Choice(chosen, rot_c, sse, idx, seen, path, through, runs, margin)
+
+
+def choose_poses(
+    model: np.ndarray,
+    xy: np.ndarray,
+    k_mat: np.ndarray,
+    neutral_index: int,
+    fps: float,
+    settings: PoseSettings,
+) -> ChosenPoses:
+    """The unsmoothed poses `solve_head_pose` chooses, and the tracking noise, without their
+    smoothing and quality (what a rigid model's adjustment starts from). Parameters and
+    raises as `solve_head_pose`."""
+    return _choose(model, xy, k_mat, neutral_index, fps, settings).chosen
+
+
+def solve_head_pose(
+    model: np.ndarray,
+    xy: np.ndarray,
+    k_mat: np.ndarray,
+    neutral_index: int,
+    fps: float,
+    settings: PoseSettings,
+) -> HeadPose:
+    """The head pose of every frame from the rigid markers (see the module notes).
+
+    Parameters
+    ----------
+    model : (m, 3) rigid markers in head coordinates, mm (m ≥ 4).
+    xy : (F, m, 2) their undistorted image positions, px, NaN where not seen.
+    k_mat : (3, 3) intrinsics.
+    neutral_index : the neutral frame (must have a pose).
+    fps : frame rate (the continuity and smoothing scales are in seconds).
+    settings : PoseSettings
+
+    Raises
+    ------
+    ValueError
+        The neutral frame has fewer than 4 rigid markers.
+    """
+    f_n = len(xy)
+    choice = _choose(model, xy, k_mat, neutral_index, fps, settings)
+    rot_c, idx, path, through, runs = (
+        choice.rot_c,
+        choice.idx,
+        choice.path,
+        choice.through,
+        choice.runs,
+    )
+    raw_r, raw_t, noise = choice.chosen.raw_rot, choice.chosen.raw_trans_mm, choice.chosen.noise_px
+    anchor = int(np.searchsorted(idx, neutral_index))
     reproj = np.full(f_n, np.nan)
-    reproj[idx] = np.sqrt(sse[idx, path] / seen)
+    reproj[idx] = np.sqrt(choice.sse[idx, path] / choice.seen)
     quality = np.full(f_n, int(PoseQuality.NONE), dtype=np.int64)
     quality[idx] = int(PoseQuality.OK)
     # Ambiguous: the other candidate of this frame, within reach of the best path's cost ...
@@ -399,7 +501,7 @@ def solve_head_pose(
     apart = _angle_deg(rot_c[idx, other], rot_c[idx, path])
     amb = (excess < AMBIGUOUS_CHI2) & (apart > settings.ambiguity_deg)
     # ... or the other neutral anchor's path, as cheap, with this frame's relative pose elsewhere.
-    if margin < AMBIGUOUS_CHI2:
+    if choice.margin < AMBIGUOUS_CHI2:
         alt = runs[1][1]
         r0, a0 = rot_c[neutral_index, path[anchor]], rot_c[neutral_index, alt[anchor]]
         rel = rot_c[idx, path] @ r0.T
@@ -425,4 +527,4 @@ def solve_head_pose(
     unc = (se_r[idx] > settings.uncertain_deg) | (se_t[idx] > settings.uncertain_mm)
     quality[idx[unc]] = int(PoseQuality.UNCERTAIN)
     quality[idx[amb]] = int(PoseQuality.AMBIGUOUS)
-    return HeadPose(rot, trans, raw_r, raw_t, reproj, se_r, se_t, quality, noise, margin)
+    return HeadPose(rot, trans, raw_r, raw_t, reproj, se_r, se_t, quality, noise, choice.margin)

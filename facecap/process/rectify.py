@@ -37,7 +37,13 @@ import numpy as np
 
 from facecap.errors import ParameterError
 from facecap.layout import Layout
-from facecap.process.headpose import HEAD_ON, HeadPose, PoseSettings, solve_head_pose
+from facecap.process.headpose import (
+    HEAD_ON,
+    HeadPose,
+    PoseSettings,
+    choose_poses,
+    solve_head_pose,
+)
 from facecap.process.subject import RigidFit, fit_rigid_model, neutral_plate, subject_layout
 
 #: pose3d refines marker depths from this much of the take's start (s) ...
@@ -427,15 +433,15 @@ def _rectify_pose3d(
             # Poses to adjust from: the plate as the neutral frame shows it, not the layout's
             # (a plate of another shape makes the layout's poses wrong by tens of degrees).
             plate = neutral_plate(xy[neutral_index, rig], k_mat, layout.xyz_mm[rig])
-            pose = solve_head_pose(plate, xy[:, rig], k_mat, neutral_index, fps, settings)
+            start = choose_poses(plate, xy[:, rig], k_mat, neutral_index, fps, settings)
             fit = fit_rigid_model(
                 xy[:, rig],
                 neutral_index,
                 k_mat,
-                pose.raw_rot,
-                pose.raw_trans_mm,
+                start.raw_rot,
+                start.raw_trans_mm,
                 plate,
-                pose.noise_px,
+                start.noise_px,
             )
             xyz = layout.xyz_mm.copy()
             xyz[rig] = fit.xyz_mm
