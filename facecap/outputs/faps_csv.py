@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 
 from facecap.fap import FAP_NAMES
+from facecap.fixedfmt import RowTemplate
 from facecap.outputs import TakeResults, Writer, register
-from facecap.process.export import NAN_FIELD
 
 
 def column_names(numbers: list[int]) -> list[str]:
@@ -22,22 +22,11 @@ def column_names(numbers: list[int]) -> list[str]:
 
 def write(result: TakeResults, path: Path) -> None:
     k = result.fap_values.shape[1]
-    # One %-format per row, NaN fields emptied after (as `facecap.process.export` does).
-    row = "%d,%.6f" + ",%.4f" * k
-    lines = "\n".join(
-        [
-            row % (f, t, *v)
-            for f, t, v in zip(
-                np.asarray(result.frame).tolist(),
-                np.asarray(result.time_s).tolist(),
-                result.fap_values.tolist(),
-                strict=True,
-            )
-        ]
-    )
+    values = np.column_stack([result.frame, result.time_s, result.fap_values]).astype(np.float64)
+    rows = RowTemplate("%d,%.6f" + ",%.4f" * k + "\n").text(values) if len(values) else b"\n"
     header = ",".join(["frame", "time", *column_names(result.fap_numbers)])
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        fh.write(header + "\n" + NAN_FIELD.sub("", lines) + "\n")
+    with open(path, "wb") as fh:
+        fh.write((header + "\n").encode() + rows)
 
 
 register(Writer("faps", ".faps.csv", write))

@@ -18,26 +18,50 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import TextIO
+from typing import BinaryIO
 
 import numpy as np
+
+from facecap.fixedfmt import RowTemplate
 
 TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status,hx,hy,hz,cx,cy,cz,sigma_px,sigma_mm"
 #: The columns after ``status``: head mm, camera mm, uncertainty.
 EXTRA_COLUMNS = 8
 
 
-def _fmt(v: np.ndarray, digits: int = 3) -> np.ndarray:
-    """Numbers with 3 decimals (1/1000 px) or `digits`, empty strings for NaN."""
-    out = np.char.mod(f"%.{digits}f", np.nan_to_num(v))
-    return np.where(np.isnan(v), "", out)
-
-
-#: A ``tracks.csv`` row after the marker's name: x … ry, status, hx … cz with 3 decimals
-#: (1/1000 px, µm), the uncertainties with 4 (they are hundredths).
-_TAIL = "%.3f," * 4 + "%s," + "%.3f," * 6 + "%.4f,%.4f"
+#: A ``tracks.csv`` row: frame, time, the marker's name, x … ry, status, hx … cz with 3 decimals
+#: (1/1000 px, µm), the uncertainties with 4 (they are hundredths); NaN fields empty.
+_ROW = "%d,%.6f,%s," + "%.3f," * 4 + "%s," + "%.3f," * 6 + "%.4f,%.4f\n"
 #: A number field that is NaN (formatted ``nan``), written empty.
 NAN_FIELD = re.compile(r"(?<![^,\n])nan(?=[,\n]|$)")
+#: Frames formatted at a time (bounded memory).
+_BLOCK_FRAMES = 2048
+
+
+def _tracks_template(names: Sequence[str]) -> RowTemplate:
+    """The row template; its words are the names, then ``tracked`` and ``lost``."""
+    return RowTemplate(_ROW, "", [*names, "tracked", "lost"])
+
+
+def _tracks_rows(
+    template: RowTemplate,
+    frame: np.ndarray,
+    time_s: np.ndarray,
+    xy: np.ndarray,
+    rxy: np.ndarray,
+    found: np.ndarray,
+    extra: np.ndarray,
+) -> bytes:
+    """The rows of frames (f,) with xy, rxy (f, n, 2), found (f, n), extra (f, n, 8)."""
+    f, n = found.shape
+    values = np.empty((f, n, 16))
+    values[..., 0] = np.asarray(frame, dtype=np.float64)[:, None]
+    values[..., 1] = np.asarray(time_s, dtype=np.float64)[:, None]
+    values[..., 2] = np.arange(n)
+    values[..., 3:5], values[..., 5:7] = xy, rxy
+    values[..., 7] = np.where(found, n, n + 1)  # the words after the names
+    values[..., 8:] = extra
+    return template.text(values.reshape(f * n, 16))
 
 
 class TracksWriter:
@@ -50,9 +74,10 @@ class TracksWriter:
     """
 
     def __init__(self, path: str | Path, names: Sequence[str], block_frames: int = 512):
-        self._fh: TextIO = open(path, "w", newline="", encoding="utf-8")
-        self._fh.write(TRACKS_HEADER + "\n")
+        self._fh: BinaryIO = open(path, "wb")
+        self._fh.write((TRACKS_HEADER + "\n").encode())
         self._names = list(names)
+        self._template = _tracks_template(self._names)
         self._block = block_frames
         self._rows: list[tuple[int, float, np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
         self._none = np.full((len(self._names), EXTRA_COLUMNS), np.nan)
@@ -75,28 +100,10 @@ class TracksWriter:
             self._flush()
 
     def _flush(self) -> None:
-        # One %-format per row's numbers (the same float formatting as f-strings), NaN fields
-        # emptied in one pass: a few times faster than formatting each number on its own.
         if not self._rows:
             return
-        k, n = len(self._rows), len(self._names)
-        nums = np.empty((k, n, 12))
-        found = np.empty((k, n), dtype=bool)
-        prefixes = []
-        for i, (frame, time_s, xy, rxy, ok, extra) in enumerate(self._rows):
-            nums[i, :, 0:2], nums[i, :, 2:4], nums[i, :, 4:] = xy, rxy, extra
-            found[i] = ok
-            head = f"{frame},{time_s:.6f},"
-            prefixes += [f"{head}{name}," for name in self._names]
-        words = np.where(found, "tracked", "lost").reshape(-1).tolist()
-        tails = "\n".join(
-            [
-                _TAIL % (v[0], v[1], v[2], v[3], word, *v[4:])
-                for v, word in zip(nums.reshape(-1, 12).tolist(), words, strict=True)
-            ]
-        )
-        cleaned = NAN_FIELD.sub("", tails).split("\n")
-        self._fh.write("".join([f"{p}{t}\n" for p, t in zip(prefixes, cleaned, strict=True)]))
+        cols = list(zip(*self._rows, strict=True))
+        self._fh.write(_tracks_rows(self._template, *(np.asarray(c) for c in cols)))
         self._rows.clear()
 
     def close(self) -> None:
@@ -117,15 +124,23 @@ def write_tracks(
     """A whole take's ``tracks.csv``: frame (F,), time_s (F,), xy (F, n, 2), rxy (F, n, 2) or
     None (head motion not removed: empty ``rx,ry``), found (F, n), extra (F, n, 8) or None
     (``hx`` … ``sigma_mm``; empty)."""
-    no_rxy = np.full((len(names), 2), np.nan)
-    writer = TracksWriter(path, names)
-    try:
-        for k in range(len(frame)):
-            r = no_rxy if rxy is None else rxy[k]
-            more = None if extra is None else extra[k]
-            writer.add(int(frame[k]), float(time_s[k]), xy[k], r, found[k], more)
-    finally:
-        writer.close()
+    template = _tracks_template(names)
+    f_n, n = len(frame), len(names)
+    with open(path, "wb") as fh:
+        fh.write((TRACKS_HEADER + "\n").encode())
+        for a in range(0, f_n, _BLOCK_FRAMES):
+            b = min(a + _BLOCK_FRAMES, f_n)
+            fh.write(
+                _tracks_rows(
+                    template,
+                    frame[a:b],
+                    time_s[a:b],
+                    xy[a:b],
+                    np.full((b - a, n, 2), np.nan) if rxy is None else rxy[a:b],
+                    found[a:b],
+                    np.full((b - a, n, EXTRA_COLUMNS), np.nan) if extra is None else extra[a:b],
+                )
+            )
 
 
 HEAD_HEADER = "frame,time,yaw,pitch,roll,tx,ty,tz"
@@ -154,20 +169,26 @@ def write_head_pose(
     about equally good explanation of the take puts the head elsewhere), ``uncertain`` (the
     standard error is over the threshold) or ``none`` (no pose).
     """
-    cols = [np.asarray(frame).astype(str), np.char.mod("%.6f", time_s)]
-    cols += [_fmt(np.asarray(ypr_deg)[:, i]) for i in range(3)]
-    cols += [_fmt(np.asarray(shift_mm)[:, i]) for i in range(3)]
-    header = HEAD_HEADER
+    f_n = len(frame)
+    template = "%d,%.6f" + ",%.3f" * 6
+    cols = [np.asarray(frame, dtype=np.float64), np.asarray(time_s, dtype=np.float64)]
+    cols += [np.asarray(ypr_deg)[:, i] for i in range(3)]
+    cols += [np.asarray(shift_mm)[:, i] for i in range(3)]
+    header, words = HEAD_HEADER, []
     if quality is not None:
-        reproj, se_deg, se_mm, words = quality
-        cols += [_fmt(np.asarray(v), 4) for v in (reproj, se_deg, se_mm)]
-        cols.append(np.asarray(words, dtype=str))
+        reproj, se_deg, se_mm, names = quality
+        cols += [np.asarray(v) for v in (reproj, se_deg, se_mm)]
+        where = {w: i for i, w in enumerate(dict.fromkeys(names))}
+        words = list(where)
+        cols.append(np.fromiter((where[w] for w in names), np.float64, f_n))
+        template += ",%.4f" * 3 + ",%s"
         header += "," + HEAD_QUALITY_COLUMNS
-    lines = cols[0]
-    for c in cols[1:]:
-        lines = np.char.add(np.char.add(lines, ","), c)
-    with open(path, "w", newline="", encoding="utf-8") as fh:
-        fh.write(header + "\n" + "\n".join(lines.tolist()) + "\n")
+    values = np.stack(cols, axis=1) if f_n else np.empty((0, len(cols)))
+    # Infinities as the largest finite numbers, as np.nan_to_num gives them.
+    values[:, 2:] = np.where(np.isinf(values[:, 2:]), np.nan_to_num(values[:, 2:]), values[:, 2:])
+    text = RowTemplate(template + "\n", "", words).text(values)
+    with open(path, "wb") as fh:
+        fh.write((header + "\n").encode() + (text if f_n else b"\n"))
 
 
 def read_tracks(path: str | Path) -> dict[str, np.ndarray]:

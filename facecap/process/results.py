@@ -45,6 +45,7 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.schema import register_schema
 
 from facecap import __version__
+from facecap.fixedfmt import RowTemplate
 from facecap.process.fapfile import atomic_output
 
 __all__ = [
@@ -115,18 +116,29 @@ def _number() -> dict[str, object]:
 
 
 class _JsonRows:
-    """One JSON object per frame from a %-template of its keys: a single format per frame
-    (NaN, formatted ``nan``, becomes ``null``; keys are names, so never ``:nan``)."""
+    """One JSON object per frame from a template of its keys (`facecap.fixedfmt`): NaN is
+    written ``null``, and an object of nulls only (`null_object`) ``null``."""
 
     def __init__(self, keys: Sequence[str], value: str, null_object: str | None = None) -> None:
-        self.template = "{" + ",".join(['"frame":%d'] + [f'"{k}":{value}' for k in keys]) + "}"
-        self.null_object = null_object
+        self.template = RowTemplate(
+            "{" + ",".join(['"frame":%d'] + [f'"{k}":{value}' for k in keys]) + "}", "null"
+        )
+        self.null_object = None if null_object is None else null_object.encode()
 
-    def __call__(self, frame: int, values: list[float]) -> bytes:
-        text = (self.template % (frame, *values)).replace(":nan", ":null")
+    def __call__(self, frame: np.ndarray, values: np.ndarray) -> list[bytes]:
+        """Every frame's object: frame (F,) and values (F, slots - 1)."""
+        f = len(frame)
+        if f == 0:
+            return []
+        both = np.empty((f, self.template.slots))
+        both[:, 0] = frame
+        both[:, 1:] = np.asarray(values).reshape(f, -1)
+        text, ends = self.template.rows(both)
+        starts = [0, *ends[:-1].tolist()]
+        rows = [text[a:b] for a, b in zip(starts, ends.tolist(), strict=True)]
         if self.null_object is not None:
-            text = text.replace(self.null_object, "null")
-        return text.encode()
+            rows = [r.replace(self.null_object, b"null") for r in rows]
+        return rows
 
 
 def _finite(values: np.ndarray) -> np.ndarray:
@@ -260,9 +272,9 @@ def write_results(
     head_keys = ("yaw", "pitch", "roll", "tx", "ty", "tz")
     head_rows = _JsonRows(head_keys, "%.4f")
     pose = (
-        _finite(np.concatenate([np.asarray(ypr_deg), np.asarray(shift_mm)], axis=1)).tolist()
+        _finite(np.concatenate([np.asarray(ypr_deg), np.asarray(shift_mm)], axis=1))
         if has_head
-        else []
+        else np.empty((f, 6))
     )
     tracked = found.sum(axis=1)
     has_pose = np.isfinite(ypr_deg).all(axis=1) if ypr_deg is not None else np.zeros(f, dtype=bool)
@@ -319,26 +331,32 @@ def write_results(
             {"software_version": __version__, "markers": ",".join(names), **(metadata or {})},
         )
         positions = shown.tolist()
-        rxy = _finite(rxy_px).reshape(f, 2 * n).tolist()
-        faps = _finite(fap_values).tolist()
+        rect_text = rect_rows(frame, _finite(rxy_px))
+        fap_text = fap_rows(frame, _finite(fap_values))
+        head_text = head_rows(frame, pose) if has_head else []
+        # A frame's quality object after its frame number, made once per pattern of lost points.
+        quality_tails: dict[tuple[bytes, bool], str] = {}
         for k in range(f):
             t = int(time_ns[k])
             seq = int(frame[k])
             markers, labels = overlays.frame(t, positions[k], found[k])
             writer.add_message(markers_ch, t, markers, t, seq)
             writer.add_message(labels_ch, t, labels, t, seq)
-            writer.add_message(rect_ch, t, rect_rows(seq, rxy[k]), t, seq)
-            writer.add_message(fap_ch, t, fap_rows(seq, faps[k]), t, seq)
-            quality = {
-                "frame": seq,
-                "tracked": int(tracked[k]),
-                "lost": int(n - tracked[k]),
-                "tracked_share": float(tracked[k]) / n,
-                "head_pose": bool(has_pose[k]),
-                "lost_points": name_array[~found[k]].tolist(),
-            }
-            writer.add_message(quality_ch, t, json.dumps(quality, allow_nan=False).encode(), t, seq)
+            writer.add_message(rect_ch, t, rect_text[k], t, seq)
+            writer.add_message(fap_ch, t, fap_text[k], t, seq)
+            pattern = (found[k].tobytes(), bool(has_pose[k]))
+            tail = quality_tails.get(pattern)
+            if tail is None:
+                quality = {
+                    "tracked": int(tracked[k]),
+                    "lost": int(n - tracked[k]),
+                    "tracked_share": float(tracked[k]) / n,
+                    "head_pose": bool(has_pose[k]),
+                    "lost_points": name_array[~found[k]].tolist(),
+                }
+                tail = quality_tails[pattern] = json.dumps(quality, allow_nan=False)[1:]
+            writer.add_message(quality_ch, t, f'{{"frame": {seq}, {tail}'.encode(), t, seq)
             if head_ch is not None:
-                writer.add_message(head_ch, t, head_rows(seq, pose[k]), t, seq)
+                writer.add_message(head_ch, t, head_text[k], t, seq)
         writer.finish()
     return Path(path)
