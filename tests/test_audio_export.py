@@ -153,7 +153,9 @@ def test_silence_and_audio_are_written_in_chunks(tmp_path, monkeypatch):
     monkeypatch.setattr(soundfile.SoundFile, "write", spy)
     result = export_wav(tmp_path / "long.mcap", tmp_path / "long.wav")
     assert result.padded_samples == 20 * RATE
-    assert max(sizes) <= audio_module._ZEROS_CHUNK and len(sizes) > 400
+    # Bounded writes, and blocks gathered into them (not a write per 400-sample block).
+    assert max(sizes) <= audio_module._ZEROS_CHUNK
+    assert sum(sizes) // audio_module._ZEROS_CHUNK <= len(sizes) < 400
     assert sum(sizes) == result.samples == 20 * RATE + 400 * BLOCK
 
 

@@ -31,6 +31,7 @@ __all__ = ["AudioExport", "SyncError", "export_wav", "find_click", "find_flash"]
 
 _NS = 1_000_000_000
 _ZEROS_CHUNK = 1 << 16  # frames of silence written at a time
+_WRITE_SAMPLES = _ZEROS_CHUNK  # frames gathered for one write, at most (unless one block is more)
 _FULL_SCALE = 32768
 _T = TypeVar("_T")
 
@@ -85,19 +86,38 @@ def _ns_to_samples(dt_ns: int, rate_hz: int) -> int:
 
 
 class _AlignedWriter:
-    """Writes an audio stream into a WAV, dropping its first ``skip`` samples (if > 0)."""
+    """Writes an audio stream into a WAV, dropping its first ``skip`` samples (if > 0).
+
+    Blocks are gathered and written `_WRITE_SAMPLES` at a time (a recorder's blocks are a few
+    hundred samples: a libsndfile call each would cost more than the samples); `flush`
+    writes what is left."""
 
     def __init__(self, wav: soundfile.SoundFile, channels: int, skip: int) -> None:
         self.wav, self.channels, self.skip = wav, channels, max(skip, 0)
         self.position = 0  # samples of the stream (audio and filled gaps) so far
         self.written = self.gaps = self.gap_samples = 0
+        self._pending: list[np.ndarray] = []
+        self._pending_samples = 0
+
+    def _write(self, block: np.ndarray) -> None:
+        if self._pending_samples + len(block) > _WRITE_SAMPLES:
+            self.flush()
+        self._pending.append(block)
+        self._pending_samples += len(block)
+        self.written += len(block)
+
+    def flush(self) -> None:
+        """Write the gathered samples."""
+        if self._pending:
+            self.wav.write(np.concatenate(self._pending))
+            self._pending.clear()
+            self._pending_samples = 0
 
     def pad(self, count: int) -> None:
         """Write ``count`` samples of silence before the stream (the audio starts late)."""
         for start in range(0, count, _ZEROS_CHUNK):
             n = min(_ZEROS_CHUNK, count - start)
-            self.wav.write(np.zeros((n, self.channels), dtype=np.int16))
-            self.written += n
+            self._write(np.zeros((n, self.channels), dtype=np.int16))
 
     def fill_gap(self, count: int) -> None:
         """Add ``count`` samples of silence to the stream, for lost blocks."""
@@ -114,8 +134,7 @@ class _AlignedWriter:
         drop = min(max(self.skip - self.position, 0), len(block))
         self.position += len(block)
         if drop < len(block):
-            self.wav.write(block[drop:])
-            self.written += len(block) - drop
+            self._write(block[drop:])
         return len(block) - drop
 
 
@@ -218,6 +237,7 @@ def export_wav(
                             out.fill_gap(_ns_to_samples(late, rate))
                         out.samples(block.samples)
                         block = next(blocks, None)
+                    out.flush()
             except soundfile.LibsndfileError as error:
                 # libsndfile says only "System error." for a failed write (a full disk).
                 raise ExportError(
