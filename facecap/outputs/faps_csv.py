@@ -12,7 +12,6 @@ from pathlib import Path
 import numpy as np
 
 from facecap.fap import FAP_NAMES
-from facecap.fixedfmt import RowTemplate
 from facecap.outputs import TakeResults, Writer, register
 
 
@@ -21,6 +20,8 @@ def column_names(numbers: list[int]) -> list[str]:
 
 
 def write(result: TakeResults, path: Path) -> None:
+    from facecap.fixedfmt import RowTemplate
+
     k = result.fap_values.shape[1]
     values = np.column_stack([result.frame, result.time_s, result.fap_values]).astype(np.float64)
     rows = RowTemplate("%d,%.6f" + ",%.4f" * k + "\n").text(values) if len(values) else b"\n"

@@ -18,11 +18,12 @@ from __future__ import annotations
 import re
 from collections.abc import Sequence
 from pathlib import Path
-from typing import BinaryIO
+from typing import TYPE_CHECKING, BinaryIO
 
 import numpy as np
 
-from facecap.fixedfmt import RowTemplate
+if TYPE_CHECKING:
+    from facecap.fixedfmt import RowTemplate
 
 TRACKS_HEADER = "frame,time,point,x,y,rx,ry,status,hx,hy,hz,cx,cy,cz,sigma_px,sigma_mm"
 #: The columns after ``status``: head mm, camera mm, uncertainty.
@@ -40,6 +41,8 @@ _BLOCK_FRAMES = 2048
 
 def _tracks_template(names: Sequence[str]) -> RowTemplate:
     """The row template; its words are the names, then ``tracked`` and ``lost``."""
+    from facecap.fixedfmt import RowTemplate  # numba: imported by the writers only
+
     return RowTemplate(_ROW, "", [*names, "tracked", "lost"])
 
 
@@ -186,6 +189,8 @@ def write_head_pose(
     values = np.stack(cols, axis=1) if f_n else np.empty((0, len(cols)))
     # Infinities as the largest finite numbers, as np.nan_to_num gives them.
     values[:, 2:] = np.where(np.isinf(values[:, 2:]), np.nan_to_num(values[:, 2:]), values[:, 2:])
+    from facecap.fixedfmt import RowTemplate
+
     text = RowTemplate(template + "\n", "", words).text(values)
     with open(path, "wb") as fh:
         fh.write((header + "\n").encode() + (text if f_n else b"\n"))

@@ -281,13 +281,16 @@ def write_fap(
     mask[nums - 1] = 1
     header = f"{FAP_VERSION} {_header_name(name)} {fps_int} {len(ints)}\n"
     mask_line = " ".join(map(str, mask)) + "\n"
-    with atomic_output(path) as tmp, open(tmp, "w", encoding="ascii", newline="\n") as f:
-        f.write(header)
+    from facecap.fixedfmt import RowTemplate  # numba: not for every importer of this module
+
+    # Each frame: the mask line, then the frame number and its values.
+    rows = RowTemplate(mask_line + "%d" + " %d" * ints.shape[1] + "\n")
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        f.write(header.encode("ascii"))
         for start in range(0, len(ints), 4096):  # format a block of frames at a time
-            block = ints[start : start + 4096].astype(np.int64)
-            frames = np.arange(start, start + len(block))[:, None]
-            rows = np.char.mod("%d", np.hstack([frames, block]))
-            f.writelines(mask_line + " ".join(row) + "\n" for row in rows)
+            block = ints[start : start + 4096]
+            frames = np.arange(start, start + len(block), dtype=np.float64)[:, None]
+            f.write(rows.text(np.hstack([frames, block])))
 
 
 def resample_faps(
