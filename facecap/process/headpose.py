@@ -325,16 +325,27 @@ def _pose_se(
     the rotation (degrees) and translation (mm) blocks of (JᵀJ)⁻¹."""
     f_n = len(xy)
     se_r, se_t = np.full(f_n, np.nan), np.full(f_n, np.nan)
-    for k in np.flatnonzero(~np.isnan(rot[:, 0, 0])):
+    posed = np.flatnonzero(~np.isnan(rot[:, 0, 0]))
+    normal = np.empty((len(posed), 6, 6))
+    for i, k in enumerate(posed.tolist()):
         ok = ~np.isnan(xy[k, :, 0])
         _, jac = cv2.projectPoints(model[ok], cv2.Rodrigues(rot[k])[0], trans[k], k_mat, None)
         j6 = jac[:, :6]
-        try:
-            cov = np.linalg.inv(j6.T @ j6)
-        except np.linalg.LinAlgError:
-            continue
-        se_r[k] = np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3])[-1]))
-        se_t[k] = np.sqrt(np.linalg.eigvalsh(cov[3:, 3:])[-1])
+        normal[i] = j6.T @ j6
+    # LAPACK runs matrix by matrix over a stack: the same numbers as one call per frame.
+    try:
+        cov = np.linalg.inv(normal)
+        good = np.ones(len(posed), dtype=bool)
+    except np.linalg.LinAlgError:  # a singular one among them: find it
+        cov, good = np.empty_like(normal), np.zeros(len(posed), dtype=bool)
+        for i in range(len(posed)):
+            try:
+                cov[i], good[i] = np.linalg.inv(normal[i]), True
+            except np.linalg.LinAlgError:
+                continue
+    cov = cov[good]
+    se_r[posed[good]] = np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:, :3, :3])[:, -1]))
+    se_t[posed[good]] = np.sqrt(np.linalg.eigvalsh(cov[:, 3:, 3:])[:, -1])
     return se_r, se_t
 
 
