@@ -137,6 +137,43 @@ def _plane_frame(model: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return c, a, float(np.max(np.abs((model - c) @ a[2])))
 
 
+@njit(cache=True, nogil=True)
+def _sum_squares(residual: np.ndarray, seen: np.ndarray, made: np.ndarray) -> np.ndarray:
+    """(F, 2) the sum of squared residuals (F, 2, m, 2) over the `seen` (F, m) markers of each
+    `made` (F, 2) candidate, inf for the others; added as NumPy's ``np.sum`` adds a short row
+    (pairwise, eight at a time), so that the sums are the ones it gives."""
+    f_n, _, m, _ = residual.shape
+    out = np.full((f_n, 2), np.inf)
+    row = np.empty(2 * m)
+    for k in range(f_n):
+        for j in range(2):
+            if not made[k, j]:
+                continue
+            n = 0
+            for i in range(m):
+                if seen[k, i]:
+                    row[n] = residual[k, j, i, 0] ** 2
+                    row[n + 1] = residual[k, j, i, 1] ** 2
+                    n += 2
+            if n < 8:
+                total = -0.0
+                for i in range(n):
+                    total += row[i]
+            else:
+                r = row[:8].copy()
+                i = 8
+                while i < n - n % 8:
+                    for q in range(8):
+                        r[q] += row[i + q]
+                    i += 8
+                total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+                while i < n:
+                    total += row[i]
+                    i += 1
+            out[k, j] = total
+    return out
+
+
 def candidate_poses(
     model: np.ndarray, xy: np.ndarray, k_mat: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -154,38 +191,39 @@ def candidate_poses(
         (inf for a missing candidate: fewer than 4 markers seen, or both solutions the same),
     residual : (F, 2, m, 2) reprojection minus image position, px (NaN where not seen).
     """
-    f_n = len(xy)
+    f_n, m = xy.shape[:2]
     rot = np.tile(np.eye(3), (f_n, 2, 1, 1))
     trans = np.zeros((f_n, 2, 3))
-    sse = np.full((f_n, 2), np.inf)
-    residual = np.full((f_n, 2, *xy.shape[1:]), np.nan)
+    proj = np.full((f_n, 2, m, 2), np.nan)
+    made = np.zeros((f_n, 2), dtype=bool)
     c, a, flat = _plane_frame(model)
     planar_model = (model - c) @ a.T
     planar_model[:, 2] = 0.0
-    for k in range(f_n):
-        ok = ~np.isnan(xy[k, :, 0])
-        if ok.sum() < 4:
-            continue
-        img = np.ascontiguousarray(xy[k, ok])
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            planar_model[ok], img, k_mat, None, flags=cv2.SOLVEPNP_IPPE
-        )
+    points = np.ascontiguousarray(xy, dtype=np.float64)
+    seen = ~np.isnan(points[..., 0])
+    counts = seen.sum(axis=1)
+    for k in np.flatnonzero(counts >= 4).tolist():
+        if counts[k] == m:  # every marker: no copies to make
+            ok, img, flat_k, model_k = slice(None), points[k], planar_model, model
+        else:
+            ok = seen[k]
+            img, flat_k, model_k = np.ascontiguousarray(points[k, ok]), planar_model[ok], model[ok]
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(flat_k, img, k_mat, None, flags=cv2.SOLVEPNP_IPPE)
         for j, (rv, tv) in enumerate(zip(rvecs[:2], tvecs[:2], strict=True)):
-            rp, _ = cv2.Rodrigues(rv)
-            r = rp @ a
+            r = cv2.Rodrigues(rv)[0] @ a
             t = tv.ravel() - r @ c
             if flat > PLANAR_MM:
                 rv2, tv2 = cv2.solvePnPRefineLM(
-                    model[ok], img, k_mat, None, cv2.Rodrigues(r)[0], t.reshape(3, 1).copy()
+                    model_k, img, k_mat, None, cv2.Rodrigues(r)[0], t.reshape(3, 1).copy()
                 )
                 r, t = cv2.Rodrigues(rv2)[0], tv2.ravel()
             if j == 1 and np.linalg.norm(r - rot[k, 0]) < 1e-6:
                 continue  # both converged to one pose
-            proj, _ = cv2.projectPoints(model[ok], cv2.Rodrigues(r)[0], t, k_mat, None)
-            rot[k, j], trans[k, j] = r, t
-            residual[k, j, ok] = proj.reshape(-1, 2) - img
-            sse[k, j] = float(np.sum(residual[k, j, ok] ** 2))
-    return rot, trans, sse, residual
+            p, _ = cv2.projectPoints(model_k, cv2.Rodrigues(r)[0], t, k_mat, None)
+            rot[k, j], trans[k, j], made[k, j] = r, t, True
+            proj[k, j, ok] = p.reshape(-1, 2)
+    residual = proj - points[:, None]
+    return rot, trans, _sum_squares(residual, seen, made), residual
 
 
 def _accel_costs(
