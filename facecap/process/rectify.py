@@ -349,7 +349,7 @@ def _lowpass(v: np.ndarray, frames: int) -> np.ndarray:
 def _refine_depths(
     depth: np.ndarray,
     soft: np.ndarray,
-    to_plane: Callable[[np.ndarray], np.ndarray],
+    on_plane: Callable[[float, int], np.ndarray],
     project0: Callable[[np.ndarray], np.ndarray],
     params: RectifyParams,
     fps: float,
@@ -373,10 +373,8 @@ def _refine_depths(
     for i in soft:
         z = depth.copy()
         for _ in range(DEPTH_STEPS):
-            r0 = project0(to_plane(z)[:, i])
-            zz = z.copy()
-            zz[i] += 1.0
-            a = project0(to_plane(zz)[:, i]) - r0  # parallax per mm of depth
+            r0 = project0(on_plane(z[i], i))
+            a = project0(on_plane(z[i] + 1.0, i)) - r0  # parallax per mm of depth
             lr, la = _lowpass(r0, frames), _lowpass(a, frames)
             if not np.isfinite(lr).any():
                 break  # never seen: no parallax to measure its depth by
@@ -498,10 +496,12 @@ def _rectify_pose3d(
         span = slice(0, min(f_n, int(REFINE_SECONDS * fps)))
         span_rays = rays(span)  # the same for every depth tried
 
-        def plane_span(z: np.ndarray) -> np.ndarray:
-            return to_plane(z, span, span_rays)
+        def on_plane(z: float, i: int) -> np.ndarray:
+            """(f, 3) marker i's `to_plane` over the span, at depth z (the others' unused)."""
+            f_c, d_head, c_z, d_z = span_rays
+            return f_c + ((z - c_z) / d_z[:, i])[:, None] * d_head[:, i]
 
-        depth, depth_se = _refine_depths(depth, soft, plane_span, project0, params, fps)
+        depth, depth_se = _refine_depths(depth, soft, on_plane, project0, params, fps)
     else:
         depth_se = np.full(len(depth), np.nan)
     # Back onto the face and into the neutral view, a block of frames at a time.
