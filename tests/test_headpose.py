@@ -108,3 +108,32 @@ def test_a_model_that_is_not_the_subjects_is_not_taken_for_tracking_noise():
     assert np.median(pose.reproj_px) > 10 * 0.02  # the misfit shows where it belongs ...
     assert 0.7 * 0.02 < pose.noise_px < 1.3 * 0.02  # ... not in the noise
     assert np.all(pose.quality == PoseQuality.OK)
+
+
+def test_candidates_residuals_and_sums_are_the_reprojections_own():
+    """Residuals against OpenCV's projection of each candidate, and their sums of squares as
+    NumPy adds them, with markers lost and a fifth marker off the plate (the fit refined)."""
+    import cv2
+
+    xy4, _ = still_plate(40, 0.05, 9)
+    model = np.concatenate([PLATE, [[0.0, 20.0, 15.0]]])
+    r, t = CAMERA.head_to_camera(np.zeros(3), np.zeros(3))
+    fifth = CAMERA.project(model[4:] @ r.T + t)
+    xy = np.concatenate([xy4, np.broadcast_to(fifth, (40, 1, 2))], axis=1)
+    rng = np.random.default_rng(10)
+    xy[rng.random((40, 5)) < 0.15] = np.nan
+    rot, trans, sse, residual = candidate_poses(model, xy, CAMERA.matrix)
+    for k in range(40):
+        seen = ~np.isnan(xy[k, :, 0])
+        for j in range(2):
+            if seen.sum() < 4 or not np.isfinite(sse[k, j]):
+                assert np.isinf(sse[k, j]) and np.isnan(residual[k, j]).all()
+                continue
+            proj, _ = cv2.projectPoints(
+                model[seen], cv2.Rodrigues(rot[k, j])[0], trans[k, j], CAMERA.matrix, None
+            )
+            res = residual[k, j, seen]
+            np.testing.assert_array_equal(res, proj.reshape(-1, 2) - xy[k, seen])
+            assert np.isnan(residual[k, j, ~seen]).all()
+            assert sse[k, j] == np.sum(res**2)
+    assert np.isfinite(sse[:, 0]).sum() > 20
