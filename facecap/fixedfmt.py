@@ -29,6 +29,8 @@ _POW10 = 10.0 ** np.arange(10)
 _SPLIT = 134217729.0
 #: Below this, a scaled value, its integer part and the half between integers are exact.
 _EXACT = 2.0**52
+#: Scratch text of one call of the compiled loop, at most (bytes).
+_BLOCK_BYTES = 16 << 20
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -222,6 +224,16 @@ class RowTemplate:
         v = np.ascontiguousarray(values, dtype=np.float64)
         if v.ndim != 2 or v.shape[1] != self.slots:
             raise ValueError(f"values of shape {v.shape}; the template has {self.slots} slots")
+        block = max(_BLOCK_BYTES // self._compiled.row_bytes, 1)  # bounded scratch memory
+        texts, ends, at = [], [], 0
+        for a in range(0, len(v), block):
+            text, end = self._block(v[a : a + block])
+            texts.append(text)
+            ends.append(end + at)
+            at += len(text)
+        return b"".join(texts), (np.concatenate(ends) if ends else np.empty(0, np.int64))
+
+    def _block(self, v: np.ndarray) -> tuple[bytes, np.ndarray]:
         c = self._compiled
         text, ends, redo = _render(
             v,

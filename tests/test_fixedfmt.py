@@ -58,3 +58,19 @@ def test_a_template_with_other_slots_is_refused():
         RowTemplate("%5.2f,%d")
     with pytest.raises(ValueError, match="slots"):
         RowTemplate("%d,%d").rows(np.zeros((2, 3)))
+
+
+def test_rows_written_in_blocks_are_the_same(monkeypatch):
+    import facecap.fixedfmt as fixedfmt
+
+    rng = np.random.default_rng(7)
+    values = rng.normal(0, 100, (1000, 3))
+    values[[5, 500, 999], 1] = [np.inf, np.nan, -np.inf]  # rows left to %
+    template = RowTemplate("%.3f,%.4f,%d\n")
+    whole = template.rows(values)
+    monkeypatch.setattr(fixedfmt, "_BLOCK_BYTES", 1000)  # a dozen rows a block
+    text, ends = template.rows(values)
+    assert text == whole[0] and ends.tolist() == whole[1].tolist()
+    assert b"inf" in text
+    empty, no_ends = template.rows(np.empty((0, 3)))
+    assert empty == b"" and len(no_ends) == 0
