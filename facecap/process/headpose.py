@@ -29,6 +29,7 @@ from enum import IntEnum
 
 import cv2
 import numpy as np
+from numba import njit
 from scipy.signal import savgol_coeffs, savgol_filter
 from scipy.spatial.transform import Rotation
 
@@ -136,6 +137,43 @@ def _plane_frame(model: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     return c, a, float(np.max(np.abs((model - c) @ a[2])))
 
 
+@njit(cache=True, nogil=True)
+def _sum_squares(residual: np.ndarray, seen: np.ndarray, made: np.ndarray) -> np.ndarray:
+    """(F, 2) the sum of squared residuals (F, 2, m, 2) over the `seen` (F, m) markers of each
+    `made` (F, 2) candidate, inf for the others; added as NumPy's ``np.sum`` adds a short row
+    (pairwise, eight at a time), so that the sums are the ones it gives."""
+    f_n, _, m, _ = residual.shape
+    out = np.full((f_n, 2), np.inf)
+    row = np.empty(2 * m)
+    for k in range(f_n):
+        for j in range(2):
+            if not made[k, j]:
+                continue
+            n = 0
+            for i in range(m):
+                if seen[k, i]:
+                    row[n] = residual[k, j, i, 0] ** 2
+                    row[n + 1] = residual[k, j, i, 1] ** 2
+                    n += 2
+            if n < 8:
+                total = -0.0
+                for i in range(n):
+                    total += row[i]
+            else:
+                r = row[:8].copy()
+                i = 8
+                while i < n - n % 8:
+                    for q in range(8):
+                        r[q] += row[i + q]
+                    i += 8
+                total = ((r[0] + r[1]) + (r[2] + r[3])) + ((r[4] + r[5]) + (r[6] + r[7]))
+                while i < n:
+                    total += row[i]
+                    i += 1
+            out[k, j] = total
+    return out
+
+
 def candidate_poses(
     model: np.ndarray, xy: np.ndarray, k_mat: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -153,38 +191,39 @@ def candidate_poses(
         (inf for a missing candidate: fewer than 4 markers seen, or both solutions the same),
     residual : (F, 2, m, 2) reprojection minus image position, px (NaN where not seen).
     """
-    f_n = len(xy)
+    f_n, m = xy.shape[:2]
     rot = np.tile(np.eye(3), (f_n, 2, 1, 1))
     trans = np.zeros((f_n, 2, 3))
-    sse = np.full((f_n, 2), np.inf)
-    residual = np.full((f_n, 2, *xy.shape[1:]), np.nan)
+    proj = np.full((f_n, 2, m, 2), np.nan)
+    made = np.zeros((f_n, 2), dtype=bool)
     c, a, flat = _plane_frame(model)
     planar_model = (model - c) @ a.T
     planar_model[:, 2] = 0.0
-    for k in range(f_n):
-        ok = ~np.isnan(xy[k, :, 0])
-        if ok.sum() < 4:
-            continue
-        img = np.ascontiguousarray(xy[k, ok])
-        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(
-            planar_model[ok], img, k_mat, None, flags=cv2.SOLVEPNP_IPPE
-        )
+    points = np.ascontiguousarray(xy, dtype=np.float64)
+    seen = ~np.isnan(points[..., 0])
+    counts = seen.sum(axis=1)
+    for k in np.flatnonzero(counts >= 4).tolist():
+        if counts[k] == m:  # every marker: no copies to make
+            ok, img, flat_k, model_k = slice(None), points[k], planar_model, model
+        else:
+            ok = seen[k]
+            img, flat_k, model_k = np.ascontiguousarray(points[k, ok]), planar_model[ok], model[ok]
+        _, rvecs, tvecs, _ = cv2.solvePnPGeneric(flat_k, img, k_mat, None, flags=cv2.SOLVEPNP_IPPE)
         for j, (rv, tv) in enumerate(zip(rvecs[:2], tvecs[:2], strict=True)):
-            rp, _ = cv2.Rodrigues(rv)
-            r = rp @ a
+            r = cv2.Rodrigues(rv)[0] @ a
             t = tv.ravel() - r @ c
             if flat > PLANAR_MM:
                 rv2, tv2 = cv2.solvePnPRefineLM(
-                    model[ok], img, k_mat, None, cv2.Rodrigues(r)[0], t.reshape(3, 1).copy()
+                    model_k, img, k_mat, None, cv2.Rodrigues(r)[0], t.reshape(3, 1).copy()
                 )
                 r, t = cv2.Rodrigues(rv2)[0], tv2.ravel()
             if j == 1 and np.linalg.norm(r - rot[k, 0]) < 1e-6:
                 continue  # both converged to one pose
-            proj, _ = cv2.projectPoints(model[ok], cv2.Rodrigues(r)[0], t, k_mat, None)
-            rot[k, j], trans[k, j] = r, t
-            residual[k, j, ok] = proj.reshape(-1, 2) - img
-            sse[k, j] = float(np.sum(residual[k, j, ok] ** 2))
-    return rot, trans, sse, residual
+            p, _ = cv2.projectPoints(model_k, cv2.Rodrigues(r)[0], t, k_mat, None)
+            rot[k, j], trans[k, j], made[k, j] = r, t, True
+            proj[k, j, ok] = p.reshape(-1, 2)
+    residual = proj - points[:, None]
+    return rot, trans, _sum_squares(residual, seen, made), residual
 
 
 def _accel_costs(
@@ -210,6 +249,47 @@ def _accel_costs(
     return cost
 
 
+@njit(cache=True, nogil=True)
+def _min2(x0: float, x1: float) -> tuple[float, int]:
+    """The smaller of two costs and its index, as NumPy's min and argmin take them (NaN wins,
+    the first of equals)."""
+    if np.isnan(x0):
+        return x0, 0
+    if np.isnan(x1) or x1 < x0:
+        return x1, 1
+    return x0, 0
+
+
+@njit(cache=True, nogil=True)
+def _viterbi_passes(node: np.ndarray, acc: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The forward pass (fwd (M, a, b), back (M, b, c) int8) and backward pass (bwd (M, a, b))
+    of `_viterbi` over pair states (candidate at j-1, candidate at j); M ≥ 2."""
+    m = len(node)
+    fwd = np.empty((m, 2, 2))
+    back = np.zeros((m, 2, 2), dtype=np.int8)
+    for a in range(2):
+        for b in range(2):
+            fwd[1, a, b] = node[0, a] + node[1, b]
+    for j in range(2, m):
+        for b in range(2):
+            for c in range(2):
+                low, arg = _min2(
+                    fwd[j - 1, 0, b] + acc[j, 0, b, c], fwd[j - 1, 1, b] + acc[j, 1, b, c]
+                )
+                back[j, b, c] = arg
+                fwd[j, b, c] = low + node[j, c]
+    bwd = np.zeros((m, 2, 2))
+    for j in range(m - 2, 0, -1):
+        for b in range(2):
+            for c in range(2):
+                low, _ = _min2(
+                    acc[j + 1, b, c, 0] + (node[j + 1, 0] + bwd[j + 1, c, 0]),
+                    acc[j + 1, b, c, 1] + (node[j + 1, 1] + bwd[j + 1, c, 1]),
+                )
+                bwd[j, b, c] = low
+    return fwd, back, bwd
+
+
 def _viterbi(
     chi2: np.ndarray, acc: np.ndarray, anchor: int, anchor_c: int
 ) -> tuple[np.ndarray, float, np.ndarray]:
@@ -223,18 +303,7 @@ def _viterbi(
     node[anchor, 1 - anchor_c] = np.inf
     if m == 1:
         return np.array([anchor_c]), float(node[0, anchor_c]), node
-    # States: (candidate at j-1, candidate at j).
-    fwd = np.empty((m, 2, 2))
-    back = np.zeros((m, 2, 2), dtype=np.int8)
-    fwd[1] = node[0][:, None] + node[1][None, :]
-    for j in range(2, m):
-        tot = fwd[j - 1][:, :, None] + acc[j]  # (a, b, c)
-        back[j] = np.argmin(tot, axis=0)
-        fwd[j] = np.min(tot, axis=0) + node[j][None, :]
-    bwd = np.zeros((m, 2, 2))
-    for j in range(m - 2, 0, -1):
-        tot = acc[j + 1] + (node[j + 1][None, None, :] + bwd[j + 1][None, :, :])  # (b, c, d)
-        bwd[j] = np.min(tot, axis=2)
+    fwd, back, bwd = _viterbi_passes(node, np.ascontiguousarray(acc, dtype=np.float64))
     through = np.full((m, 2), np.inf)
     both = fwd + bwd  # (M, a, b): the cheapest path through the pair at (j-1, j)
     through[1:] = np.min(both[1:], axis=1)
@@ -294,16 +363,27 @@ def _pose_se(
     the rotation (degrees) and translation (mm) blocks of (JᵀJ)⁻¹."""
     f_n = len(xy)
     se_r, se_t = np.full(f_n, np.nan), np.full(f_n, np.nan)
-    for k in np.flatnonzero(~np.isnan(rot[:, 0, 0])):
+    posed = np.flatnonzero(~np.isnan(rot[:, 0, 0]))
+    normal = np.empty((len(posed), 6, 6))
+    for i, k in enumerate(posed.tolist()):
         ok = ~np.isnan(xy[k, :, 0])
         _, jac = cv2.projectPoints(model[ok], cv2.Rodrigues(rot[k])[0], trans[k], k_mat, None)
         j6 = jac[:, :6]
-        try:
-            cov = np.linalg.inv(j6.T @ j6)
-        except np.linalg.LinAlgError:
-            continue
-        se_r[k] = np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:3, :3])[-1]))
-        se_t[k] = np.sqrt(np.linalg.eigvalsh(cov[3:, 3:])[-1])
+        normal[i] = j6.T @ j6
+    # LAPACK runs matrix by matrix over a stack: the same numbers as one call per frame.
+    try:
+        cov = np.linalg.inv(normal)
+        good = np.ones(len(posed), dtype=bool)
+    except np.linalg.LinAlgError:  # a singular one among them: find it
+        cov, good = np.empty_like(normal), np.zeros(len(posed), dtype=bool)
+        for i in range(len(posed)):
+            try:
+                cov[i], good[i] = np.linalg.inv(normal[i]), True
+            except np.linalg.LinAlgError:
+                continue
+    cov = cov[good]
+    se_r[posed[good]] = np.degrees(np.sqrt(np.linalg.eigvalsh(cov[:, :3, :3])[:, -1]))
+    se_t[posed[good]] = np.sqrt(np.linalg.eigvalsh(cov[:, 3:, 3:])[:, -1])
     return se_r, se_t
 
 
@@ -323,30 +403,48 @@ def _noise_from_changes(residual: np.ndarray) -> float:
     return float(np.sqrt(np.sum(per[keep]) / np.sum(dof[keep])))
 
 
-def solve_head_pose(
+@dataclass(frozen=True)
+class ChosenPoses:
+    """The candidate chosen in every posed frame, before smoothing (`choose_poses`).
+
+    Attributes
+    ----------
+    raw_rot : (F, 3, 3), raw_trans_mm : (F, 3) the chosen poses (NaN where there is none).
+    noise_px : float, the tracking noise (`HeadPose.noise_px`).
+    """
+
+    raw_rot: np.ndarray
+    raw_trans_mm: np.ndarray
+    noise_px: float
+
+
+@dataclass(frozen=True)
+class _Choice:
+    """What `solve_head_pose` judges the chosen poses by: the candidates (`candidate_poses`),
+    the posed frames `idx` and the markers `seen` in them, the path's choice there, the
+    cheapest costs through each candidate, the neutral anchors' runs (cost, path, through),
+    cheapest first, and the margin between them."""
+
+    chosen: ChosenPoses
+    rot_c: np.ndarray
+    sse: np.ndarray
+    idx: np.ndarray
+    seen: np.ndarray
+    path: np.ndarray
+    through: np.ndarray
+    runs: list[tuple[float, np.ndarray, np.ndarray]]
+    margin: float
+
+
+def _choose(
     model: np.ndarray,
     xy: np.ndarray,
     k_mat: np.ndarray,
     neutral_index: int,
     fps: float,
     settings: PoseSettings,
-) -> HeadPose:
-    """The head pose of every frame from the rigid markers (see the module notes).
-
-    Parameters
-    ----------
-    model : (m, 3) rigid markers in head coordinates, mm (m ≥ 4).
-    xy : (F, m, 2) their undistorted image positions, px, NaN where not seen.
-    k_mat : (3, 3) intrinsics.
-    neutral_index : the neutral frame (must have a pose).
-    fps : frame rate (the continuity and smoothing scales are in seconds).
-    settings : PoseSettings
-
-    Raises
-    ------
-    ValueError
-        The neutral frame has fewer than 4 rigid markers.
-    """
+) -> _Choice:
+    """Steps 1 and 2 of the module notes: the candidates and the cheapest path through them."""
     f_n = len(xy)
     rot_c, trans_c, sse, residual = candidate_poses(model, xy, k_mat)
     posed = np.isfinite(sse[:, 0])
@@ -389,8 +487,61 @@ def solve_head_pose(
     raw_t = np.full((f_n, 3), np.nan)
     raw_r[idx] = rot_c[idx, path]
     raw_t[idx] = trans_c[idx, path]
+    chosen = ChosenPoses(raw_r, raw_t, noise)
+    return _Choice(chosen, rot_c, sse, idx, seen, path, through, runs, margin)
+
+
+def choose_poses(
+    model: np.ndarray,
+    xy: np.ndarray,
+    k_mat: np.ndarray,
+    neutral_index: int,
+    fps: float,
+    settings: PoseSettings,
+) -> ChosenPoses:
+    """The unsmoothed poses `solve_head_pose` chooses, and the tracking noise, without their
+    smoothing and quality (what a rigid model's adjustment starts from). Parameters and
+    raises as `solve_head_pose`."""
+    return _choose(model, xy, k_mat, neutral_index, fps, settings).chosen
+
+
+def solve_head_pose(
+    model: np.ndarray,
+    xy: np.ndarray,
+    k_mat: np.ndarray,
+    neutral_index: int,
+    fps: float,
+    settings: PoseSettings,
+) -> HeadPose:
+    """The head pose of every frame from the rigid markers (see the module notes).
+
+    Parameters
+    ----------
+    model : (m, 3) rigid markers in head coordinates, mm (m ≥ 4).
+    xy : (F, m, 2) their undistorted image positions, px, NaN where not seen.
+    k_mat : (3, 3) intrinsics.
+    neutral_index : the neutral frame (must have a pose).
+    fps : frame rate (the continuity and smoothing scales are in seconds).
+    settings : PoseSettings
+
+    Raises
+    ------
+    ValueError
+        The neutral frame has fewer than 4 rigid markers.
+    """
+    f_n = len(xy)
+    choice = _choose(model, xy, k_mat, neutral_index, fps, settings)
+    rot_c, idx, path, through, runs = (
+        choice.rot_c,
+        choice.idx,
+        choice.path,
+        choice.through,
+        choice.runs,
+    )
+    raw_r, raw_t, noise = choice.chosen.raw_rot, choice.chosen.raw_trans_mm, choice.chosen.noise_px
+    anchor = int(np.searchsorted(idx, neutral_index))
     reproj = np.full(f_n, np.nan)
-    reproj[idx] = np.sqrt(sse[idx, path] / seen)
+    reproj[idx] = np.sqrt(choice.sse[idx, path] / choice.seen)
     quality = np.full(f_n, int(PoseQuality.NONE), dtype=np.int64)
     quality[idx] = int(PoseQuality.OK)
     # Ambiguous: the other candidate of this frame, within reach of the best path's cost ...
@@ -399,7 +550,7 @@ def solve_head_pose(
     apart = _angle_deg(rot_c[idx, other], rot_c[idx, path])
     amb = (excess < AMBIGUOUS_CHI2) & (apart > settings.ambiguity_deg)
     # ... or the other neutral anchor's path, as cheap, with this frame's relative pose elsewhere.
-    if margin < AMBIGUOUS_CHI2:
+    if choice.margin < AMBIGUOUS_CHI2:
         alt = runs[1][1]
         r0, a0 = rot_c[neutral_index, path[anchor]], rot_c[neutral_index, alt[anchor]]
         rel = rot_c[idx, path] @ r0.T
@@ -425,4 +576,4 @@ def solve_head_pose(
     unc = (se_r[idx] > settings.uncertain_deg) | (se_t[idx] > settings.uncertain_mm)
     quality[idx[unc]] = int(PoseQuality.UNCERTAIN)
     quality[idx[amb]] = int(PoseQuality.AMBIGUOUS)
-    return HeadPose(rot, trans, raw_r, raw_t, reproj, se_r, se_t, quality, noise, margin)
+    return HeadPose(rot, trans, raw_r, raw_t, reproj, se_r, se_t, quality, noise, choice.margin)
