@@ -14,8 +14,11 @@ import io
 import os
 import struct
 import zlib
+from collections import deque
 from collections.abc import Callable, Iterator, Mapping
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
+from itertools import islice
 from pathlib import Path
 from typing import Any, cast
 
@@ -325,8 +328,9 @@ def indexed_messages(
     """Yield the messages of ``wanted`` channels in log-time order, chunk by chunk through the
     index: each chunk read, checked (:func:`decompress_chunk`) and parsed here.
 
-    Chunks whose times overlap are merged: a chunk is opened only when its start time is
-    reached, so at most the overlapping chunks are in memory at once.
+    Chunks whose times overlap are merged: a chunk is parsed only when its start time is
+    reached, so at most the overlapping chunks (and the ``READ_AHEAD_CHUNKS`` read ahead) are in
+    memory at once.
 
     Parameters
     ----------
@@ -338,18 +342,22 @@ def indexed_messages(
         (c for c in chunk_indexes if wanted.keys() & c.message_index_offsets.keys()),
         key=lambda c: (c.message_start_time, c.chunk_start_offset),
     )
+    # Sorted by start time: the chunks from the first that starts at or after `stop_ns` are
+    # all past it.
+    todo = [
+        c
+        for c in chunks
+        if (stop_ns is None or c.message_start_time < stop_ns)
+        and (start_ns is None or c.message_end_time >= start_ns)
+    ]
     heap: list[tuple[int, int, Channel, Message]] = []
     order = 0
-    for chunk in chunks:
-        if stop_ns is not None and chunk.message_start_time >= stop_ns:
-            break
-        if start_ns is not None and chunk.message_end_time < start_ns:
-            continue
+    for chunk, read in _read_ahead(f, todo, limits):
         while heap and heap[0][0] < chunk.message_start_time:
             _, _, channel, message = heapq.heappop(heap)
             yield channel, message
         try:
-            data = _read_indexed_chunk(f, chunk, limits)
+            data = read.result()
             found = chunk_messages(data, chunk.chunk_start_offset, wanted, start_ns, stop_ns)
         except ChunkDamage as damage:
             damage.start_ns = chunk.message_start_time
@@ -364,6 +372,35 @@ def indexed_messages(
     while heap:
         _, _, channel, message = heapq.heappop(heap)
         yield channel, message
+
+
+#: Chunks read, decompressed and checked ahead of the one being parsed (`_read_ahead`).
+READ_AHEAD_CHUNKS = 2
+
+
+def _read_ahead(
+    f: io.BufferedReader, chunks: list[ChunkIndex], limits: ReadLimits
+) -> Iterator[tuple[ChunkIndex, "Future[bytes]"]]:
+    """Each of `chunks` with its checked, decompressed records (`_read_indexed_chunk`) to come:
+    read by a thread of its own up to ``READ_AHEAD_CHUNKS`` ahead. Reading, zstd and the CRC
+    hold no GIL, so they overlap with whatever the caller does with the chunk before (parsing
+    messages stays with the caller: in the thread it would only contend for the GIL). `f` is
+    the thread's alone while this runs; a damaged chunk's ChunkDamage is raised by `result()`.
+    """
+    if not chunks:
+        return
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="facecap-read")
+    try:
+        ahead: deque[tuple[ChunkIndex, Future[bytes]]] = deque()
+        upcoming = iter(chunks)
+        while True:
+            for chunk in islice(upcoming, READ_AHEAD_CHUNKS + 1 - len(ahead)):
+                ahead.append((chunk, pool.submit(_read_indexed_chunk, f, chunk, limits)))
+            if not ahead:
+                return
+            yield ahead.popleft()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _read_indexed_chunk(f: io.BufferedReader, chunk: ChunkIndex, limits: ReadLimits) -> bytes:

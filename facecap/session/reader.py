@@ -440,13 +440,14 @@ class SessionReader:
         file order (the same for any recorder that writes in capture order). A damaged chunk
         raises :class:`ChunkDamage`, or is passed to ``on_damage`` and skipped."""
         wanted = {i: c for i, c in self._channels.items() if c.topic in topics}
-        if self._indexed is not None:
-            yield from indexed_messages(
-                self._file, self._chunk_index, wanted, self.limits, start_ns, stop_ns, on_damage
-            )
-            return
-        # Streaming: a handle of our own, so that several iterators can run side by side.
+        # A handle of our own, so that several iterators can run side by side (and the chunks
+        # read ahead through the index are read while `describe` reads the file's).
         with open(self.path, "rb") as f:
+            if self._indexed is not None:
+                yield from indexed_messages(
+                    f, self._chunk_index, wanted, self.limits, start_ns, stop_ns, on_damage
+                )
+                return
             yield from stream_messages(f, wanted, self.limits, start_ns, stop_ns, on_damage)
 
     def describe(self, damage: ChunkDamage, after_frame: int | None) -> str:
