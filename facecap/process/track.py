@@ -35,16 +35,24 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from facecap.errors import check_fields
+from facecap.errors import ParameterError, check_fields
 from facecap.layout import Layout
-from facecap.process.detect import DetectParams, despike, find_markers, frame_pixels, refine
+from facecap.process.detect import DetectParams, despike, find_markers, refine
 from facecap.process.identity import IdentityCheck
-from facecap.process.kernels import affine_fit, carry, conflicts, nearest_lights, share_out
-from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
+from facecap.process.kernels import affine_fit, carry, conflicts
 from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
 
-#: How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
-CENTROID, ISOLATED_CENTROID, FITTED, FIT_FAILED = 0, 1, 2, 3
+# How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
+from facecap.process.trackkernels import (
+    CENTROID,
+    FIT_FAILED,
+    FITTED,
+    ISOLATED_CENTROID,
+    Markers,
+    MeasureParams,
+    measure_markers,
+)
+
 #: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
@@ -242,7 +250,7 @@ class Tracker:
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
         # Each marker's spot as last fitted (r, s, a, b), which starts the next frame's fit.
         self.shape = None if self.spots is None else self.spots.copy()
-        self.fittable = (
+        self.fittable: np.ndarray = (
             np.zeros(n, dtype=bool) if self.spots is None else np.isfinite(self.spots).all(axis=1)
         )
         self.pixel_floor = float(pixel_floor)
@@ -251,6 +259,35 @@ class Tracker:
         r = reflection_model
         self.reflection_shape = (
             np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
+        )
+        # The measurement's fixed inputs (`trackkernels`); without spots, NaN in their place.
+        self._shape = np.full((n, 4), np.nan) if self.shape is None else self.shape
+        self._spots = np.full((n, 4), np.nan) if self.spots is None else self.spots
+        self._measure_params = MeasureParams(
+            threshold=float(detect.threshold),
+            dim_share=DIM_SHARE,
+            dim_margin=DIM_MARGIN,
+            dim_clear_lo=DIM_CLEAR[0],
+            dim_clear_hi=DIM_CLEAR[1],
+            reach_share=float(params.reach_share),
+            min_reach_px=float(params.min_reach_px),
+            max_reach_px=float(params.max_reach_px),
+            iterations=int(params.iterations),
+            min_pixels=int(params.min_pixels),
+            window_half_px=int(detect.window_half_px),
+            peak_fraction=float(detect.peak_fraction),
+            isolated_peak_fraction=float(detect.isolated_peak_fraction),
+            reflection_peak_margin=REFLECTION_PEAK_MARGIN,
+            reflection_peak_slack=REFLECTION_PEAK_SLACK,
+            fit_half_px=FIT_HALF_PX,
+            fit_steps=FIT_STEPS,
+            overlapped_fit_steps=OVERLAPPED_FIT_STEPS,
+            shape_range=np.asarray(SHAPE_RANGE, dtype=np.float64),
+            reflection=self.reflection,
+            reflection_shape=np.asarray(self.reflection_shape, dtype=np.float64),
+            pixel_floor=self.pixel_floor,
+            with_spots=self.spots is not None,
+            bias_tables=int(self.bias.shape[1]),
         )
         if neutral_image is not None:
             # Each spot's area as a frame's share-out measures it (`_plausible` bounds it by
@@ -505,160 +542,42 @@ class Tracker:
     def _measure(self, image: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, ...]:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.
 
+        Markers tracked last frame share the pixels first; those that were lost may only take
+        what no tracked marker claims, so a re-appearing marker never steals a spot. A marker
+        that has dimmed (turned away from the light) has its own lower threshold
+        (`DIM_SHARE` of its last peak, at least `DIM_MARGIN` above the pixel floor or the skin),
+        eased in with the room around it (`DIM_CLEAR`) so that its share's area does not jump.
+        A pixel is taken for a marker's second reflection up to what that reflection's peak may
+        be (`REFLECTION_PEAK_MARGIN` times its gain times the marker's amplitude as last fitted,
+        plus `REFLECTION_PEAK_SLACK`). Each share's centre is refined (the isolated peak
+        fraction where no other light but its own reflection is near and a bias was measured
+        for it; the share-out's centre where the fine one wandered over 2 px), deblended where
+        another light overlaps it, and fitted with the spot model (again from the share-out's
+        centre where the fit failed and the centroid went more than a pixel from it)
+        (`trackkernels.measure_markers`).
+
         Returns sub-pixel centres (n, 2), share-out pixel counts (n,, on every other row and
         column), peaks above the local background (n,) and how each centre was measured (n,)
         int: FITTED, FIT_FAILED (a known spot the model did not fit), or a centroid with the
         isolated peak fraction (ISOLATED_CENTROID) or the other (CENTROID).
         """
-        p, dp = self.params, self.detect
+        h, w = image.shape
+        side = 2 * self.detect.window_half_px + 1
+        if w < side or h < side:
+            raise ParameterError(f"a {w}×{h} frame is smaller than the {side} px window")
         unit = 257.0 if image.dtype == np.uint16 else 1.0
-        thr = dp.threshold * unit
-        # Markers tracked last frame share the pixels first; those that were lost may only
-        # take what no tracked marker claims, so a re-appearing marker never steals a spot.
-        rank = (~self.found).astype(np.int64)
-        threshold = np.full(len(pred), thr)
-        # A marker that has dimmed (turned away from the light) has its own lower threshold,
-        # as far as no other marker is near: into a share among neighbours their skirts reach.
-        # Eased in with the room around it, so that its share's area does not jump.
-        lower = self._thresholds(unit)
-        if (lower < threshold).any():
-            gap = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
-            np.fill_diagonal(gap, np.inf)
-            lo, hi = DIM_CLEAR
-            size = self.diameter
-            if self.shape is not None:  # the fitted disc's, where known: a blob holds more
-                size = np.where(np.isfinite(self.shape[:, 0]), 2.0 * self.shape[:, 0], size)
-            room = np.clip((gap.min(axis=1) / size - lo) / (hi - lo), 0.0, 1.0)
-            threshold = threshold - room * (threshold - lower)
-        centres, count, level = share_out(
-            image,
-            threshold,
-            pred,
-            p.reach_share,
-            p.min_reach_px,
-            p.max_reach_px,
-            rank,
-            p.iterations,
-            self.skin,
-            self.reflection,
-            self._reflection_peak() * unit,
+        markers = Markers(
+            self.found, self.diameter, self.peak, self.neutral_peak, self._shape, self._spots,
+            self.fittable,
+        )  # fmt: skip
+        xy, count, peak, how, level = measure_markers(
+            np.ascontiguousarray(image), unit, pred, self.skin, markers, self._measure_params
         )
         # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
         # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
         # turned markers that the same threshold keeps where the floor zeroed the skin.
         self.skin = min(self.skin, level)
-        found = 4 * count >= p.min_pixels
-        lights, src = nearest_lights(centres, found, self.reflection, 3)
-        # Alone: no light but its own reflection (which the centre bias holds) in reach. Such a
-        # spot is measured with the isolated peak fraction where a bias was measured for it.
-        alone = isolated_spots(lights, src, centres, 2.0 * dp.window_half_px + 2.0)
-        isolated = alone & (self.bias.shape[1] >= 2)
-        xy, peak, _ = refine(
-            image,
-            centres,
-            half=dp.window_half_px,
-            peak_fraction=np.where(isolated, dp.isolated_peak_fraction, dp.peak_fraction),
-            others=lights,
-            iterations=1,
-        )
-        # The fine centre stays on the spot the share-out found; if it wandered (a neighbour
-        # pulled it), the share-out's centre is the better one.
-        wandered = np.hypot(*(xy - centres).T) > 2.0
-        xy[wandered] = centres[wandered]
-        # Twice: the second round subtracts models placed and scaled by the first's centres and
-        # peaks, themselves measured with their neighbours taken off. These centroids start the
-        # spot fits, and stand where a fit fails.
-        deblended = self._deblend(image, xy, peak, found & ~wandered)
-        fitted = self._fit(image, xy, found, found)
-        # Where that failed and the centroid went more than a pixel from the share-out's centre
-        # (cut off at a neighbour that covers it, say), the fit starts again from there.
-        again = found & ~fitted & (np.hypot(*(xy - centres).T) > 1.0)
-        if again.any():
-            start = np.where(again[:, None], centres, xy)
-            refitted = self._fit(image, start, found, again)
-            xy[refitted] = start[refitted]
-            fitted |= refitted
-        how = np.where(isolated & ~deblended, ISOLATED_CENTROID, CENTROID)
-        # Only where another light is near: an isolated centroid, less its bias, stands.
-        how[found & self.fittable & ~fitted & ~alone] = FIT_FAILED
-        how[fitted] = FITTED
         return xy, count, peak, how
-
-    def _thresholds(self, unit: float) -> np.ndarray:
-        """(n,) each marker's share-out threshold (image units): the detector's, or for a
-        marker that has dimmed since (a retro-reflector turned away from the light falls off
-        steeply) `DIM_SHARE` of its last peak, but at least `DIM_MARGIN` above the background
-        (the pixel floor, or the skin where nothing is floored)."""
-        dp = self.detect
-        skin = self.skin / unit if np.isfinite(self.skin) else dp.threshold
-        low = min(max(self.pixel_floor, skin) + DIM_MARGIN, dp.threshold)
-        return np.clip(DIM_SHARE * self.peak, low, dp.threshold) * unit
-
-    def _reflection_peak(self) -> np.ndarray:
-        """(n,) the brightest each marker's second reflection may be (8-bit units): its gain
-        times the marker's amplitude as last fitted (a saturated spot's fit still tells the
-        amplitude its flat top hides), with a margin for noise and a brightening spot."""
-        gain = self.reflection_shape[0]
-        amplitude = self.neutral_peak if self.shape is None else self.shape[:, 2]
-        peak = REFLECTION_PEAK_MARGIN * gain * np.where(np.isfinite(amplitude), amplitude, 0.0)
-        return np.where(gain > 0, peak + REFLECTION_PEAK_SLACK, 0.0)
-
-    def _fit(
-        self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
-    ) -> np.ndarray:
-        """Fit the spot model to the markers `which` (n,) with a known spot (`spotkernels.
-        fit_markers`), from their centres `xy` (updated in place; `ok`: every marker found,
-        which the fits see as neighbours) and last fitted shapes; returns which fits held."""
-        todo = which & self.fittable
-        if self.shape is None or self.spots is None or not todo.any():
-            return np.zeros(len(xy), dtype=bool)
-        pixels, w, h, scale = frame_pixels(image)
-        held = fit_markers(
-            pixels,
-            w,
-            h,
-            xy,
-            ok,
-            todo,
-            self.shape,
-            self.spots,
-            self.reflection,
-            self.reflection_shape,
-            self.pixel_floor,
-            scale,
-            FIT_HALF_PX,
-            FIT_STEPS,
-            OVERLAPPED_FIT_STEPS,
-            SHAPE_RANGE,
-        )
-        return np.asarray(held)
-
-    def _deblend(
-        self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray
-    ) -> np.ndarray:
-        """Measure again, in place, the spots that another spot or reflection overlaps, with
-        the others' models (their neutral spot, scaled by their peak now) subtracted, twice
-        (`spotkernels.deblend`); returns which were (n,) bool."""
-        if self.spots is None:
-            return np.zeros(len(xy), dtype=bool)
-        pixels, w, h, scale = frame_pixels(image)
-        done = deblend(
-            pixels,
-            w,
-            h,
-            xy,
-            peak,
-            ok,
-            self.spots,
-            self.neutral_peak,
-            self.reflection,
-            self.reflection_shape,
-            self.detect.window_half_px,
-            self.detect.peak_fraction,
-            scale,
-            2,
-        )
-        return np.asarray(done)
 
     def _resolve_conflicts(
         self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray

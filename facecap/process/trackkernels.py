@@ -1,0 +1,216 @@
+"""Compiled steps of `track.Tracker` (numba): a frame's measurement of every marker in one call.
+
+A tracked frame is some twenty small operations on 23 markers; as NumPy calls each costs more
+in Python than in arithmetic. Here they run as one compiled function taking the tracker's
+state as named structures (`MeasureParams`, fixed for a tracker; `Markers`, its per-marker
+arrays, which the spot fits update in place). The steps and their meaning are `Tracker`'s
+(documented there); this module only computes them, in the same order and with the same
+floating-point operations. Cached beside this file, like `kernels` and `spotkernels`.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numba import njit
+
+from facecap.process.kernels import nearest_lights, refine_spots, share_out
+from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
+
+#: How a centre was measured (`track`): a centroid with the peak fraction of spots among
+#: others, one with the isolated peak fraction, a fitted spot model, a fit that failed.
+CENTROID, ISOLATED_CENTROID, FITTED, FIT_FAILED = 0, 1, 2, 3
+
+
+class MeasureParams(NamedTuple):
+    """What a tracker's measurement takes that stays the same from frame to frame.
+
+    Intensities in 8-bit units, distances in px; see `track.TrackParams`, `detect.DetectParams`
+    and the constants of `track` for each one's meaning.
+    """
+
+    threshold: float  # the detector's
+    dim_share: float
+    dim_margin: float
+    dim_clear_lo: float
+    dim_clear_hi: float
+    reach_share: float
+    min_reach_px: float
+    max_reach_px: float
+    iterations: int
+    min_pixels: int
+    window_half_px: int
+    peak_fraction: float
+    isolated_peak_fraction: float
+    reflection_peak_margin: float
+    reflection_peak_slack: float
+    fit_half_px: int
+    fit_steps: int
+    overlapped_fit_steps: int
+    shape_range: np.ndarray  # (2,) lo, hi share of the neutral spot's radius and blur
+    reflection: np.ndarray  # (2,) the second reflection's offset (dx, dy); NaN: none
+    reflection_shape: np.ndarray  # (3,) its gain, extra blur, radius ratio (gain 0: unknown)
+    pixel_floor: float
+    with_spots: bool  # each marker's spot model is known (`spots`, `shape` hold it)
+    bias_tables: int  # peak fractions the centre bias was measured for (2: isolated too)
+
+
+class Markers(NamedTuple):
+    """A tracker's per-marker state that its measurement reads, (n,) or (n, 4) each.
+
+    `shape` (each spot as last fitted: radius, blur, amplitude, background) is updated in place
+    by the spot fits; without spots (`MeasureParams.with_spots` False) it and `spots` are NaN.
+    """
+
+    found: np.ndarray  # bool, found in the last frame
+    diameter: np.ndarray  # neutral spot diameters (px)
+    peak: np.ndarray  # peak above background when last found
+    neutral_peak: np.ndarray
+    shape: np.ndarray
+    spots: np.ndarray  # the neutral spots (r, s, a, b)
+    fittable: np.ndarray  # bool, a spot model is known
+
+
+@njit(cache=True, nogil=True)
+def _nan_min(a: float, b: float) -> float:
+    """min as NumPy's reductions take it: NaN wins."""
+    if np.isnan(a) or np.isnan(b):
+        return np.nan
+    return b if b < a else a
+
+
+@njit(cache=True, nogil=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """np.clip of one value (NaN stays NaN)."""
+    return np.minimum(np.maximum(x, lo), hi)
+
+
+@njit(cache=True, nogil=True)
+def _fit(
+    pixels: np.ndarray,
+    width: int,
+    height: int,
+    scale: float,
+    xy: np.ndarray,
+    ok: np.ndarray,
+    which: np.ndarray,
+    m: Markers,
+    p: MeasureParams,
+) -> np.ndarray:
+    """`Tracker._fit`: the spot model fitted to the markers `which` with a known spot."""
+    n = xy.shape[0]
+    todo = which & m.fittable
+    if not p.with_spots or not todo.any():
+        return np.zeros(n, dtype=np.bool_)
+    return fit_markers(
+        pixels, width, height, xy, ok, todo, m.shape, m.spots, p.reflection,
+        p.reflection_shape, p.pixel_floor, scale, p.fit_half_px, p.fit_steps,
+        p.overlapped_fit_steps, p.shape_range,
+    )  # fmt: skip
+
+
+@njit(cache=True, nogil=True)
+def measure_markers(
+    image: np.ndarray, unit: float, pred: np.ndarray, skin: float, m: Markers, p: MeasureParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+    """`Tracker._measure` of one frame: the bright pixels around `pred` (n, 2) shared out
+    among the markers, each centre refined, deblended and its spot model fitted.
+
+    image : (h, w) C-contiguous frame; unit : 8-bit unit in its values (257 for uint16);
+    skin : the face's usual level so far (image units, inf: none yet).
+
+    Returns centres (n, 2), share-out pixel counts (n,), peaks (n,), how each centre was
+    measured (n,) int64, and the share-out's median level (for `skin`).
+    """
+    n = pred.shape[0]
+    height, width = image.shape
+    pixels = image.reshape(height * width)
+    scale = 1.0 / unit
+    thr = p.threshold * unit
+    rank = np.empty(n, dtype=np.int64)
+    threshold = np.full(n, thr)
+    for i in range(n):
+        rank[i] = 0 if m.found[i] else 1
+    # `Tracker._thresholds`: a dimmed marker's own lower threshold.
+    floor_skin = skin / unit if np.isfinite(skin) else p.threshold
+    low = min(max(p.pixel_floor, floor_skin) + p.dim_margin, p.threshold)
+    lower = np.empty(n)
+    dimmed = False
+    for i in range(n):
+        lower[i] = _clip(p.dim_share * m.peak[i], low, p.threshold) * unit
+        dimmed |= lower[i] < threshold[i]
+    if dimmed:
+        span = p.dim_clear_hi - p.dim_clear_lo
+        for a in range(n):
+            gap = np.inf
+            for b in range(n):
+                if b != a:
+                    gap = _nan_min(gap, np.hypot(pred[a, 0] - pred[b, 0], pred[a, 1] - pred[b, 1]))
+            size = m.diameter[a]
+            if p.with_spots and np.isfinite(m.shape[a, 0]):
+                size = 2.0 * m.shape[a, 0]
+            room = _clip((gap / size - p.dim_clear_lo) / span, 0.0, 1.0)
+            threshold[a] = threshold[a] - room * (threshold[a] - lower[a])
+    # `Tracker._reflection_peak`: the brightest each marker's second reflection may be.
+    gain = p.reflection_shape[0]
+    margin = p.reflection_peak_margin * gain
+    reflection_peak = np.zeros(n)
+    for i in range(n):
+        amplitude = m.shape[i, 2] if p.with_spots else m.neutral_peak[i]
+        if gain > 0:
+            value = margin * (amplitude if np.isfinite(amplitude) else 0.0)
+            reflection_peak[i] = (value + p.reflection_peak_slack) * unit
+    centres, count, level = share_out(
+        image, threshold, pred, p.reach_share, p.min_reach_px, p.max_reach_px, rank,
+        p.iterations, skin, p.reflection, reflection_peak,
+    )  # fmt: skip
+    found = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        found[i] = 4 * count[i] >= p.min_pixels
+    lights, src = nearest_lights(centres, found, p.reflection, 3)
+    alone = isolated_spots(lights, src, centres, 2.0 * p.window_half_px + 2.0)
+    isolated = np.empty(n, dtype=np.bool_)
+    fraction = np.empty(n)
+    for i in range(n):
+        isolated[i] = alone[i] and p.bias_tables >= 2
+        fraction[i] = p.isolated_peak_fraction if isolated[i] else p.peak_fraction
+    xy, peak, _ = refine_spots(
+        pixels, width, height, np.zeros(n, dtype=np.int64), centres, p.window_half_px,
+        fraction, scale, lights, np.empty((n, 0, 3)), 1,
+    )  # fmt: skip
+    wandered = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        if np.hypot(xy[i, 0] - centres[i, 0], xy[i, 1] - centres[i, 1]) > 2.0:
+            wandered[i] = True
+            xy[i, 0], xy[i, 1] = centres[i, 0], centres[i, 1]
+    if p.with_spots:
+        deblended = deblend(
+            pixels, width, height, xy, peak, found & ~wandered, m.spots, m.neutral_peak,
+            p.reflection, p.reflection_shape, p.window_half_px, p.peak_fraction, scale, 2,
+        )  # fmt: skip
+    else:
+        deblended = np.zeros(n, dtype=np.bool_)
+    fitted = _fit(pixels, width, height, scale, xy, found, found, m, p)
+    again = np.zeros(n, dtype=np.bool_)
+    for i in range(n):
+        far = np.hypot(xy[i, 0] - centres[i, 0], xy[i, 1] - centres[i, 1]) > 1.0
+        again[i] = found[i] and not fitted[i] and far
+    if again.any():
+        start = xy.copy()
+        for i in range(n):
+            if again[i]:
+                start[i, 0], start[i, 1] = centres[i, 0], centres[i, 1]
+        refitted = _fit(pixels, width, height, scale, start, found, again, m, p)
+        for i in range(n):
+            if refitted[i]:
+                xy[i, 0], xy[i, 1] = start[i, 0], start[i, 1]
+                fitted[i] = True
+    how = np.empty(n, dtype=np.int64)
+    for i in range(n):
+        how[i] = ISOLATED_CENTROID if isolated[i] and not deblended[i] else CENTROID
+        if found[i] and m.fittable[i] and not fitted[i] and not alone[i]:
+            how[i] = FIT_FAILED
+        if fitted[i]:
+            how[i] = FITTED
+    return xy, count, peak, how, level
