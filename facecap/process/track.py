@@ -250,9 +250,9 @@ class Tracker:
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
         # Each marker's spot as last fitted (r, s, a, b), which starts the next frame's fit.
         self.shape = None if self.spots is None else self.spots.copy()
-        self.fittable: np.ndarray = (
-            np.zeros(n, dtype=bool) if self.spots is None else np.isfinite(self.spots).all(axis=1)
-        )
+        self.fittable = np.zeros(n, dtype=bool)
+        if self.spots is not None:
+            self.fittable = np.asarray(np.isfinite(self.spots).all(axis=1))
         self.pixel_floor = float(pixel_floor)
         self.skin = np.inf  # the face's background level (`share_out`), lowest seen so far
         # Its shape (gain, extra blur px, radius ratio); gain 0 when it was not fitted.
