@@ -37,9 +37,9 @@ from scipy.optimize import linear_sum_assignment
 
 from facecap.errors import ParameterError, check_fields
 from facecap.layout import Layout
-from facecap.process.detect import DetectParams, despike, find_markers, refine
+from facecap.process.detect import DetectParams, despike, find_markers
 from facecap.process.identity import IdentityCheck
-from facecap.process.kernels import affine_fit, carry, conflicts
+from facecap.process.kernels import affine_fit, carry
 from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
 
 # How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
@@ -50,7 +50,10 @@ from facecap.process.trackkernels import (
     ISOLATED_CENTROID,
     Markers,
     MeasureParams,
+    anchor_motion,
     measure_markers,
+    plausible,
+    settle,
 )
 
 #: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
@@ -288,7 +291,12 @@ class Tracker:
             pixel_floor=self.pixel_floor,
             with_spots=self.spots is not None,
             bias_tables=int(self.bias.shape[1]),
+            reflection_ratio=float(detect.reflection_ratio),
+            min_peak=float(detect.min_peak),
+            min_peak_share=float(params.min_peak_share),
+            merged_area_share=float(params.merged_area_share),
         )
+        self.neutral_area = self.area.copy()
         if neutral_image is not None:
             # Each spot's area as a frame's share-out measures it (`_plausible` bounds it by
             # that): the detector's blob holds a bright marker's second reflection too where
@@ -353,7 +361,7 @@ class Tracker:
         found : (n,) bool, reported: found, and measured (a spot whose model did not fit is
             followed but not reported).
         """
-        p, dp = self.params, self.detect
+        p = self.params
         frames = max(int(frames), 1)
         gain = p.velocity_gain * min(frames, SOFT_STEPS_MAX)
         pred = self.predict(frames)
@@ -364,15 +372,12 @@ class Tracker:
         # the lip's when the mouth opens or closes fast. Markers' own steps alone mislead
         # whenever the head or the jaw speeds up, slows down or turns back.
         anchors = np.flatnonzero((self.rigid | self.jaw) & self.found)
-        q, top, _ = refine(
-            image, pred[anchors], half=dp.window_half_px, peak_fraction=dp.peak_fraction
-        )
         # Held: bright like the marker (not its dim second reflection), near its prediction.
-        held = (top >= dp.reflection_ratio * self.neutral_peak[anchors]) & (
-            np.hypot(*(q - pred[anchors]).T) < 0.5 * dp.window_half_px
+        image = self._frame(image)
+        carried, carries, held = anchor_motion(
+            image, self._unit(image), pred, anchors, gain, self._markers(), self._measure_params
         )
-        carried = self._carried(pred, anchors[held], q[held], gain)
-        if carried is not None and held.all():
+        if carries and held:
             pred = carried
             xy, count, peak, how = self._measure(image, pred)
         else:
@@ -380,21 +385,18 @@ class Tracker:
             # every marker from its own motion first, then again from the anchors'.
             xy, count, peak, how = self._measure(image, pred)
             seen = (self.rigid | self.jaw) & self.found & (4 * count >= p.min_pixels)
-            carried = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
-            if carried is not None and np.abs(carried - pred).max() > 1.0:
-                pred = carried
+            again = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
+            if again is not None and np.abs(again - pred).max() > 1.0:
+                pred = again
                 xy, count, peak, how = self._measure(image, pred)
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
-        # two spots run together, against the spots' size in this frame: closer to the
-        # camera, every spot grows.
+        # two spots run together, against the spots' size in this frame (their median growth
+        # since the neutral frame): closer to the camera, every spot grows.
         area = 4 * count
-        enough = area >= p.min_pixels
-        growth = np.inf
-        if enough.sum() >= 3:
-            grown = area[enough] / self.area[enough]
-            growth = max(float(np.partition(grown, len(grown) // 2)[len(grown) // 2]), 1.0)
-        found = self._plausible(count, peak, growth)
-        found = self._resolve_conflicts(xy, peak, pred, found)
+        enough, found, pairs, on_reflection = settle(
+            xy, count, peak, self._markers(), self._measure_params
+        )
+        found = self._resolve_conflicts(xy, peak, pred, found, pairs, on_reflection)
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
@@ -475,15 +477,7 @@ class Tracker:
         spots run together, suddenly; inf: no bound: a spot turning to the light or blurring
         as the head comes closer grows over many frames, and two that slowly come together
         are `_resolve_conflicts`'), bright like the marker."""
-        p, dp = self.params, self.detect
-        area = 4 * count
-        ok = (area >= p.min_pixels) & (peak >= p.min_peak_share * self.neutral_peak)
-        ok &= peak >= dp.min_peak
-        if np.isfinite(growth):
-            # A marker lost last frame: against the larger of its last and its neutral spot.
-            recent = np.where(self.found, self.area, np.maximum(self.area, self.neutral_area))
-            ok &= area <= p.merged_area_share * growth * recent
-        return np.asarray(ok)
+        return np.asarray(plausible(count, peak, growth, self._markers(), self._measure_params))
 
     def _look_again(
         self,
@@ -561,17 +555,9 @@ class Tracker:
         int: FITTED, FIT_FAILED (a known spot the model did not fit), or a centroid with the
         isolated peak fraction (ISOLATED_CENTROID) or the other (CENTROID).
         """
-        h, w = image.shape
-        side = 2 * self.detect.window_half_px + 1
-        if w < side or h < side:
-            raise ParameterError(f"a {w}×{h} frame is smaller than the {side} px window")
-        unit = 257.0 if image.dtype == np.uint16 else 1.0
-        markers = Markers(
-            self.found, self.diameter, self.peak, self.neutral_peak, self._shape, self._spots,
-            self.fittable,
-        )  # fmt: skip
+        image = self._frame(image)
         xy, count, peak, how, level = measure_markers(
-            np.ascontiguousarray(image), unit, pred, self.skin, markers, self._measure_params
+            image, self._unit(image), pred, self.skin, self._markers(), self._measure_params
         )
         # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
         # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
@@ -579,16 +565,42 @@ class Tracker:
         self.skin = min(self.skin, level)
         return xy, count, peak, how
 
+    def _frame(self, image: np.ndarray) -> np.ndarray:
+        """`image` as the compiled steps take it (C-contiguous); ParameterError when it is
+        smaller than the window a centre is refined in."""
+        h, w = image.shape
+        side = 2 * self.detect.window_half_px + 1
+        if w < side or h < side:
+            raise ParameterError(f"a {w}×{h} frame is smaller than the {side} px window")
+        return np.ascontiguousarray(image)
+
+    @staticmethod
+    def _unit(image: np.ndarray) -> float:
+        """The 8-bit unit in `image`'s values."""
+        return 257.0 if image.dtype == np.uint16 else 1.0
+
+    def _markers(self) -> Markers:
+        """The per-marker state the compiled steps read (`trackkernels.Markers`)."""
+        return Markers(
+            self.found, self.xy, self.resid_xy, self.rigid, self.jaw, self.follows_jaw,
+            self.diameter, self.area, self.neutral_area, self.merge_d2, self.peak,
+            self.neutral_peak, self._shape, self._spots, self.fittable,
+        )  # fmt: skip
+
     def _resolve_conflicts(
-        self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
+        self,
+        xy: np.ndarray,
+        peak: np.ndarray,
+        pred: np.ndarray,
+        found: np.ndarray,
+        pairs: np.ndarray,
+        on_reflection: np.ndarray,
     ) -> np.ndarray:
-        """Two markers on one spot: a marker tracked in the last frame wins over one that was
-        lost, then the one predicted nearer. A spot where a brighter marker's second reflection
-        falls is that reflection, not a marker."""
+        """Two markers on one spot (`pairs` (k, 2) of found markers, `kernels.conflicts`): a
+        marker tracked in the last frame wins over one that was lost, then the one predicted
+        nearer. A spot where a brighter marker's second reflection falls (`on_reflection`) is
+        that reflection, not a marker."""
         found = found.copy()
-        pairs, on_reflection = conflicts(
-            xy, found, peak, self.merge_d2, self.reflection, self.detect.reflection_ratio
-        )
         nearness = None
         for a, b in pairs.tolist():
             if found[a] and found[b]:

@@ -1,11 +1,12 @@
-"""Compiled steps of `track.Tracker` (numba): a frame's measurement of every marker in one call.
+"""Compiled steps of `track.Tracker` (numba): the anchors' motion, a frame's measurement of
+every marker, and which measured spots are plausible, each in one call.
 
-A tracked frame is some twenty small operations on 23 markers; as NumPy calls each costs more
-in Python than in arithmetic. Here they run as one compiled function taking the tracker's
+A tracked frame is some forty small operations on 23 markers; as NumPy calls each costs more
+in Python than in arithmetic. Here they run as three compiled functions taking the tracker's
 state as named structures (`MeasureParams`, fixed for a tracker; `Markers`, its per-marker
-arrays, which the spot fits update in place). The steps and their meaning are `Tracker`'s
-(documented there); this module only computes them, in the same order and with the same
-floating-point operations. Cached beside this file, like `kernels` and `spotkernels`.
+arrays, whose spot shapes the fits update in place). The steps and their meaning are
+`Tracker`'s (documented there); this module only computes them, in the same order and with the
+same floating-point operations. Cached beside this file, like `kernels` and `spotkernels`.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from facecap.process.kernels import nearest_lights, refine_spots, share_out
+from facecap.process.kernels import carry, conflicts, nearest_lights, refine_spots, share_out
 from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
 
 #: How a centre was measured (`track`): a centroid with the peak fraction of spots among
@@ -54,17 +55,30 @@ class MeasureParams(NamedTuple):
     pixel_floor: float
     with_spots: bool  # each marker's spot model is known (`spots`, `shape` hold it)
     bias_tables: int  # peak fractions the centre bias was measured for (2: isolated too)
+    reflection_ratio: float
+    min_peak: float
+    min_peak_share: float
+    merged_area_share: float
 
 
 class Markers(NamedTuple):
-    """A tracker's per-marker state that its measurement reads, (n,) or (n, 4) each.
+    """A tracker's per-marker state as of the last frame tracked, (n,), (n, 2) or (n, 4) each
+    (`Tracker`'s attributes of the same names).
 
     `shape` (each spot as last fitted: radius, blur, amplitude, background) is updated in place
     by the spot fits; without spots (`MeasureParams.with_spots` False) it and `spots` are NaN.
     """
 
     found: np.ndarray  # bool, found in the last frame
+    xy: np.ndarray  # where each was (px; predicted where lost)
+    resid_xy: np.ndarray  # its last step less the head's motion
+    rigid: np.ndarray  # bool, a reference marker
+    jaw: np.ndarray  # bool, on the jaw
+    follows_jaw: np.ndarray  # bool, rides on the jaw (the lower lip)
     diameter: np.ndarray  # neutral spot diameters (px)
+    area: np.ndarray  # each spot's recent share-out area (px)
+    neutral_area: np.ndarray
+    merge_d2: np.ndarray  # (n, n) two markers closer than this (squared px) are on one spot
     peak: np.ndarray  # peak above background when last found
     neutral_peak: np.ndarray
     shape: np.ndarray
@@ -214,3 +228,91 @@ def measure_markers(
         if fitted[i]:
             how[i] = FITTED
     return xy, count, peak, how, level
+
+
+@njit(cache=True, nogil=True)
+def anchor_motion(
+    image: np.ndarray, unit: float, pred: np.ndarray, anchors: np.ndarray, gain: float,
+    m: Markers, p: MeasureParams,
+) -> tuple[np.ndarray, bool, bool]:  # fmt: skip
+    """The first look of `Tracker.step`: the `anchors` (indices of the reference and jaw
+    markers found last frame) refined where predicted (`pred` (n, 2)), each held where bright
+    like its marker and near its prediction, and the predictions carried by the motion the
+    held ones show (`kernels.carry`, `gain` times the markers' own residual steps).
+
+    Returns the carried predictions (n, 2), whether they could be carried (3 reference
+    anchors held, not collinear) and whether every anchor was held.
+    """
+    height, width = image.shape
+    pixels = image.reshape(height * width)
+    k = anchors.shape[0]
+    guesses = np.empty((k, 2))
+    for t in range(k):
+        guesses[t, 0], guesses[t, 1] = pred[anchors[t], 0], pred[anchors[t], 1]
+    q, top, _ = refine_spots(
+        pixels, width, height, np.zeros(k, dtype=np.int64), guesses, p.window_half_px,
+        np.full(k, p.peak_fraction), 1.0 / unit, np.empty((k, 0, 2)), np.empty((k, 0, 3)), 2,
+    )  # fmt: skip
+    held = np.empty(k, dtype=np.bool_)
+    near = 0.5 * p.window_half_px
+    for t in range(k):
+        bright = top[t] >= p.reflection_ratio * m.neutral_peak[anchors[t]]
+        step = np.hypot(q[t, 0] - guesses[t, 0], q[t, 1] - guesses[t, 1])
+        held[t] = bright and step < near
+    which = np.flatnonzero(held)
+    at = np.empty((which.shape[0], 2))
+    for u in range(which.shape[0]):
+        at[u, 0], at[u, 1] = q[which[u], 0], q[which[u], 1]
+    out, ok = carry(
+        m.xy, pred, anchors[which], at, m.rigid, m.jaw, m.follows_jaw, m.found, m.resid_xy, gain
+    )
+    return out, ok, bool(held.all())
+
+
+@njit(cache=True, nogil=True)
+def plausible(
+    count: np.ndarray, peak: np.ndarray, growth: float, m: Markers, p: MeasureParams
+) -> np.ndarray:
+    """`Tracker._plausible`: (n,) each share-out (`count` coarse pixels, `peak`) a spot of its
+    own (enough pixels, bright like the marker, and, where `growth` is finite, not more than
+    `merged_area_share` × `growth` times its recent area)."""
+    n = count.shape[0]
+    ok = np.empty(n, dtype=np.bool_)
+    bound = p.merged_area_share * growth
+    for i in range(n):
+        area = 4 * count[i]
+        ok[i] = (area >= p.min_pixels) and (peak[i] >= p.min_peak_share * m.neutral_peak[i])
+        ok[i] = ok[i] and peak[i] >= p.min_peak
+        if np.isfinite(growth):
+            recent = m.area[i] if m.found[i] else max(m.area[i], m.neutral_area[i])
+            ok[i] = ok[i] and area <= bound * recent
+    return ok
+
+
+@njit(cache=True, nogil=True)
+def settle(
+    xy: np.ndarray, count: np.ndarray, peak: np.ndarray, m: Markers, p: MeasureParams
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """After a frame's measurement (`measure_markers`): which markers are plausibly found
+    (`plausible`, against the spots' median growth since the neutral frame where 3 or more
+    have enough pixels), and their conflicts (`kernels.conflicts`: pairs on one spot, and spots
+    on a brighter one's second reflection).
+
+    Returns whether each share had enough pixels (n,), the plausible ones (n,), the pairs
+    (k, 2) and the spots on a reflection (n,).
+    """
+    n = count.shape[0]
+    enough = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        enough[i] = 4 * count[i] >= p.min_pixels
+    growth = np.inf
+    which = np.flatnonzero(enough)
+    if which.shape[0] >= 3:
+        grown = np.empty(which.shape[0])
+        for u in range(which.shape[0]):
+            grown[u] = 4 * count[which[u]] / m.area[which[u]]
+        middle = np.sort(grown)[which.shape[0] // 2]
+        growth = 1.0 if 1.0 > middle else middle
+    found = plausible(count, peak, growth, m, p)
+    pairs, on_reflection = conflicts(xy, found, peak, m.merge_d2, p.reflection, p.reflection_ratio)
+    return enough, found, pairs, on_reflection
