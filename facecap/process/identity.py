@@ -133,6 +133,32 @@ def all_near(
     return True
 
 
+@njit(cache=True, nogil=True)
+def remember(
+    xyz: np.ndarray,
+    xy: np.ndarray,
+    found: np.ndarray,
+    upper: np.ndarray,
+    last: np.ndarray,
+    seen_lo: np.ndarray,
+    seen_hi: np.ndarray,
+) -> None:
+    """`IdentityCheck.update` compiled: where the `found` markers are on the face (`last`, by
+    the upper face's `affine_camera`; nothing without one), and the box of every place each
+    has been seen at (`seen_lo`, `seen_hi`), all (n, 2) and updated in place."""
+    cam = affine_camera(xyz, xy, found & upper, REFIT_PX)
+    if np.isnan(cam[0, 0]) or not found.any():
+        return
+    which = np.flatnonzero(found)
+    off = own_offsets(xyz, xy, which, cam)
+    for k in range(which.shape[0]):
+        i = which[k]
+        for c in range(2):
+            last[i, c] = off[k, c]
+            seen_lo[i, c] = np.minimum(seen_lo[i, c], off[k, c])
+            seen_hi[i, c] = np.maximum(seen_hi[i, c], off[k, c])
+
+
 @dataclass
 class Checked:
     """One frame's identities after the check.
@@ -246,14 +272,9 @@ class IdentityCheck:
         return bool(ident.complete and np.array_equal(ident.index, np.arange(len(xy))))
 
     def update(self, xy: np.ndarray, found: np.ndarray) -> None:
-        """Remember where the `found` markers are on the face now (after `check`)."""
-        cam = self.camera(xy, found)
-        if cam is None or not found.any():
-            return
-        which = np.flatnonzero(found)
-        self.last[which] = self._own(cam, xy, which)
-        self.seen_lo[which] = np.minimum(self.seen_lo[which], self.last[which])
-        self.seen_hi[which] = np.maximum(self.seen_hi[which], self.last[which])
+        """Remember where the `found` markers are on the face now (after `check`): `remember`."""
+        xy = np.ascontiguousarray(xy, dtype=np.float64)
+        remember(self.xyz, xy, found, self.upper, self.last, self.seen_lo, self.seen_hi)
 
     def check(
         self,
