@@ -40,16 +40,17 @@ from facecap.layout import Layout
 from facecap.process.detect import DetectParams, despike, find_markers
 from facecap.process.identity import IdentityCheck
 from facecap.process.kernels import affine_fit, carry
-from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
+from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection
 
 # How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
+from facecap.process.trackkernels import CENTROID as CENTROID
+from facecap.process.trackkernels import FIT_FAILED as FIT_FAILED
+from facecap.process.trackkernels import FITTED as FITTED
+from facecap.process.trackkernels import ISOLATED_CENTROID as ISOLATED_CENTROID
 from facecap.process.trackkernels import (
-    CENTROID,
-    FIT_FAILED,
-    FITTED,
-    ISOLATED_CENTROID,
     Markers,
     MeasureParams,
+    advance,
     anchor_motion,
     measure_markers,
     plausible,
@@ -61,10 +62,10 @@ FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
 OVERLAPPED_FIT_STEPS = 2
 #: A pixel is taken for a marker's second reflection up to this many times the reflection's
-#: expected peak, plus this many 8-bit units (`Tracker._reflection_peak`).
+#: expected peak, plus this many 8-bit units (`Tracker._measure`).
 REFLECTION_PEAK_MARGIN, REFLECTION_PEAK_SLACK = 1.25, 10.0
 #: A marker's pixels are those above this share of its last peak (down from the detector's
-#: threshold), and this many 8-bit units above the background (`Tracker._thresholds`).
+#: threshold), and this many 8-bit units above the background (`Tracker._measure`).
 DIM_SHARE, DIM_MARGIN = 0.5, 15.0
 #: ... eased in from none where another marker is predicted this many of its spot's diameters
 #: away to all where the nearest is this many away.
@@ -249,7 +250,9 @@ class Tracker:
         # taken off what is reported, not off the tracker's own state.
         bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
         n = len(self.xy)
-        self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias)
+        self.bias = np.ascontiguousarray(
+            bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias, dtype=np.float64
+        )
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
         # Each marker's spot as last fitted (r, s, a, b), which starts the next frame's fit.
         self.shape = None if self.spots is None else self.spots.copy()
@@ -392,7 +395,6 @@ class Tracker:
         # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
         # two spots run together, against the spots' size in this frame (their median growth
         # since the neutral frame): closer to the camera, every spot grows.
-        area = 4 * count
         enough, found, pairs, on_reflection = settle(
             xy, count, peak, self._markers(), self._measure_params
         )
@@ -423,43 +425,34 @@ class Tracker:
                 found[held_back] = True
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
-        both = found & self.found
-        self.step_xy = np.where(both[:, None], xy - self.xy, 0.0) / frames
-        rig_both = both & self.rigid
+        rig_both = found & self.found & self.rigid
+        moved = np.empty((0, 2))
         if rig_both.sum() >= 3:
             head = _affine(self.xy[rig_both], xy[rig_both])
             moved = _apply_affine(head, self.xy)
-            self.resid_xy = np.where(both[:, None], xy - moved, 0.0) / frames
-        else:
-            self.resid_xy = self.step_xy
+        # A lost marker stays at its prediction, or where the whole frame identified it (where
+        # the tracker had none or another: looked for there next frame). A share's area is
+        # averaged over frames: its count on the coarse grid varies with the spot's sub-pixel
+        # phase. A fitted centre has no bias; a centroid has its peak fraction's. A spot its
+        # model did not fit is followed (its centroid carries the track on) but not reported:
+        # the centroid is no better, and dropping it from the tracker's state would send it
+        # looking elsewhere.
+        now = advance(
+            xy, found, how, pred, hint, moved, frames, peak, count, enough, AREA_UPDATE,
+            self.bias, self._markers(),
+        )  # fmt: skip
         newly_lost = self.found & ~found
         if newly_lost.any():
             # Remember where it was relative to the face, to look for it there again.
             self._remember_offsets(newly_lost, self.xy[newly_lost])
-        self.xy = np.where(found[:, None], xy, pred)
-        # Markers the whole frame identified where the tracker had none or another: looked
-        # for there next frame.
-        known = ~found & ~np.isnan(hint[:, 0])
-        self.xy[known] = hint[known]
-        self.lost_for = np.where(found, 0, self.lost_for + frames)
+        self.step_xy, self.resid_xy, self.xy = now.step_xy, now.resid_xy, now.xy
+        self.lost_for = now.lost_for
         self.found = found
-        if known.any():
+        if now.known.any():
             # A lost marker is predicted from its offset on the face: the hint's, now.
-            self._remember_offsets(known, hint[known])
-        self.peak[found] = peak[found]
-        # Averaged over frames: a share's count on the coarse grid varies with the spot's
-        # sub-pixel phase.
-        seen = found & enough
-        self.area[seen] += AREA_UPDATE * (area[seen] - self.area[seen])
+            self._remember_offsets(now.known, hint[now.known])
         self.identity.update(xy, found)
-        # A fitted centre has no bias; a centroid has its peak fraction's.
-        bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
-        bias[how == FITTED] = 0.0
-        # A spot its model did not fit is followed (its centroid carries the track on) but not
-        # reported: the centroid is no better (the one such centre on turn45 seed 3 was 1.1 px
-        # off), and dropping it from the tracker's state would send it looking elsewhere.
-        reported = found & (how != FIT_FAILED)
-        return np.where(reported[:, None], xy - bias, np.nan), reported
+        return now.reported_xy, now.reported
 
     def _remember_offsets(self, which: np.ndarray, at: np.ndarray) -> None:
         """Keep the lost markers `which` (mask) at `at` (k, 2) as offsets on the face, from
@@ -584,7 +577,7 @@ class Tracker:
         return Markers(
             self.found, self.xy, self.resid_xy, self.rigid, self.jaw, self.follows_jaw,
             self.diameter, self.area, self.neutral_area, self.merge_d2, self.peak,
-            self.neutral_peak, self._shape, self._spots, self.fittable,
+            self.neutral_peak, self._shape, self._spots, self.fittable, self.lost_for,
         )  # fmt: skip
 
     def _resolve_conflicts(

@@ -1,8 +1,9 @@
 """Compiled steps of `track.Tracker` (numba): the anchors' motion, a frame's measurement of
-every marker, and which measured spots are plausible, each in one call.
+every marker, which measured spots are plausible, and the state after a frame, each in one
+call.
 
 A tracked frame is some forty small operations on 23 markers; as NumPy calls each costs more
-in Python than in arithmetic. Here they run as three compiled functions taking the tracker's
+in Python than in arithmetic. Here they run as four compiled functions taking the tracker's
 state as named structures (`MeasureParams`, fixed for a tracker; `Markers`, its per-marker
 arrays, whose spot shapes the fits update in place). The steps and their meaning are
 `Tracker`'s (documented there); this module only computes them, in the same order and with the
@@ -16,7 +17,14 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
-from facecap.process.kernels import carry, conflicts, nearest_lights, refine_spots, share_out
+from facecap.process.kernels import (
+    carry,
+    conflicts,
+    nearest_lights,
+    phase_bias,
+    refine_spots,
+    share_out,
+)
 from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
 
 #: How a centre was measured (`track`): a centroid with the peak fraction of spots among
@@ -84,6 +92,7 @@ class Markers(NamedTuple):
     shape: np.ndarray
     spots: np.ndarray  # the neutral spots (r, s, a, b)
     fittable: np.ndarray  # bool, a spot model is known
+    lost_for: np.ndarray  # int, frame periods since last found
 
 
 @njit(cache=True, nogil=True)
@@ -146,7 +155,7 @@ def measure_markers(
     threshold = np.full(n, thr)
     for i in range(n):
         rank[i] = 0 if m.found[i] else 1
-    # `Tracker._thresholds`: a dimmed marker's own lower threshold.
+    # A dimmed marker's own lower threshold (`track.DIM_SHARE`, `DIM_MARGIN`, `DIM_CLEAR`).
     floor_skin = skin / unit if np.isfinite(skin) else p.threshold
     low = min(max(p.pixel_floor, floor_skin) + p.dim_margin, p.threshold)
     lower = np.empty(n)
@@ -166,7 +175,7 @@ def measure_markers(
                 size = 2.0 * m.shape[a, 0]
             room = _clip((gap / size - p.dim_clear_lo) / span, 0.0, 1.0)
             threshold[a] = threshold[a] - room * (threshold[a] - lower[a])
-    # `Tracker._reflection_peak`: the brightest each marker's second reflection may be.
+    # The brightest each marker's second reflection may be (`track.REFLECTION_PEAK_MARGIN`).
     gain = p.reflection_shape[0]
     margin = p.reflection_peak_margin * gain
     reflection_peak = np.zeros(n)
@@ -316,3 +325,68 @@ def settle(
     found = plausible(count, peak, growth, m, p)
     pairs, on_reflection = conflicts(xy, found, peak, m.merge_d2, p.reflection, p.reflection_ratio)
     return enough, found, pairs, on_reflection
+
+
+class Advanced(NamedTuple):
+    """The tracker's state after a frame (`advance`), and what it reports."""
+
+    step_xy: np.ndarray  # (n, 2) each marker's step per frame period (0 unless seen twice)
+    resid_xy: np.ndarray  # (n, 2) ... less the head's motion
+    xy: np.ndarray  # (n, 2) where each is now: found, else predicted (or the rule's hint)
+    known: np.ndarray  # (n,) bool, lost but placed by the rule's hint
+    lost_for: np.ndarray  # (n,) frame periods since last found
+    reported_xy: np.ndarray  # (n, 2) centres less their bias, NaN where not reported
+    reported: np.ndarray  # (n,) bool
+
+
+@njit(cache=True, nogil=True)
+def advance(
+    xy: np.ndarray, found: np.ndarray, how: np.ndarray, pred: np.ndarray, hint: np.ndarray,
+    moved: np.ndarray, frames: int, peak: np.ndarray, count: np.ndarray, enough: np.ndarray,
+    area_update: float, bias: np.ndarray, m: Markers,
+) -> Advanced:  # fmt: skip
+    """The end of `Tracker.step`: a frame's points `xy` (n, 2), `found` and measurement kinds
+    `how` (n,) made the tracker's state, `frames` frame periods after the last (`m`).
+
+    A step is measured only between two sightings, and less the head's motion where the
+    reference markers' affine motion moved the last points to `moved` (n, 2; empty: not
+    measured, the step is the residual); a marker not found stays at its prediction `pred`
+    or the rule's `hint` (NaN: none). Each found marker's peak is kept and its recent area
+    (`area_update` of the way to `count` × 4, where there were `enough` pixels), in place in
+    `m`. Reported: found and not a failed fit, less the centre bias at its sub-pixel phase
+    (`kernels.phase_bias` of `bias` (n, f, k, k, 2); none for a fitted centre).
+    """
+    n = xy.shape[0]
+    step = np.zeros((n, 2))
+    resid = np.zeros((n, 2))
+    now = np.empty((n, 2))
+    known = np.zeros(n, dtype=np.bool_)
+    lost_for = np.empty(n, dtype=np.int64)
+    out = np.full((n, 2), np.nan)
+    reported = np.zeros(n, dtype=np.bool_)
+    with_moved = moved.shape[0] == n
+    for i in range(n):
+        both = found[i] and m.found[i]
+        for c in range(2):
+            step[i, c] = (xy[i, c] - m.xy[i, c] if both else 0.0) / frames
+            if with_moved:
+                resid[i, c] = (xy[i, c] - moved[i, c] if both else 0.0) / frames
+            else:
+                resid[i, c] = step[i, c]
+            now[i, c] = xy[i, c] if found[i] else pred[i, c]
+        if not found[i] and not np.isnan(hint[i, 0]):
+            known[i] = True
+            now[i, 0], now[i, 1] = hint[i, 0], hint[i, 1]
+        lost_for[i] = 0 if found[i] else m.lost_for[i] + frames
+        if found[i]:
+            m.peak[i] = peak[i]
+            if enough[i]:
+                m.area[i] += area_update * (4 * count[i] - m.area[i])
+    off = phase_bias(bias, np.minimum(how, ISOLATED_CENTROID), xy)  # by the peak fraction
+    for i in range(n):
+        if how[i] == FITTED:
+            off[i, 0] = off[i, 1] = 0.0
+        reported[i] = found[i] and how[i] != FIT_FAILED
+        if reported[i]:
+            out[i, 0], out[i, 1] = xy[i, 0] - off[i, 0], xy[i, 1] - off[i, 1]
+    return Advanced(step, resid, now, known, lost_for, out, reported)
