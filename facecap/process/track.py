@@ -39,7 +39,7 @@ from facecap.errors import ParameterError, check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, despike, find_markers
 from facecap.process.identity import IdentityCheck
-from facecap.process.kernels import affine_fit, carry
+from facecap.process.kernels import affine_fit
 from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection
 
 # How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
@@ -51,10 +51,9 @@ from facecap.process.trackkernels import (
     Markers,
     MeasureParams,
     advance,
-    anchor_motion,
     measure_markers,
+    observe,
     plausible,
-    settle,
 )
 
 #: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
@@ -376,29 +375,20 @@ class Tracker:
         # whenever the head or the jaw speeds up, slows down or turns back.
         anchors = np.flatnonzero((self.rigid | self.jaw) & self.found)
         # Held: bright like the marker (not its dim second reflection), near its prediction.
+        # An anchor not where its own motion put it (a dropped frame, a jolt): every marker
+        # is found from its own motion first, then again from the anchors' (`observe`). Each
+        # coarse pixel stands for 2×2. A share much larger than the marker's own spot is two
+        # spots run together, against the spots' size in this frame (their median growth since
+        # the neutral frame): closer to the camera, every spot grows.
         image = self._frame(image)
-        carried, carries, held = anchor_motion(
-            image, self._unit(image), pred, anchors, gain, self._markers(), self._measure_params
-        )
-        if carries and held:
-            pred = carried
-            xy, count, peak, how = self._measure(image, pred)
-        else:
-            # An anchor was not where its own motion put it (a dropped frame, a jolt): find
-            # every marker from its own motion first, then again from the anchors'.
-            xy, count, peak, how = self._measure(image, pred)
-            seen = (self.rigid | self.jaw) & self.found & (4 * count >= p.min_pixels)
-            again = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
-            if again is not None and np.abs(again - pred).max() > 1.0:
-                pred = again
-                xy, count, peak, how = self._measure(image, pred)
-        # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
-        # two spots run together, against the spots' size in this frame (their median growth
-        # since the neutral frame): closer to the camera, every spot grows.
-        enough, found, pairs, on_reflection = settle(
-            xy, count, peak, self._markers(), self._measure_params
-        )
-        found = self._resolve_conflicts(xy, peak, pred, found, pairs, on_reflection)
+        look = observe(
+            image, self._unit(image), pred, anchors, gain, self.skin, self._markers(),
+            self._measure_params,
+        )  # fmt: skip
+        self.skin = float(look.skin)  # the face's usual level: the lowest seen (`_measure`)
+        pred, xy, count, peak, how = look.pred, look.xy, look.counts, look.peak, look.how
+        enough = look.enough
+        found = self._resolve_conflicts(xy, peak, pred, look.found, look.pairs, look.on_reflection)
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
@@ -505,26 +495,6 @@ class Tracker:
         xy[ok], how[ok], found[ok] = xy2[ok], how2[ok], True
         checked = self.identity.check(image, xy, found, how, self.found, frames)
         return checked.xy, checked.found, checked.how
-
-    def _carried(
-        self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
-    ) -> np.ndarray | None:
-        """Predictions carried by the motion the `anchors` (indices of reference and chin
-        markers, found at `at` in this frame) show since the last frame (`kernels.carry`);
-        None with fewer than 3 reference markers."""
-        out, ok = carry(
-            self.xy,
-            pred,
-            np.asarray(anchors, np.int64),
-            np.ascontiguousarray(at, np.float64),
-            self.rigid,
-            self.jaw,
-            self.follows_jaw,
-            self.found,
-            self.resid_xy,
-            gain,
-        )
-        return out if ok else None
 
     def _measure(self, image: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, ...]:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.

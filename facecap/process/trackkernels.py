@@ -390,3 +390,71 @@ def advance(
         if reported[i]:
             out[i, 0], out[i, 1] = xy[i, 0] - off[i, 0], xy[i, 1] - off[i, 1]
     return Advanced(step, resid, now, known, lost_for, out, reported)
+
+
+class Observed(NamedTuple):
+    """A frame's observation (`observe`): where the markers were looked for and what was found."""
+
+    pred: np.ndarray  # (n, 2) the predictions measured from (carried by the anchors' motion)
+    xy: np.ndarray  # (n, 2) measured centres
+    counts: np.ndarray  # (n,) share-out pixel counts (coarse grid)
+    peak: np.ndarray  # (n,) peaks above background
+    how: np.ndarray  # (n,) int64 how each centre was measured
+    enough: np.ndarray  # (n,) bool, the share had enough pixels
+    found: np.ndarray  # (n,) bool, plausibly a spot of its own (`settle`)
+    pairs: np.ndarray  # (k, 2) found markers on one spot
+    on_reflection: np.ndarray  # (n,) bool, on a brighter marker's second reflection
+    skin: float  # the face's usual level, updated by every measurement
+
+
+@njit(cache=True, nogil=True)
+def _lower(skin: float, level: float) -> float:
+    """``min(skin, level)`` as Python takes it."""
+    return level if level < skin else skin
+
+
+@njit(cache=True, nogil=True)
+def observe(
+    image: np.ndarray, unit: float, pred: np.ndarray, anchors: np.ndarray, gain: float,
+    skin: float, m: Markers, p: MeasureParams,
+) -> Observed:  # fmt: skip
+    """`Tracker.step` up to the identity check, in one call: the anchors' first look
+    (`anchor_motion`); where every anchor held and carried the predictions, one measurement
+    (`measure_markers`) from there; else one from the markers' own motion, and another from
+    the motion the anchors found there show if that moves a prediction by more than a pixel;
+    then `settle`. `skin` is lowered by each measurement's level, as `Tracker._measure` does.
+    """
+    carried, carries, held = anchor_motion(image, unit, pred, anchors, gain, m, p)
+    if carries and held:
+        pred = carried
+        xy, count, peak, how, level = measure_markers(image, unit, pred, skin, m, p)
+        skin = _lower(skin, level)
+    else:
+        xy, count, peak, how, level = measure_markers(image, unit, pred, skin, m, p)
+        skin = _lower(skin, level)
+        n = xy.shape[0]
+        seen = np.empty(n, dtype=np.bool_)
+        for i in range(n):
+            seen[i] = (m.rigid[i] or m.jaw[i]) and m.found[i] and 4 * count[i] >= p.min_pixels
+        which = np.flatnonzero(seen)
+        at = np.empty((which.shape[0], 2))
+        for u in range(which.shape[0]):
+            at[u, 0], at[u, 1] = xy[which[u], 0], xy[which[u], 1]
+        again, ok = carry(
+            m.xy, pred, which, at, m.rigid, m.jaw, m.follows_jaw, m.found, m.resid_xy, gain
+        )
+        if ok:
+            # np.abs(again - pred).max() > 1: a NaN makes the maximum NaN, and no move.
+            moves = False
+            undefined = False
+            for i in range(n):
+                for c in range(2):
+                    d = abs(again[i, c] - pred[i, c])
+                    undefined |= np.isnan(d)
+                    moves |= d > 1.0
+            if moves and not undefined:
+                pred = again
+                xy, count, peak, how, level = measure_markers(image, unit, pred, skin, m, p)
+                skin = _lower(skin, level)
+    enough, found, pairs, on_reflection = settle(xy, count, peak, m, p)
+    return Observed(pred, xy, count, peak, how, enough, found, pairs, on_reflection, skin)
