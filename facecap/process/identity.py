@@ -159,6 +159,36 @@ def all_near(
     return True
 
 
+@njit(cache=True, nogil=True)
+def remember(
+    xyz: np.ndarray,
+    xy: np.ndarray,
+    found: np.ndarray,
+    upper: np.ndarray,
+    prior: np.ndarray,
+    prior_mm2: float,
+    last: np.ndarray,
+    seen_lo: np.ndarray,
+    seen_hi: np.ndarray,
+) -> np.ndarray:
+    """`IdentityCheck.update` compiled: where the `found` markers are on the face (`last`, by
+    the upper face's `affine_camera` held toward `prior`; nothing without one), and the box of
+    every place each has been seen at (`seen_lo`, `seen_hi`), all (n, 2) and updated in place.
+    Returns the camera (all NaN: none)."""
+    cam = affine_camera(xyz, xy, found & upper, REFIT_PX, prior, prior_mm2)
+    if np.isnan(cam[0, 0]) or not found.any():
+        return np.full((4, 2), np.nan)
+    which = np.flatnonzero(found)
+    off = own_offsets(xyz, xy, which, cam)
+    for k in range(which.shape[0]):
+        i = which[k]
+        for c in range(2):
+            last[i, c] = off[k, c]
+            seen_lo[i, c] = np.minimum(seen_lo[i, c], off[k, c])
+            seen_hi[i, c] = np.maximum(seen_hi[i, c], off[k, c])
+    return cam
+
+
 @dataclass
 class Checked:
     """One frame's identities after the check.
@@ -206,6 +236,7 @@ class IdentityCheck:
         self.seen_lo, self.seen_hi = np.zeros((n, 2)), np.zeros((n, 2))
         self.corrections = 0  # frames where identities were put right
         self.prior = np.full((4, 2), np.nan)  # the last frame's face camera
+        self._spreads: dict[bytes, float] = {}
         self.update(np.asarray(neutral_xy, dtype=np.float64), np.ones(n, dtype=bool))
 
     def _fitted_to(self, neutral_xy: np.ndarray) -> np.ndarray:
@@ -315,18 +346,32 @@ class IdentityCheck:
         return bool(ident.complete and np.array_equal(ident.index, np.arange(len(xy))))
 
     def update(self, xy: np.ndarray, found: np.ndarray) -> None:
-        """Remember where the `found` markers are on the face now (after `check`)."""
-        cam = self.camera(xy, found)
-        if cam is None or not found.any():
-            return
-        use = found & self.upper
-        spread = np.linalg.svd(self.xyz[use] - self.xyz[use].mean(axis=0), compute_uv=False)
-        if spread[-1] >= PRIOR_SPREAD_MM:
+        """Remember where the `found` markers are on the face now (after `check`): `remember`;
+        the face camera becomes the next frames' prior where it is determined in depth."""
+        xy = np.ascontiguousarray(xy, dtype=np.float64)
+        cam = remember(
+            self.xyz,
+            xy,
+            found,
+            self.upper,
+            self.prior,
+            CAMERA_PRIOR_MM2,
+            self.last,
+            self.seen_lo,
+            self.seen_hi,
+        )
+        if not np.isnan(cam[0, 0]) and self._spread(found & self.upper) >= PRIOR_SPREAD_MM:
             self.prior = cam
-        which = np.flatnonzero(found)
-        self.last[which] = self._own(cam, xy, which)
-        self.seen_lo[which] = np.minimum(self.seen_lo[which], self.last[which])
-        self.seen_hi[which] = np.maximum(self.seen_hi[which], self.last[which])
+
+    def _spread(self, use: np.ndarray) -> float:
+        """The markers `use` (mask)'s least spread (mm, root of summed squares) about their
+        centre in any direction, kept for each set of markers met."""
+        key = use.tobytes()
+        if key not in self._spreads:
+            x = self.xyz[use] - self.xyz[use].mean(axis=0)
+            least = np.linalg.svd(x, compute_uv=False)[-1] if len(x) >= 3 else 0.0
+            self._spreads[key] = float(least)
+        return self._spreads[key]
 
     def check(
         self,

@@ -35,25 +35,36 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
-from facecap.errors import check_fields
+from facecap.errors import ParameterError, check_fields
 from facecap.layout import Layout
-from facecap.process.detect import DetectParams, despike, find_markers, frame_pixels, refine
+from facecap.process.detect import DetectParams, despike, find_markers
 from facecap.process.identity import IdentityCheck
-from facecap.process.kernels import affine_fit, carry, conflicts, nearest_lights, share_out
-from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
-from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection, bias_at
+from facecap.process.kernels import affine_fit
+from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection
 
-#: How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
-CENTROID, ISOLATED_CENTROID, FITTED, FIT_FAILED = 0, 1, 2, 3
+# How a centre was measured (`Tracker._measure`); FIT_FAILED: only roughly (not reported).
+from facecap.process.trackkernels import CENTROID as CENTROID
+from facecap.process.trackkernels import FIT_FAILED as FIT_FAILED
+from facecap.process.trackkernels import FITTED as FITTED
+from facecap.process.trackkernels import ISOLATED_CENTROID as ISOLATED_CENTROID
+from facecap.process.trackkernels import (
+    Markers,
+    MeasureParams,
+    advance,
+    measure_markers,
+    observe,
+    plausible,
+)
+
 #: Gauss-Newton steps per frame of each marker's spot fit (each starts from the last frame's).
 FIT_STEPS = 1
 #: ... and of a marker that another light overlaps (its centroid, the start, is poorer).
 OVERLAPPED_FIT_STEPS = 2
 #: A pixel is taken for a marker's second reflection up to this many times the reflection's
-#: expected peak, plus this many 8-bit units (`Tracker._reflection_peak`).
+#: expected peak, plus this many 8-bit units (`Tracker._measure`).
 REFLECTION_PEAK_MARGIN, REFLECTION_PEAK_SLACK = 1.25, 10.0
 #: A marker's pixels are those above this share of its last peak (down from the detector's
-#: threshold), and this many 8-bit units above the background (`Tracker._thresholds`).
+#: threshold), and this many 8-bit units above the background (`Tracker._measure`).
 DIM_SHARE, DIM_MARGIN = 0.5, 15.0
 #: ... eased in from none where another marker is predicted this many of its spot's diameters
 #: away to all where the nearest is this many away.
@@ -238,13 +249,15 @@ class Tracker:
         # taken off what is reported, not off the tracker's own state.
         bias = np.zeros_like(self.xy) if centre_bias is None else np.asarray(centre_bias)
         n = len(self.xy)
-        self.bias = np.ascontiguousarray(bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias)
+        self.bias = np.ascontiguousarray(
+            bias.reshape(n, 1, 1, 1, 2) if bias.ndim == 2 else bias, dtype=np.float64
+        )
         self.spots = None if spots is None else np.asarray(spots, dtype=np.float64)
         # Each marker's spot as last fitted (r, s, a, b), which starts the next frame's fit.
         self.shape = None if self.spots is None else self.spots.copy()
-        self.fittable = (
-            np.zeros(n, dtype=bool) if self.spots is None else np.isfinite(self.spots).all(axis=1)
-        )
+        self.fittable = np.zeros(n, dtype=bool)
+        if self.spots is not None:
+            self.fittable = np.asarray(np.isfinite(self.spots).all(axis=1))
         self.pixel_floor = float(pixel_floor)
         self.skin = np.inf  # the face's background level (`share_out`), lowest seen so far
         # Its shape (gain, extra blur px, radius ratio); gain 0 when it was not fitted.
@@ -252,6 +265,40 @@ class Tracker:
         self.reflection_shape = (
             np.zeros(3) if r is None else np.array([r.gain, r.extra_blur_px, r.radius_ratio])
         )
+        # The measurement's fixed inputs (`trackkernels`); without spots, NaN in their place.
+        self._shape = np.full((n, 4), np.nan) if self.shape is None else self.shape
+        self._spots = np.full((n, 4), np.nan) if self.spots is None else self.spots
+        self._measure_params = MeasureParams(
+            threshold=float(detect.threshold),
+            dim_share=DIM_SHARE,
+            dim_margin=DIM_MARGIN,
+            dim_clear_lo=DIM_CLEAR[0],
+            dim_clear_hi=DIM_CLEAR[1],
+            reach_share=float(params.reach_share),
+            min_reach_px=float(params.min_reach_px),
+            max_reach_px=float(params.max_reach_px),
+            iterations=int(params.iterations),
+            min_pixels=int(params.min_pixels),
+            window_half_px=int(detect.window_half_px),
+            peak_fraction=float(detect.peak_fraction),
+            isolated_peak_fraction=float(detect.isolated_peak_fraction),
+            reflection_peak_margin=REFLECTION_PEAK_MARGIN,
+            reflection_peak_slack=REFLECTION_PEAK_SLACK,
+            fit_half_px=FIT_HALF_PX,
+            fit_steps=FIT_STEPS,
+            overlapped_fit_steps=OVERLAPPED_FIT_STEPS,
+            shape_range=np.asarray(SHAPE_RANGE, dtype=np.float64),
+            reflection=self.reflection,
+            reflection_shape=np.asarray(self.reflection_shape, dtype=np.float64),
+            pixel_floor=self.pixel_floor,
+            with_spots=self.spots is not None,
+            bias_tables=int(self.bias.shape[1]),
+            reflection_ratio=float(detect.reflection_ratio),
+            min_peak=float(detect.min_peak),
+            min_peak_share=float(params.min_peak_share),
+            merged_area_share=float(params.merged_area_share),
+        )
+        self.neutral_area = self.area.copy()
         if neutral_image is not None:
             # Each spot's area as a frame's share-out measures it (`_plausible` bounds it by
             # that): the detector's blob holds a bright marker's second reflection too where
@@ -316,7 +363,7 @@ class Tracker:
         found : (n,) bool, reported: found, and measured (a spot whose model did not fit is
             followed but not reported).
         """
-        p, dp = self.params, self.detect
+        p = self.params
         frames = max(int(frames), 1)
         gain = p.velocity_gain * min(frames, SOFT_STEPS_MAX)
         pred = self.predict(frames)
@@ -327,37 +374,21 @@ class Tracker:
         # the lip's when the mouth opens or closes fast. Markers' own steps alone mislead
         # whenever the head or the jaw speeds up, slows down or turns back.
         anchors = np.flatnonzero((self.rigid | self.jaw) & self.found)
-        q, top, _ = refine(
-            image, pred[anchors], half=dp.window_half_px, peak_fraction=dp.peak_fraction
-        )
         # Held: bright like the marker (not its dim second reflection), near its prediction.
-        held = (top >= dp.reflection_ratio * self.neutral_peak[anchors]) & (
-            np.hypot(*(q - pred[anchors]).T) < 0.5 * dp.window_half_px
-        )
-        carried = self._carried(pred, anchors[held], q[held], gain)
-        if carried is not None and held.all():
-            pred = carried
-            xy, count, peak, how = self._measure(image, pred)
-        else:
-            # An anchor was not where its own motion put it (a dropped frame, a jolt): find
-            # every marker from its own motion first, then again from the anchors'.
-            xy, count, peak, how = self._measure(image, pred)
-            seen = (self.rigid | self.jaw) & self.found & (4 * count >= p.min_pixels)
-            carried = self._carried(pred, np.flatnonzero(seen), xy[seen], gain)
-            if carried is not None and np.abs(carried - pred).max() > 1.0:
-                pred = carried
-                xy, count, peak, how = self._measure(image, pred)
-        # Each coarse pixel stands for 2×2. A share much larger than the marker's own spot is
-        # two spots run together, against the spots' size in this frame: closer to the
-        # camera, every spot grows.
-        area = 4 * count
-        enough = area >= p.min_pixels
-        growth = np.inf
-        if enough.sum() >= 3:
-            grown = area[enough] / self.area[enough]
-            growth = max(float(np.partition(grown, len(grown) // 2)[len(grown) // 2]), 1.0)
-        found = self._plausible(count, peak, growth)
-        found = self._resolve_conflicts(xy, peak, pred, found)
+        # An anchor not where its own motion put it (a dropped frame, a jolt): every marker
+        # is found from its own motion first, then again from the anchors' (`observe`). Each
+        # coarse pixel stands for 2×2. A share much larger than the marker's own spot is two
+        # spots run together, against the spots' size in this frame (their median growth since
+        # the neutral frame): closer to the camera, every spot grows.
+        image = self._frame(image)
+        look = observe(
+            image, self._unit(image), pred, anchors, gain, self.skin, self._markers(),
+            self._measure_params,
+        )  # fmt: skip
+        self.skin = float(look.skin)  # the face's usual level: the lowest seen (`_measure`)
+        pred, xy, count, peak, how = look.pred, look.xy, look.counts, look.peak, look.how
+        enough = look.enough
+        found = self._resolve_conflicts(xy, peak, pred, look.found, look.pairs, look.on_reflection)
         if np.count_nonzero(~found) > p.rescan_share * len(found):
             xy, found = self._rescan(image, pred, xy, found)
             how[:] = CENTROID  # whole-frame detection measures with the one peak fraction
@@ -384,43 +415,35 @@ class Tracker:
                 found[held_back] = True
         # A step is only measured between two sightings: a lost marker's stored position is a
         # prediction, and a step from it would be a false velocity.
-        both = found & self.found
-        self.step_xy = np.where(both[:, None], xy - self.xy, 0.0) / frames
-        rig_both = both & self.rigid
+        rig_both = found & self.found & self.rigid
+        moved = np.empty((0, 2))
         if rig_both.sum() >= 3:
             head = _affine(self.xy[rig_both], xy[rig_both])
             moved = _apply_affine(head, self.xy)
-            self.resid_xy = np.where(both[:, None], xy - moved, 0.0) / frames
-        else:
-            self.resid_xy = self.step_xy
+        # A lost marker stays at its prediction, or where the whole frame identified it (where
+        # the tracker had none or another: looked for there next frame). A share's area is
+        # averaged over frames: its count on the coarse grid varies with the spot's sub-pixel
+        # phase. A fitted centre has no bias; a centroid has its peak fraction's. A spot its
+        # model did not fit is followed (its centroid carries the track on) but not reported:
+        # the centroid is no better, and dropping it from the tracker's state would send it
+        # looking elsewhere.
+        now = advance(
+            xy, found, how, pred, hint, moved, frames, peak, count, enough, AREA_UPDATE,
+            self.bias, self._markers(),
+        )  # fmt: skip
         newly_lost = self.found & ~found
         if newly_lost.any():
             # Remember where it was relative to the face, to look for it there again.
             self._remember_offsets(newly_lost, self.xy[newly_lost])
-        self.xy = np.where(found[:, None], xy, pred)
-        # Markers the whole frame identified where the tracker had none or another: looked
-        # for there next frame.
-        known = ~found & ~np.isnan(hint[:, 0])
-        self.xy[known] = hint[known]
-        self.lost_for = np.where(found, 0, self.lost_for + frames)
+        self.step_xy, self.resid_xy, self.xy = now.step_xy, now.resid_xy, now.xy
+        self.lost_for = now.lost_for
         self.found = found
-        if known.any():
+        if now.known.any():
             # A lost marker is predicted from its offset on the face: the hint's, now.
-            self._remember_offsets(known, hint[known])
-        self.peak[found] = peak[found]
-        # Averaged over frames: a share's count on the coarse grid varies with the spot's
-        # sub-pixel phase.
-        seen = found & enough
-        self.area[seen] += AREA_UPDATE * (area[seen] - self.area[seen])
-        self.identity.update(xy, found & (how != FIT_FAILED))
-        # A fitted centre has no bias; a centroid has its peak fraction's.
-        bias = bias_at(self.bias, xy, np.minimum(how, ISOLATED_CENTROID))
-        bias[how == FITTED] = 0.0
-        # A spot its model did not fit is followed (its centroid carries the track on) but not
-        # reported: the centroid is no better (the one such centre on turn45 seed 3 was 1.1 px
-        # off), and dropping it from the tracker's state would send it looking elsewhere.
-        reported = found & (how != FIT_FAILED)
-        return np.where(reported[:, None], xy - bias, np.nan), reported
+            self._remember_offsets(now.known, hint[now.known])
+        # A place on the face is remembered only from a measured point.
+        self.identity.update(xy, now.reported)
+        return now.reported_xy, now.reported
 
     def _remember_offsets(self, which: np.ndarray, at: np.ndarray) -> None:
         """Keep the lost markers `which` (mask) at `at` (k, 2) as offsets on the face, from
@@ -438,15 +461,7 @@ class Tracker:
         spots run together, suddenly; inf: no bound: a spot turning to the light or blurring
         as the head comes closer grows over many frames, and two that slowly come together
         are `_resolve_conflicts`'), bright like the marker."""
-        p, dp = self.params, self.detect
-        area = 4 * count
-        ok = (area >= p.min_pixels) & (peak >= p.min_peak_share * self.neutral_peak)
-        ok &= peak >= dp.min_peak
-        if np.isfinite(growth):
-            # A marker lost last frame: against the larger of its last and its neutral spot.
-            recent = np.where(self.found, self.area, np.maximum(self.area, self.neutral_area))
-            ok &= area <= p.merged_area_share * growth * recent
-        return np.asarray(ok)
+        return np.asarray(plausible(count, peak, growth, self._markers(), self._measure_params))
 
     def _look_again(
         self,
@@ -482,194 +497,74 @@ class Tracker:
         checked = self.identity.check(image, xy, found, how, self.found, frames)
         return checked.xy, checked.found, checked.how
 
-    def _carried(
-        self, pred: np.ndarray, anchors: np.ndarray, at: np.ndarray, gain: float
-    ) -> np.ndarray | None:
-        """Predictions carried by the motion the `anchors` (indices of reference and chin
-        markers, found at `at` in this frame) show since the last frame (`kernels.carry`);
-        None with fewer than 3 reference markers."""
-        out, ok = carry(
-            self.xy,
-            pred,
-            np.asarray(anchors, np.int64),
-            np.ascontiguousarray(at, np.float64),
-            self.rigid,
-            self.jaw,
-            self.follows_jaw,
-            self.found,
-            self.resid_xy,
-            gain,
-        )
-        return out if ok else None
-
     def _measure(self, image: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, ...]:
         """Share the bright pixels around `pred` out among the markers, then refine each centre.
+
+        Markers tracked last frame share the pixels first; those that were lost may only take
+        what no tracked marker claims, so a re-appearing marker never steals a spot. A marker
+        that has dimmed (turned away from the light) has its own lower threshold
+        (`DIM_SHARE` of its last peak, at least `DIM_MARGIN` above the pixel floor or the skin),
+        eased in with the room around it (`DIM_CLEAR`) so that its share's area does not jump.
+        A pixel is taken for a marker's second reflection up to what that reflection's peak may
+        be (`REFLECTION_PEAK_MARGIN` times its gain times the marker's amplitude as last fitted,
+        plus `REFLECTION_PEAK_SLACK`). Each share's centre is refined (the isolated peak
+        fraction where no other light but its own reflection is near and a bias was measured
+        for it; the share-out's centre where the fine one wandered over 2 px), deblended where
+        another light overlaps it, and fitted with the spot model (again from the share-out's
+        centre where the fit failed and the centroid went more than a pixel from it)
+        (`trackkernels.measure_markers`).
 
         Returns sub-pixel centres (n, 2), share-out pixel counts (n,, on every other row and
         column), peaks above the local background (n,) and how each centre was measured (n,)
         int: FITTED, FIT_FAILED (a known spot the model did not fit), or a centroid with the
         isolated peak fraction (ISOLATED_CENTROID) or the other (CENTROID).
         """
-        p, dp = self.params, self.detect
-        unit = 257.0 if image.dtype == np.uint16 else 1.0
-        thr = dp.threshold * unit
-        # Markers tracked last frame share the pixels first; those that were lost may only
-        # take what no tracked marker claims, so a re-appearing marker never steals a spot.
-        rank = (~self.found).astype(np.int64)
-        threshold = np.full(len(pred), thr)
-        # A marker that has dimmed (turned away from the light) has its own lower threshold,
-        # as far as no other marker is near: into a share among neighbours their skirts reach.
-        # Eased in with the room around it, so that its share's area does not jump.
-        lower = self._thresholds(unit)
-        if (lower < threshold).any():
-            gap = np.hypot(*(pred[:, None] - pred[None]).transpose(2, 0, 1))
-            np.fill_diagonal(gap, np.inf)
-            lo, hi = DIM_CLEAR
-            size = self.diameter
-            if self.shape is not None:  # the fitted disc's, where known: a blob holds more
-                size = np.where(np.isfinite(self.shape[:, 0]), 2.0 * self.shape[:, 0], size)
-            room = np.clip((gap.min(axis=1) / size - lo) / (hi - lo), 0.0, 1.0)
-            threshold = threshold - room * (threshold - lower)
-        centres, count, level = share_out(
-            image,
-            threshold,
-            pred,
-            p.reach_share,
-            p.min_reach_px,
-            p.max_reach_px,
-            rank,
-            p.iterations,
-            self.skin,
-            self.reflection,
-            self._reflection_peak() * unit,
+        image = self._frame(image)
+        xy, count, peak, how, level = measure_markers(
+            image, self._unit(image), pred, self.skin, self._markers(), self._measure_params
         )
         # The face's usual level: the lowest seen (a flash only lifts it). Without a pixel
         # floor the skin shows (~20 here), and a threshold taken from it would lose the dimmest
         # turned markers that the same threshold keeps where the floor zeroed the skin.
         self.skin = min(self.skin, level)
-        found = 4 * count >= p.min_pixels
-        lights, src = nearest_lights(centres, found, self.reflection, 3)
-        # Alone: no light but its own reflection (which the centre bias holds) in reach. Such a
-        # spot is measured with the isolated peak fraction where a bias was measured for it.
-        alone = isolated_spots(lights, src, centres, 2.0 * dp.window_half_px + 2.0)
-        isolated = alone & (self.bias.shape[1] >= 2)
-        xy, peak, _ = refine(
-            image,
-            centres,
-            half=dp.window_half_px,
-            peak_fraction=np.where(isolated, dp.isolated_peak_fraction, dp.peak_fraction),
-            others=lights,
-            iterations=1,
-        )
-        # The fine centre stays on the spot the share-out found; if it wandered (a neighbour
-        # pulled it), the share-out's centre is the better one.
-        wandered = np.hypot(*(xy - centres).T) > 2.0
-        xy[wandered] = centres[wandered]
-        # Twice: the second round subtracts models placed and scaled by the first's centres and
-        # peaks, themselves measured with their neighbours taken off. These centroids start the
-        # spot fits, and stand where a fit fails.
-        deblended = self._deblend(image, xy, peak, found & ~wandered)
-        fitted = self._fit(image, xy, found, found)
-        # Where that failed and the centroid went more than a pixel from the share-out's centre
-        # (cut off at a neighbour that covers it, say), the fit starts again from there.
-        again = found & ~fitted & (np.hypot(*(xy - centres).T) > 1.0)
-        if again.any():
-            start = np.where(again[:, None], centres, xy)
-            refitted = self._fit(image, start, found, again)
-            xy[refitted] = start[refitted]
-            fitted |= refitted
-        how = np.where(isolated & ~deblended, ISOLATED_CENTROID, CENTROID)
-        # Only where another light is near: an isolated centroid, less its bias, stands.
-        how[found & self.fittable & ~fitted & ~alone] = FIT_FAILED
-        how[fitted] = FITTED
         return xy, count, peak, how
 
-    def _thresholds(self, unit: float) -> np.ndarray:
-        """(n,) each marker's share-out threshold (image units): the detector's, or for a
-        marker that has dimmed since (a retro-reflector turned away from the light falls off
-        steeply) `DIM_SHARE` of its last peak, but at least `DIM_MARGIN` above the background
-        (the pixel floor, or the skin where nothing is floored)."""
-        dp = self.detect
-        skin = self.skin / unit if np.isfinite(self.skin) else dp.threshold
-        low = min(max(self.pixel_floor, skin) + DIM_MARGIN, dp.threshold)
-        return np.clip(DIM_SHARE * self.peak, low, dp.threshold) * unit
+    def _frame(self, image: np.ndarray) -> np.ndarray:
+        """`image` as the compiled steps take it (C-contiguous); ParameterError when it is
+        smaller than the window a centre is refined in."""
+        h, w = image.shape
+        side = 2 * self.detect.window_half_px + 1
+        if w < side or h < side:
+            raise ParameterError(f"a {w}×{h} frame is smaller than the {side} px window")
+        return np.ascontiguousarray(image)
 
-    def _reflection_peak(self) -> np.ndarray:
-        """(n,) the brightest each marker's second reflection may be (8-bit units): its gain
-        times the marker's amplitude as last fitted (a saturated spot's fit still tells the
-        amplitude its flat top hides), with a margin for noise and a brightening spot."""
-        gain = self.reflection_shape[0]
-        amplitude = self.neutral_peak if self.shape is None else self.shape[:, 2]
-        peak = REFLECTION_PEAK_MARGIN * gain * np.where(np.isfinite(amplitude), amplitude, 0.0)
-        return np.where(gain > 0, peak + REFLECTION_PEAK_SLACK, 0.0)
+    @staticmethod
+    def _unit(image: np.ndarray) -> float:
+        """The 8-bit unit in `image`'s values."""
+        return 257.0 if image.dtype == np.uint16 else 1.0
 
-    def _fit(
-        self, image: np.ndarray, xy: np.ndarray, ok: np.ndarray, which: np.ndarray
-    ) -> np.ndarray:
-        """Fit the spot model to the markers `which` (n,) with a known spot (`spotkernels.
-        fit_markers`), from their centres `xy` (updated in place; `ok`: every marker found,
-        which the fits see as neighbours) and last fitted shapes; returns which fits held."""
-        todo = which & self.fittable
-        if self.shape is None or self.spots is None or not todo.any():
-            return np.zeros(len(xy), dtype=bool)
-        pixels, w, h, scale = frame_pixels(image)
-        held = fit_markers(
-            pixels,
-            w,
-            h,
-            xy,
-            ok,
-            todo,
-            self.shape,
-            self.spots,
-            self.reflection,
-            self.reflection_shape,
-            self.pixel_floor,
-            scale,
-            FIT_HALF_PX,
-            FIT_STEPS,
-            OVERLAPPED_FIT_STEPS,
-            SHAPE_RANGE,
-        )
-        return np.asarray(held)
-
-    def _deblend(
-        self, image: np.ndarray, xy: np.ndarray, peak: np.ndarray, ok: np.ndarray
-    ) -> np.ndarray:
-        """Measure again, in place, the spots that another spot or reflection overlaps, with
-        the others' models (their neutral spot, scaled by their peak now) subtracted, twice
-        (`spotkernels.deblend`); returns which were (n,) bool."""
-        if self.spots is None:
-            return np.zeros(len(xy), dtype=bool)
-        pixels, w, h, scale = frame_pixels(image)
-        done = deblend(
-            pixels,
-            w,
-            h,
-            xy,
-            peak,
-            ok,
-            self.spots,
-            self.neutral_peak,
-            self.reflection,
-            self.reflection_shape,
-            self.detect.window_half_px,
-            self.detect.peak_fraction,
-            scale,
-            2,
-        )
-        return np.asarray(done)
+    def _markers(self) -> Markers:
+        """The per-marker state the compiled steps read (`trackkernels.Markers`)."""
+        return Markers(
+            self.found, self.xy, self.resid_xy, self.rigid, self.jaw, self.follows_jaw,
+            self.diameter, self.area, self.neutral_area, self.merge_d2, self.peak,
+            self.neutral_peak, self._shape, self._spots, self.fittable, self.lost_for,
+        )  # fmt: skip
 
     def _resolve_conflicts(
-        self, xy: np.ndarray, peak: np.ndarray, pred: np.ndarray, found: np.ndarray
+        self,
+        xy: np.ndarray,
+        peak: np.ndarray,
+        pred: np.ndarray,
+        found: np.ndarray,
+        pairs: np.ndarray,
+        on_reflection: np.ndarray,
     ) -> np.ndarray:
-        """Two markers on one spot: a marker tracked in the last frame wins over one that was
-        lost, then the one predicted nearer. A spot where a brighter marker's second reflection
-        falls is that reflection, not a marker."""
+        """Two markers on one spot (`pairs` (k, 2) of found markers, `kernels.conflicts`): a
+        marker tracked in the last frame wins over one that was lost, then the one predicted
+        nearer. A spot where a brighter marker's second reflection falls (`on_reflection`) is
+        that reflection, not a marker."""
         found = found.copy()
-        pairs, on_reflection = conflicts(
-            xy, found, peak, self.merge_d2, self.reflection, self.detect.reflection_ratio
-        )
         nearness = None
         for a, b in pairs.tolist():
             if found[a] and found[b]:
