@@ -58,6 +58,9 @@ CAMERA_PRIOR_MM2 = 100.0
 #: depth (mm, root of their summed squares), as with the nose and cheeks: one held by its prior
 #: would carry its own error on.
 PRIOR_SPREAD_MM = 20.0
+#: A marker whose skin is turned further than this from the camera (degrees) is hidden by the
+#: face itself.
+FACING_DEG = 60.0
 #: A point within this (px) of the rule's is the rule's.
 SAME_PX = 1.0
 
@@ -224,6 +227,7 @@ class IdentityCheck:
         lower = layout.section_index[layout.follows_jaw | layout.jaw]
         self.upper = layout.section_index < (lower.min() if len(lower) else len(layout.sections))
         self.soft = ~layout.rigid
+        self.normals = layout.normals
         self.xyz = self._fitted_to(np.asarray(neutral_xy, dtype=np.float64))
         gap = np.linalg.norm(self.xyz[:, None, :2] - self.xyz[None, :, :2], axis=-1)
         np.fill_diagonal(gap, np.inf)
@@ -322,7 +326,7 @@ class IdentityCheck:
         beyond = self._beyond(at, which)
         # A spot where a marker without a point this frame has been seen on the face may be
         # that one's (the first lip spot back from under a hand, say): told apart by neither.
-        absent = np.flatnonzero(self.soft & ~found)
+        absent = np.flatnonzero(self.soft & ~found & self._facing(cam))
         theirs = (SWAP_REACH * self.spacing_mm[absent]) ** 2
         shared = (self._beyond(off[:, absent], absent) <= theirs).any(axis=1)
         return (
@@ -331,6 +335,16 @@ class IdentityCheck:
             & (beyond <= reach2)
             & ~shared
         )
+
+    def _facing(self, cam: np.ndarray) -> np.ndarray:
+        """(n,) bool: each marker's skin faces the camera `cam` within ``FACING_DEG`` (a
+        marker turned away is hidden by the face, not by a hand, and its spot is not there)."""
+        view = np.cross(cam[:3, 0], cam[:3, 1])
+        norm = float(np.linalg.norm(view))
+        if norm == 0.0:
+            return np.ones(len(self.xyz), dtype=bool)
+        # Image y points down: the cross product of the image axes points away from the camera.
+        return np.asarray(self.normals @ (-view / norm) >= np.cos(np.radians(FACING_DEG)))
 
     def _beyond(self, at: np.ndarray, which: np.ndarray) -> np.ndarray:
         """(...) squared distance (mm²) of offsets `at` (..., 2), taken as the markers `which`
