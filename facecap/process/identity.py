@@ -287,10 +287,6 @@ class IdentityCheck:
         """(k, m) `_costs` of points already as `offsets` (k, n, 2)."""
         return np.asarray(((off[:, owners] - self.last[owners][None]) ** 2).sum(axis=-1))
 
-    def _own(self, cam: np.ndarray, xy: np.ndarray, which: np.ndarray) -> np.ndarray:
-        """(k, 2) the markers `which` (indices) as offsets from their own layout positions."""
-        return np.asarray(own_offsets(self.xyz, np.ascontiguousarray(xy), which, cam))
-
     def where(self, xy: np.ndarray, found: np.ndarray, which: np.ndarray) -> np.ndarray | None:
         """(k, 2) where the markers `which` (indices) would be in this frame at their last
         places on the face, by the upper face's camera from the `found` points (None: too few
