@@ -192,6 +192,17 @@ def remember(
     return cam
 
 
+def toward_camera(cam: np.ndarray) -> np.ndarray | None:
+    """(3,) unit direction from the head toward the camera, in head coordinates, of the
+    affine camera `cam` (4, 2); None where its image axes are parallel."""
+    view = np.cross(cam[:3, 0], cam[:3, 1])  # normal to the image plane
+    norm = float(np.linalg.norm(view))
+    if norm == 0.0:
+        return None
+    # Image y points down: the cross product of the image axes points away from the camera.
+    return np.asarray(-view / norm)
+
+
 @dataclass
 class Checked:
     """One frame's identities after the check.
@@ -335,12 +346,10 @@ class IdentityCheck:
     def _facing(self, cam: np.ndarray) -> np.ndarray:
         """(n,) bool: each marker's skin faces the camera `cam` within ``FACING_DEG`` (a
         marker turned away is hidden by the face, not by a hand, and its spot is not there)."""
-        view = np.cross(cam[:3, 0], cam[:3, 1])
-        norm = float(np.linalg.norm(view))
-        if norm == 0.0:
+        view = toward_camera(cam)
+        if view is None:
             return np.ones(len(self.xyz), dtype=bool)
-        # Image y points down: the cross product of the image axes points away from the camera.
-        return np.asarray(self.normals @ (-view / norm) >= np.cos(np.radians(FACING_DEG)))
+        return np.asarray(self.normals @ view >= np.cos(np.radians(FACING_DEG)))
 
     def _beyond(self, at: np.ndarray, which: np.ndarray) -> np.ndarray:
         """(...) squared distance (mm²) of offsets `at` (..., 2), taken as the markers `which`

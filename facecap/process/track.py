@@ -38,7 +38,7 @@ from scipy.optimize import linear_sum_assignment
 from facecap.errors import ParameterError, check_fields
 from facecap.layout import Layout
 from facecap.process.detect import DetectParams, despike, find_markers
-from facecap.process.identity import IdentityCheck
+from facecap.process.identity import IdentityCheck, toward_camera
 from facecap.process.kernels import affine_fit
 from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE, Reflection
 
@@ -584,15 +584,9 @@ class Tracker:
         the pose cannot be told), from the layout's 3-D positions: an affine camera fitted to
         the found markers gives the viewing direction in head coordinates."""
         m = self._camera(xy, found)
-        if m is None:
+        view = None if m is None else toward_camera(m)
+        if view is None:
             return np.zeros(len(xy))
-        view = np.cross(m[:3, 0], m[:3, 1])  # normal to the image plane, in head coordinates
-        norm = float(np.linalg.norm(view))
-        if norm == 0:
-            return np.zeros(len(xy))
-        # Image y points down: the cross product of the image axes points away from the
-        # camera; the face's forward axis (+z) points toward it.
-        view = -view / norm
         return np.asarray(self.layout.xyz_mm @ view)
 
     def _rescan(
