@@ -203,3 +203,36 @@ def test_the_reflections_shape_comes_from_every_clear_spot_not_four(tmp_path):
     assert np.array_equal(
         _clear_spots(crowded, (0.0, 9.0), 5, LAYOUT.rigid), np.flatnonzero(LAYOUT.rigid)
     )
+
+
+def test_a_spot_fit_does_not_hold_on_skin_without_a_spot():
+    """A marker followed onto a hand's skin (its spot hidden): the model fitted there comes out
+    as a spot hardly brighter than the skin, and such a fit has no centre: it does not hold,
+    and the marker keeps its last fitted spot (a spot of no amplitude carried on makes every
+    later fit of the marker fail)."""
+    from facecap.process.spotkernels import fit_markers
+    from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
+    from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
+
+    rng = np.random.default_rng(11)
+    grid = np.array([[40.0, 40.0], [90.0, 40.0], [140.0, 40.0], [65.0, 80.0]])
+    spots = np.tile([3.4, 0.8, 190.0, 0.0], (4, 1))
+    held_on_skin = 0
+    for _ in range(12):
+        truth = grid + rng.random((4, 2))
+        image = _spots_frame(truth[:3], 3.4, 0.8, 190.0).astype(np.float64)
+        # The hand over the fourth marker: skin above the pixel floor, with the sensor's noise.
+        image[60:100, 45:85] = 55.0 + rng.normal(0.0, 2.0, (40, 40))
+        image = np.clip(np.rint(image), 0, 255).astype(np.uint8)
+        xy = truth + rng.normal(0.0, 0.3, (4, 2))
+        shape = spots.copy()
+        ok = np.ones(4, dtype=bool)
+        held = fit_markers(
+            image.ravel(), 200, 120, xy, ok, ok, shape, spots, np.array([np.nan, np.nan]),
+            np.zeros(3), 40.0, 1.0, FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE,
+        )  # fmt: skip
+        assert held[:3].all()  # the spots themselves
+        held_on_skin += int(held[3])
+        if not held[3]:
+            assert shape[3] == pytest.approx(spots[3])
+    assert held_on_skin == 0

@@ -21,6 +21,9 @@ DISC_U, DISC_STEPS = 6.0, 512
 #: A pixel at or above this (8-bit units) is at full scale: IR-lit markers' centres saturate, and
 #: such a pixel only says "at least this bright".
 FULL_SCALE = 254.5
+#: A fit holds only with at least this share of its neutral spot's amplitude: one fitted as
+#: hardly brighter than its background (skin under a hand, a spot gone) has no centre.
+MIN_AMPLITUDE_SHARE = 0.1
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
     np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
@@ -407,6 +410,7 @@ def fit_markers(
             for p in range(2):
                 v = fshape[i, p]
                 good = good and shape_range[0] * neutral[i, p] < v < shape_range[1] * neutral[i, p]
+            good = good and fshape[i, 2] > MIN_AMPLITUDE_SHARE * neutral[i, 2]
             held[i] = good
             if good:
                 xy[i, 0], xy[i, 1] = fxy[i, 0], fxy[i, 1]
