@@ -22,9 +22,19 @@ from facecap.synth.evaluate import evaluate, read_track_arrays
 from facecap.synth.truth import GroundTruth
 
 
-def run(tmp_path, scenario: str, subject: int, artefacts: tuple[str, ...], seconds: float = 6.0):
+def run(
+    tmp_path,
+    scenario: str,
+    subject: int,
+    artefacts: tuple[str, ...],
+    seconds: float = 6.0,
+    seed_offset: int = 3,
+):
     params = SynthParams(
-        seconds=seconds, seed=7919 * subject + 3, subject=str(subject), artefacts=artefacts
+        seconds=seconds,
+        seed=7919 * subject + seed_offset,
+        subject=str(subject),
+        artefacts=artefacts,
     )
     r = synthesize(scenario, tmp_path / "take.mcap", params)
     truth = GroundTruth.load(r.truth_path)
@@ -95,6 +105,19 @@ def test_the_first_lip_spot_back_from_under_a_hand_is_not_taken_for_another(tmp_
     # before the lower lip beside it, and must not be taken for the lower lip's spot.
     _, _, acc = run(tmp_path, "speech", 1103, ("hand",))
     t = acc.tracking
+    assert t.switches == 0
+    assert t.on_hidden == 0
+    assert t.lost_pct <= 1.0
+
+
+def test_lip_markers_back_from_under_a_hand_on_a_turning_head_are_found_again(tmp_path):
+    # The artefact benchmark's take (its seed): a lip marker whose first point back was its
+    # neighbour's spot, and a lip corner whose spot fit had held on the hand's skin, were lost
+    # for the rest of the take (2.1 % of visible markers, 1 switch) while the layout's rule
+    # saw every spot; now each is looked for where the rule finds it.
+    _, truth, acc = run(tmp_path, "turn30", 1100, ("hand",), seconds=8.0, seed_offset=1)
+    t = acc.tracking
+    assert truth.meta["artefacts"]["names"] == ["hand"]
     assert t.switches == 0
     assert t.on_hidden == 0
     assert t.lost_pct <= 1.0

@@ -434,6 +434,15 @@ class IdentityCheck:
                         theirs = np.diag(self._misfit(off, holder))
                         taken = taken[mine <= SWAP_SHARE * theirs]
                     hint[taken] = at[taken]
+                    if cam is not None and points is not xy:
+                        # A lost marker whose spot the rule finds where no tracked marker is
+                        # looks for it there, within reach of where it moves on the face (a
+                        # glint elsewhere is no marker of the layout's).
+                        free = np.flatnonzero(self.soft & ~found & (d.min(axis=1) >= SAME_PX))
+                        off = self.offsets(cam, at[free])[np.arange(len(free)), free]
+                        reach2 = (SWAP_REACH * self.spacing_mm[free]) ** 2
+                        near = self._beyond(off, free) <= reach2
+                        hint[free[near]] = at[free[near]]
                     return Checked(xy, found & ~wrong, how, hint, confirmed=True)
         cam = self.camera(xy, found)
         unchanged = Checked(xy, found, how, hint)

@@ -406,9 +406,17 @@ class Tracker:
             # So too a marker found again after it was lost (hidden by a hand or a neighbour):
             # a spot coming back beside it may be a lost neighbour's.
             since = np.minimum(self.lost_for[back] + frames, LOST_REACH_FRAMES)
-            held_back = back[~self.identity.plainly_own(xy, found, back, since)]
             have = found.copy()  # every marker with a point, the ones held back included
-            found[held_back] = False
+            # A point held back is no point: its spot may be a neighbour's still, and the
+            # others are judged again without it.
+            keep = np.ones(len(back), dtype=bool)
+            while keep.any():
+                own = self.identity.plainly_own(xy, found, back[keep], since[keep])
+                if own.all():
+                    break
+                found[back[keep][~own]] = False
+                keep[np.flatnonzero(keep)[~own]] = False
+            held_back = back[~keep]
             # Where every marker has a point (the ones held back their measured spots), the
             # rule may still settle it: identified, completely, as the tracker has them.
             if len(held_back) and have.all() and self.identity.confirms(xy):
