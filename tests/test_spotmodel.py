@@ -236,3 +236,33 @@ def test_a_spot_fit_does_not_hold_on_skin_without_a_spot():
         if not held[3]:
             assert shape[3] == pytest.approx(spots[3])
     assert held_on_skin == 0
+
+
+def test_a_fit_that_fails_starts_again_from_the_neutral_spot():
+    """A spot fitted once with a neighbour's light taken in (a plateau for background, a third
+    of the amplitude) is a start no later fit recovers from; a fit that fails starts the next
+    one from the marker's neutral spot, and the marker is fitted again one frame later."""
+    from facecap.process.spotkernels import fit_markers
+    from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
+    from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
+
+    rng = np.random.default_rng(3)
+    grid = np.array([[40.0, 40.0], [90.0, 40.0], [140.0, 40.0], [65.0, 80.0]])
+    truth = grid + rng.random((4, 2))
+    image = _spots_frame(truth, 3.5, 0.9, 195.0)
+    spots = np.tile([3.5, 0.9, 195.0, 0.0], (4, 1))
+    shape = spots.copy()
+    shape[3] = [3.33, 1.17, 72.4, 78.3]
+    held_each = []
+    for _ in range(2):
+        xy = truth + 0.2
+        ok = np.ones(4, dtype=bool)
+        held = fit_markers(
+            image.ravel(), 200, 120, xy, ok, ok, shape, spots, np.array([np.nan, np.nan]),
+            np.zeros(3), 40.0, 1.0, FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE,
+        )  # fmt: skip
+        held_each.append(held.copy())
+    assert not held_each[0][3]
+    assert held_each[1].all()
+    assert np.hypot(*(xy[3] - truth[3])) < 0.1
+    assert shape[3, 2] == pytest.approx(195.0, rel=0.1)

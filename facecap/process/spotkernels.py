@@ -364,7 +364,8 @@ def fit_markers(
 ) -> np.ndarray:
     """`fit_spots` for a frame's markers `todo` (n,), with the other found markers (`ok`) and
     their second reflections (`nearest_lights`, `light_models` of the last fitted `shape`s)
-    held as models; `xy` (n, 2) and `shape` (n, 4) are updated in place where a fit holds.
+    held as models; `xy` (n, 2) and `shape` (n, 4) are updated in place where a fit holds
+    (`shape` is set to the `neutral` spot where one fails).
 
     A marker another light overlaps starts from a poorer centroid: it gets `overlapped_steps`
     steps (the others `steps`), and is fitted again with its neighbours at their fitted places;
@@ -416,6 +417,11 @@ def fit_markers(
                 xy[i, 0], xy[i, 1] = fxy[i, 0], fxy[i, 1]
                 for p in range(4):
                     shape[i, p] = fshape[i, p]
+            elif round_ == 0:
+                # A start that failed (a neighbour's light taken in once, say) would fail
+                # every later fit: the next starts from the neutral spot.
+                for p in range(4):
+                    shape[i, p] = neutral[i, p]
             todo[i] = good and overlapped[i]
             again |= todo[i]
         if not again:
