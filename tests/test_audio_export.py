@@ -1,14 +1,17 @@
 """The aligned WAV export and the sync marks: sample-exact against the synthetic audio."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 import soundfile
 
 from facecap.errors import SessionError
 from facecap.process import audio as audio_module
-from facecap.process.audio import SyncError, export_wav, find_click, find_flash
-from facecap.session import SessionMeta, SessionWriter, open_session
+from facecap.process.audio import AudioStream, SyncError, export_wav, find_click, find_flash
+from facecap.session import AudioBlock, Compression, SessionMeta, SessionWriter, open_session
 from facecap.synth import GroundTruth, SynthParams, SynthTake, synthesize
+from facecap.synth.damage import chunk_offsets
 
 TAKES = {
     "mono48k": SynthParams(seconds=2.5, seed=1234),
@@ -35,10 +38,13 @@ def read_wav(path):
     return samples, rate
 
 
-def write_session(path, *, audio_start_ns, drop=(), n_frames=30, channels=2, n_blocks=None):
+def write_session(
+    path, *, audio_start_ns, drop=(), n_frames=30, channels=2, n_blocks=None, **writer
+):
     """Frames every 1/30 s from T0; audio blocks of BLOCK samples from ``audio_start_ns``,
     stamped from the sample count, blocks whose index is in ``drop`` left out (as a recorder
-    whose queue overflowed). Returns the blocks written and left out, in order."""
+    whose queue overflowed); all the frames are written before the audio (`writer`: options of
+    the SessionWriter). Returns the blocks written and left out, in order."""
     meta = SessionMeta(
         width=64,
         height=48,
@@ -52,7 +58,7 @@ def write_session(path, *, audio_start_ns, drop=(), n_frames=30, channels=2, n_b
         rng.integers(-30000, 30000, (BLOCK, channels), dtype=np.int16) for _ in range(n_blocks)
     ]
     image = np.full((48, 64), 20, np.uint8)
-    with SessionWriter(path, meta) as w:
+    with SessionWriter(path, meta, **writer) as w:
         for k in range(n_frames):
             w.write_frame(image, T0 + round(k * 1e9 / 30), k)
         for b, samples in enumerate(blocks):
@@ -179,6 +185,71 @@ def test_the_wav_replaces_an_old_one_atomically(tmp_path):
     export_wav(tmp_path / "take.mcap", tmp_path / "take.wav")
     assert read_wav(tmp_path / "take.wav")[1] == RATE
     assert sorted(p.name for p in tmp_path.iterdir()) == ["take.mcap", "take.wav"]
+
+
+# --- the audio kept while the frames are read -------------------------------------------------
+
+
+def kept_with_frames(path):
+    """The session's audio handed over while its frames are read, and the frames' times."""
+    stream = AudioStream(path)
+    with open_session(path) as reader:
+        times = [f.time_ns for f in reader.frames(audio_to=stream.add)]
+    return stream, times
+
+
+@pytest.mark.parametrize(
+    ("start", "drop", "first_frame_ns"),
+    [(T0 - 25_000_000, {3}, None), (T0 + 12_500_000, (), None), (T0, {0, 5}, T0 + 61_000_000)],
+)
+def test_the_audio_kept_with_the_frames_gives_the_wav_export_wav_gives(
+    tmp_path, start, drop, first_frame_ns
+):
+    # Small chunks, the audio written after the frames: chunks of audio alone, overlapping
+    # those of frames in time, whose messages the reader merges.
+    path = tmp_path / "s.mcap"
+    write_session(path, audio_start_ns=start, drop=drop, chunk_size_bytes=4000)
+    assert len(chunk_offsets(path)) > 10
+    stream, times = kept_with_frames(path)
+    with open_session(path) as reader:
+        assert times == [f.time_ns for f in reader.frames()]
+    expected = export_wav(path, tmp_path / "read.wav", first_frame_ns)
+    kept = stream.write_wav(tmp_path / "kept.wav", first_frame_ns or T0)
+    assert kept == replace(expected, path=tmp_path / "kept.wav")
+    assert (tmp_path / "kept.wav").read_bytes() == (tmp_path / "read.wav").read_bytes()
+
+
+def test_a_damaged_chunk_of_audio_alone_fails_the_kept_audio_not_the_frames(tmp_path):
+    path = tmp_path / "s.mcap"
+    write_session(path, audio_start_ns=T0, chunk_size_bytes=4000, compression=Compression.NONE)
+    offset, length = chunk_offsets(path)[-1]  # written last: audio blocks alone
+    with open(path, "r+b") as f:
+        f.seek(offset + length - 40)
+        byte = f.read(1)
+        f.seek(offset + length - 40)
+        f.write(bytes([byte[0] ^ 0x10]))
+    stream, times = kept_with_frames(path)
+    assert times == [T0 + round(k * 1e9 / 30) for k in range(30)]
+    with pytest.raises(SessionError) as read:
+        export_wav(path, tmp_path / "read.wav")
+    with pytest.raises(SessionError) as kept:
+        stream.write_wav(tmp_path / "kept.wav", T0)
+    assert str(kept.value) == str(read.value)
+    assert f"chunk at byte {offset} fails its CRC" in str(read.value)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.mcap"]
+
+
+def test_a_block_of_another_format_ends_the_stream_with_its_error(tmp_path):
+    stream = AudioStream(tmp_path / "s.mcap")
+    stream.add(AudioBlock(T0, np.ones((BLOCK, 2), np.int16), RATE))
+    stream.add(AudioBlock(T0 + 50_000_000, np.ones((BLOCK, 1), np.int16), RATE))
+    stream.add(AudioBlock(T0 + 100_000_000, np.ones((BLOCK, 2), np.int16), 2 * RATE))
+    wrong = r"at 5050000000 ns in .*s\.mcap is 8000 Hz x1, the first was 8000 Hz x2"
+    with pytest.raises(SessionError, match=wrong):
+        stream.write_wav(tmp_path / "s.wav", T0)
+    assert not (tmp_path / "s.wav").exists()
+    empty = AudioStream(tmp_path / "s.mcap")
+    assert empty.write_wav(tmp_path / "s.wav", T0) is None
 
 
 # --- sync marks: failures ------------------------------------------------------------------

@@ -93,16 +93,14 @@ def _read_wav(result: TakeResults, tmp_dir: str) -> tuple[np.ndarray, int] | Non
     """The take's WAV as (S, C) int16 and its rate: the wav writer's, else exported here."""
     import soundfile
 
-    from facecap.process.audio import export_wav
+    from facecap.outputs.wav import export
 
     wav = result.written.get("wav")
     if wav is None:
-        export = export_wav(
-            result.session_path, Path(tmp_dir) / "audio.wav", first_frame_ns=result.audio_start_ns
-        )
-        if export is None:
+        exported = export(result, Path(tmp_dir) / "audio.wav")
+        if exported is None:
             return None
-        wav = export.path
+        wav = exported.path
     data, rate = soundfile.read(os.fsencode(wav), dtype="int16", always_2d=True)
     return data, int(rate)
 

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import tempfile
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -27,11 +29,12 @@ from facecap.errors import FacecapError, SessionError
 from facecap.process.fapfile import ExportError, atomic_output
 from facecap.session import AudioBlock, SessionReader, open_session
 
-__all__ = ["AudioExport", "SyncError", "export_wav", "find_click", "find_flash"]
+__all__ = ["AudioExport", "AudioStream", "SyncError", "export_wav", "find_click", "find_flash"]
 
 _NS = 1_000_000_000
 _ZEROS_CHUNK = 1 << 16  # frames of silence written at a time
 _WRITE_SAMPLES = _ZEROS_CHUNK  # frames gathered for one write, at most (unless one block is more)
+_SPOOL_BYTES = 64 << 20  # audio kept in memory, at most, before it waits on disk
 _FULL_SCALE = 32768
 _T = TypeVar("_T")
 
@@ -85,57 +88,127 @@ def _ns_to_samples(dt_ns: int, rate_hz: int) -> int:
     return (2 * dt_ns * rate_hz + _NS) // (2 * _NS)
 
 
-class _AlignedWriter:
-    """Writes an audio stream into a WAV, dropping its first ``skip`` samples (if > 0).
+class AudioStream:
+    """A session's audio gathered into one stream of samples from its first block on, each hole
+    left by lost blocks filled with zeros (the module's timing rule): gathered while the session
+    is read anyway (`facecap.process.tracking` hands over the blocks it reads with the frames),
+    so that :meth:`write_wav` needs no pass over the file of its own.
 
-    Blocks are gathered and written `_WRITE_SAMPLES` at a time (a recorder's blocks are a few
-    hundred samples: a libsndfile call each would cost more than the samples); `flush`
-    writes what is left."""
+    The samples wait in a temporary file (in memory up to ``_SPOOL_BYTES``). The first
+    `SessionError` the blocks give (a block of another rate or channel count than the first, a
+    damaged chunk) ends the stream and is raised by :meth:`write_wav`, as :func:`export_wav`
+    raises it.
 
-    def __init__(self, wav: soundfile.SoundFile, channels: int, skip: int) -> None:
-        self.wav, self.channels, self.skip = wav, channels, max(skip, 0)
-        self.position = 0  # samples of the stream (audio and filled gaps) so far
-        self.written = self.gaps = self.gap_samples = 0
+    Parameters
+    ----------
+    source : Path
+        The session the blocks come from (named in messages).
+    gap_tolerance_ns : int
+        As in :func:`export_wav`.
+    """
+
+    def __init__(self, source: Path, *, gap_tolerance_ns: int = 2_000_000) -> None:
+        self.source, self.gap_tolerance_ns = source, gap_tolerance_ns
+        self.error: SessionError | None = None
+        self.first_ns: int | None = None  # time of the first block
+        self.rate_hz = self.channels = 0
+        self.position = 0  # samples of the stream (audio and filled holes) so far
+        self._holes: list[tuple[int, int]] = []  # (position, samples) of each hole filled
+        self._spool = tempfile.SpooledTemporaryFile(max_size=_SPOOL_BYTES)
+        # Closed with the stream, by whoever drops it last (a take's results live on).
+        self.close = weakref.finalize(self, self._spool.close)
         self._pending: list[np.ndarray] = []
         self._pending_samples = 0
 
-    def _write(self, block: np.ndarray) -> None:
-        if self._pending_samples + len(block) > _WRITE_SAMPLES:
-            self.flush()
-        self._pending.append(block)
-        self._pending_samples += len(block)
-        self.written += len(block)
+    def add(self, block: AudioBlock | SessionError) -> None:
+        """Add the next block in time order, or the error met reading it."""
+        if self.error is not None:
+            return
+        if isinstance(block, SessionError):
+            self.error = block
+            return
+        if self.first_ns is None:
+            rate = block.sample_rate_hz
+            if rate <= 0:
+                self.error = SessionError(f"the audio in {self.source} has sample rate {rate} Hz")
+                return
+            self.first_ns, self.rate_hz, self.channels = block.time_ns, rate, block.samples.shape[1]
+        if block.sample_rate_hz != self.rate_hz or block.samples.shape[1] != self.channels:
+            self.error = SessionError(
+                f"audio block at {block.time_ns} ns in {self.source} is {block.sample_rate_hz} Hz"
+                f" x{block.samples.shape[1]}, the first was {self.rate_hz} Hz x{self.channels}; "
+                "the audio cannot be one WAV"
+            )
+            return
+        late = block.time_ns - (self.first_ns + self.position * _NS // self.rate_hz)
+        if late > self.gap_tolerance_ns:
+            hole = _ns_to_samples(late, self.rate_hz)
+            self._holes.append((self.position, hole))
+            for start in range(0, hole, _ZEROS_CHUNK):
+                self._append(np.zeros((min(_ZEROS_CHUNK, hole - start), self.channels), np.int16))
+        self._append(block.samples)
 
-    def flush(self) -> None:
-        """Write the gathered samples."""
+    def _append(self, samples: np.ndarray) -> None:
+        # A recorder's blocks are a few hundred samples: gathered, for fewer and larger writes.
+        if self._pending_samples + len(samples) > _WRITE_SAMPLES:
+            self._flush()
+        self._pending.append(samples)
+        self._pending_samples += len(samples)
+        self.position += len(samples)
+
+    def _flush(self) -> None:
         if self._pending:
-            self.wav.write(np.concatenate(self._pending))
+            self._spool.write(np.concatenate(self._pending).astype("<i2").tobytes())
             self._pending.clear()
             self._pending_samples = 0
 
-    def pad(self, count: int) -> None:
-        """Write ``count`` samples of silence before the stream (the audio starts late)."""
-        for start in range(0, count, _ZEROS_CHUNK):
-            n = min(_ZEROS_CHUNK, count - start)
-            self._write(np.zeros((n, self.channels), dtype=np.int16))
+    def _pieces(self, skip: int) -> Iterator[np.ndarray]:
+        """The stream from sample `skip` on, at most `_WRITE_SAMPLES` at a time."""
+        self._flush()
+        frame_bytes = 2 * self.channels
+        self._spool.seek(skip * frame_bytes)
+        while data := self._spool.read(_WRITE_SAMPLES * frame_bytes):
+            yield np.frombuffer(data, "<i2").reshape(-1, self.channels)
 
-    def fill_gap(self, count: int) -> None:
-        """Add ``count`` samples of silence to the stream, for lost blocks."""
-        kept = 0
-        for start in range(0, count, _ZEROS_CHUNK):
-            n = min(_ZEROS_CHUNK, count - start)
-            kept += self.samples(np.zeros((n, self.channels), dtype=np.int16))
-        if kept:
-            self.gaps += 1
-            self.gap_samples += kept
-
-    def samples(self, block: np.ndarray) -> int:
-        """Add a (n, channels) int16 block to the stream; return how many reach the WAV."""
-        drop = min(max(self.skip - self.position, 0), len(block))
-        self.position += len(block)
-        if drop < len(block):
-            self._write(block[drop:])
-        return len(block) - drop
+    def write_wav(self, out_path: str | os.PathLike[str], start_ns: int) -> AudioExport | None:
+        """Write the stream as a WAV whose sample 0 is at session time `start_ns`; see
+        :func:`export_wav` (whose result and errors these are)."""
+        if self.error is not None:
+            raise self.error
+        if self.first_ns is None:
+            return None
+        rate, channels = self.rate_hz, self.channels
+        skip = _ns_to_samples(start_ns - self.first_ns, rate)
+        dropped = min(max(skip, 0), self.position)
+        try:
+            with (
+                atomic_output(out_path) as tmp,
+                soundfile.SoundFile(  # bytes: soundfile cannot encode a non-UTF-8 name
+                    os.fsencode(tmp), "w", rate, channels, subtype="PCM_16", format="WAV"
+                ) as wav,
+            ):
+                for start in range(0, -skip, _ZEROS_CHUNK):
+                    wav.write(np.zeros((min(_ZEROS_CHUNK, -skip - start), channels), np.int16))
+                for piece in self._pieces(dropped):
+                    wav.write(piece)
+        except soundfile.LibsndfileError as error:
+            # libsndfile says only "System error." for a failed write (a full disk).
+            raise ExportError(
+                f"cannot write {out_path} (libsndfile: {error.error_string}); free space "
+                "or choose another output folder"
+            ) from None
+        kept = [count - min(max(skip - at, 0), count) for at, count in self._holes]
+        return AudioExport(
+            path=Path(out_path),
+            sample_rate_hz=rate,
+            channels=channels,
+            samples=max(-skip, 0) + self.position - dropped,
+            start_ns=int(start_ns),
+            padded_samples=max(-skip, 0),
+            trimmed_samples=dropped,
+            gaps=sum(1 for k in kept if k > 0),
+            gap_samples=sum(kept),
+        )
 
 
 @contextlib.contextmanager
@@ -157,15 +230,6 @@ def _first_frame_ns(reader: SessionReader) -> int:
             f"{reader.path} has no video frames to align the audio to; pass first_frame_ns"
         )
     return frame.time_ns
-
-
-def _check_format(block: AudioBlock, rate_hz: int, channels: int, where: Path) -> None:
-    if block.sample_rate_hz != rate_hz or block.samples.shape[1] != channels:
-        raise SessionError(
-            f"audio block at {block.time_ns} ns in {where} is {block.sample_rate_hz} Hz x"
-            f"{block.samples.shape[1]}, the first was {rate_hz} Hz x{channels}; the audio "
-            "cannot be one WAV"
-        )
 
 
 def export_wav(
@@ -212,49 +276,16 @@ def export_wav(
         if reader.audio_topic is None:
             return None
         start_ns = _first_frame_ns(reader) if first_frame_ns is None else int(first_frame_ns)
-        with _closing(reader.audio_blocks()) as blocks:
-            first = next(blocks, None)
-            if first is None:
-                return None
-            rate, channels = first.sample_rate_hz, first.samples.shape[1]
-            if rate <= 0:
-                raise SessionError(f"the audio in {source} has sample rate {rate} Hz")
-            skip = _ns_to_samples(start_ns - first.time_ns, rate)
-            try:
-                with (
-                    atomic_output(out_path) as tmp,
-                    soundfile.SoundFile(  # bytes: soundfile cannot encode a non-UTF-8 name
-                        os.fsencode(tmp), "w", rate, channels, subtype="PCM_16", format="WAV"
-                    ) as wav,
-                ):
-                    out = _AlignedWriter(wav, channels, skip)
-                    out.pad(-skip)
-                    block: AudioBlock | None = first
-                    while block is not None:
-                        _check_format(block, rate, channels, source)
-                        late = block.time_ns - (first.time_ns + out.position * _NS // rate)
-                        if late > gap_tolerance_ns:
-                            out.fill_gap(_ns_to_samples(late, rate))
-                        out.samples(block.samples)
-                        block = next(blocks, None)
-                    out.flush()
-            except soundfile.LibsndfileError as error:
-                # libsndfile says only "System error." for a failed write (a full disk).
-                raise ExportError(
-                    f"cannot write {out_path} (libsndfile: {error.error_string}); free space "
-                    "or choose another output folder"
-                ) from None
-    return AudioExport(
-        path=Path(out_path),
-        sample_rate_hz=rate,
-        channels=channels,
-        samples=out.written,
-        start_ns=start_ns,
-        padded_samples=max(-skip, 0),
-        trimmed_samples=min(max(skip, 0), out.position),
-        gaps=out.gaps,
-        gap_samples=out.gap_samples,
-    )
+        stream = AudioStream(source, gap_tolerance_ns=gap_tolerance_ns)
+        try:
+            with _closing(reader.audio_blocks()) as blocks:
+                for block in blocks:
+                    stream.add(block)
+                    if stream.error is not None:
+                        break
+            return stream.write_wav(out_path, start_ns)
+        finally:
+            stream.close()
 
 
 def find_click(wav_path: str | os.PathLike[str], *, threshold: float = 0.5) -> float:

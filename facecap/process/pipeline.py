@@ -249,7 +249,7 @@ def compute_take(
 
     `out_dir`: where a failed identification's picture goes (the session's folder by default).
     Raises as `process_session`."""
-    from facecap.outputs import TakeResults
+    from facecap.outputs import TakeResults, parse_formats
     from facecap.process.fapfile import resample_faps
     from facecap.process.quality import point_sigma_px
 
@@ -258,7 +258,11 @@ def compute_take(
     layout = load_layout(p.layout_path)
     known = None if p.subject_path is None else load_subject(p.subject_path, layout)
     started = time.perf_counter()
-    take = track_session(path, layout, p, Path(out_dir or path.parent), progress)
+    # The audio read with the frames, for the outputs that write it (no second reading).
+    keep_audio = bool({"wav", "c3d"} & set(parse_formats(p.formats)))
+    take = track_session(
+        path, layout, p, Path(out_dir or path.parent), progress, keep_audio=keep_audio
+    )
     av_sync = resolve_av_sync(
         path, take.first_ns, av_offset_ms=p.av_offset_ms, sync_path=p.sync_path
     )

@@ -39,6 +39,7 @@ from facecap.process.track import SeedTracker, Tracker
 from facecap.session import IMAGE_TOPIC, Frame, open_session
 
 if TYPE_CHECKING:
+    from facecap.process.audio import AudioStream
     from facecap.process.pipeline import ProcessParams
 
 #: Frames before a late neutral frame are read back this many seconds at a time.
@@ -171,6 +172,9 @@ class TrackedTake:
     identity_corrections: int = 0  # frames where the tracker's identities were put right
     neutral_row: int = 0
     reordered: list[str] = field(default_factory=list)  # frames stored out of capture order
+    #: The session's audio, read with the frames (`track_session`'s ``keep_audio``); None: not
+    #: kept (the WAV is exported from the session).
+    audio: AudioStream | None = None
 
     @property
     def dropped(self) -> tuple[int, int]:
@@ -239,9 +243,18 @@ def _follow(
 
 
 def track_session(
-    path: Path, layout: Layout, p: ProcessParams, out: Path, progress: Progress | None = None
+    path: Path,
+    layout: Layout,
+    p: ProcessParams,
+    out: Path,
+    progress: Progress | None = None,
+    *,
+    keep_audio: bool = False,
 ) -> TrackedTake:
-    """Find the neutral frame and track every marker through the take (streamed)."""
+    """Find the neutral frame and track every marker through the take (streamed).
+
+    `keep_audio`: keep the session's audio blocks, read with the frames, in
+    `TrackedTake.audio` (for the WAV), when the session is read through its index."""
     started = time.perf_counter()
     with open_session(path, image_topic=p.image_topic) as session:
         nominal = session.meta.fps if session.meta is not None else 0.0
@@ -252,7 +265,14 @@ def track_session(
                 "the file again from where it was recorded"
             )
         total = session.frame_count
-        frames = session.frames()
+        # A file read in file order (cut short, or its index damaged) has its audio read on its
+        # own, as without `keep_audio`.
+        audio = None
+        if keep_audio and session.indexed:
+            from facecap.process.audio import AudioStream
+
+            audio = AudioStream(path)
+        frames = session.frames(audio_to=None if audio is None else audio.add)
         neutral, pending, t0 = find_neutral(frames, layout, p, path, out)
         bias, refl_model, shapes = np.zeros((len(layout), 1, 1, 1, 2)), None, None
         floor = 0.0
@@ -362,6 +382,7 @@ def track_session(
         identity_corrections=corrections,
         neutral_row=len(before),
         reordered=reordered,
+        audio=audio,
     )
 
 

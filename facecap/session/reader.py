@@ -141,6 +141,9 @@ class SessionReader:
         None when the file has no audio channel.
     truncated : bool
         The file has no summary and ends inside a record.
+    indexed : bool
+        Read through the file's index (in log-time order); else every record in file order (a
+        file without an index, or whose index is damaged).
     frame_count : int or None
         Video frames in the file, from its index; None in a file without one.
     limits : ReadLimits
@@ -188,6 +191,7 @@ class SessionReader:
         # Read through the index only when it has chunks; else every record in file order.
         self._chunk_index = list(summary.chunk_indexes) if summary is not None else []
         self._indexed = indexed if self._chunk_index else None
+        self.indexed = self._indexed is not None
         self.damage: list[ChunkDamage] = []
         if indexed is not None and summary is not None:
             schemas, channels = summary.schemas, summary.channels
@@ -261,7 +265,13 @@ class SessionReader:
             if channel is not None:
                 self._decoder(channel)  # unsupported encodings fail now, not at frame 1
 
-    def frames(self, *, start_ns: int | None = None, stop_ns: int | None = None) -> Iterator[Frame]:
+    def frames(
+        self,
+        *,
+        start_ns: int | None = None,
+        stop_ns: int | None = None,
+        audio_to: Callable[[AudioBlock | SessionError], object] | None = None,
+    ) -> Iterator[Frame]:
         """Yield the video frames in time order (file order if truncated), decoded to gray.
 
         Parameters
@@ -269,6 +279,12 @@ class SessionReader:
         start_ns, stop_ns : int, optional
             Yield only frames with ``start_ns <= time_ns < stop_ns``. Frames before ``start_ns``
             are still read (not decoded) to number them.
+        audio_to : callable, optional
+            Called with the audio blocks read with the frames (from the same chunks: no second
+            reading of the file), in time order, those `audio_blocks` yields for the same
+            times; where `audio_blocks` would raise, with its `SessionError` (the frames go
+            on), and nothing after it. Through the file's index only: `audio_to` is not
+            called for a file read in file order (:attr:`indexed`).
 
         Yields
         ------
@@ -280,11 +296,44 @@ class SessionReader:
         SessionError
             A frame has an unsupported encoding or damaged data; the message names its index.
         """
+        audio = self.audio_topic if audio_to is not None and self.indexed else None
+        topics = [self.image_topic] + ([audio] if audio is not None else [])
+        image_id = next((i for i, c in self._channels.items() if c.topic == self.image_topic), -1)
+        holding_frames = {
+            c.chunk_start_offset
+            for c in (self._chunk_index if audio is not None else [])
+            if image_id in c.message_index_offsets
+        }
+        audio_done = audio is None
+
+        def hand(item: AudioBlock | SessionError) -> None:
+            nonlocal audio_done
+            if not audio_done and audio_to is not None:
+                audio_done = isinstance(item, SessionError)
+                audio_to(item)
+
+        def damaged(damage: ChunkDamage) -> None:
+            # A chunk of frames is damage to the frames, as without `audio_to`; a chunk of
+            # audio alone only to the audio.
+            if damage.offset in holding_frames:
+                raise damage
+            hand(self._damaged(damage, None))
+
         index = -1
         try:
-            for index, (channel, message) in enumerate(
-                self._messages([self.image_topic], stop_ns=stop_ns)
+            for channel, message in self._messages(
+                topics, stop_ns=stop_ns, on_damage=None if audio is None else damaged
             ):
+                if channel.topic != self.image_topic:
+                    if not audio_done and (start_ns is None or message.log_time >= start_ns):
+                        try:
+                            block = self._audio_block(channel, message)
+                        except SessionError as error:
+                            hand(error)
+                        else:
+                            hand(block)
+                    continue
+                index += 1
                 if start_ns is not None and message.log_time < start_ns:
                     continue
                 where = f"frame {index} in {self.path}"
