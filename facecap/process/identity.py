@@ -233,7 +233,7 @@ class IdentityCheck:
 
     def __init__(self, layout: Layout, neutral_xy: np.ndarray, detect: DetectParams):
         self.layout, self.detect = layout, detect
-        self.xyz = np.ascontiguousarray(layout.xyz_mm, dtype=np.float64)
+        self.xyz = np.array(layout.xyz_mm, dtype=np.float64)  # writable, as `_fitted_to` makes it
         # Above the mouth: the sections before the one the lower lip is in.
         lower = layout.section_index[layout.follows_jaw | layout.jaw]
         self.upper = layout.section_index < (lower.min() if len(lower) else len(layout.sections))
@@ -380,7 +380,8 @@ class IdentityCheck:
             self.seen_hi,
         )
         if not np.isnan(cam[0, 0]) and self._spread(found & self.upper) >= PRIOR_SPREAD_MM:
-            self.prior = cam
+            # C-ordered as the first prior is: the kernels are loaded for one kind of array.
+            self.prior = np.ascontiguousarray(cam)
 
     def _spread(self, use: np.ndarray) -> float:
         """The markers `use` (mask)'s least spread (mm, root of summed squares) about their

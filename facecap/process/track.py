@@ -530,13 +530,19 @@ class Tracker:
         return xy, count, peak, how
 
     def _frame(self, image: np.ndarray) -> np.ndarray:
-        """`image` as the compiled steps take it (C-contiguous); ParameterError when it is
-        smaller than the window a centre is refined in."""
+        """`image` as the compiled steps take it (C-contiguous, read-only); ParameterError when
+        it is smaller than the window a centre is refined in."""
         h, w = image.shape
         side = 2 * self.detect.window_half_px + 1
         if w < side or h < side:
             raise ParameterError(f"a {w}×{h} frame is smaller than the {side} px window")
-        return np.ascontiguousarray(image)
+        # Read-only, as a session's frames are, despiked or not: each kernel is loaded for one
+        # kind of array, not two (a process pays tens of milliseconds to load each).
+        out = np.ascontiguousarray(image)
+        if out.flags.writeable:
+            out = out.view()
+            out.flags.writeable = False
+        return out
 
     @staticmethod
     def _unit(image: np.ndarray) -> float:
