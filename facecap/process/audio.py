@@ -105,6 +105,11 @@ class AudioStream:
         The session the blocks come from (named in messages).
     gap_tolerance_ns : int
         As in :func:`export_wav`.
+
+    Attributes
+    ----------
+    close : callable
+        Lets the samples go now (else they go with the stream).
     """
 
     def __init__(self, source: Path, *, gap_tolerance_ns: int = 2_000_000) -> None:
@@ -115,7 +120,7 @@ class AudioStream:
         self.position = 0  # samples of the stream (audio and filled holes) so far
         self._holes: list[tuple[int, int]] = []  # (position, samples) of each hole filled
         self._spool = tempfile.SpooledTemporaryFile(max_size=_SPOOL_BYTES)
-        # Closed with the stream, by whoever drops it last (a take's results live on).
+        # Closed with the stream, when its last holder drops it (a take's results live on).
         self.close = weakref.finalize(self, self._spool.close)
         self._pending: list[np.ndarray] = []
         self._pending_samples = 0
