@@ -24,6 +24,7 @@ Poses are OpenCV's: X_cam = R · X_head + t (mm).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -217,8 +218,10 @@ def candidate_poses(
                     model_k, img, k_mat, None, cv2.Rodrigues(r)[0], t.reshape(3, 1).copy()
                 )
                 r, t = cv2.Rodrigues(rv2)[0], tv2.ravel()
-            if j == 1 and np.linalg.norm(r - rot[k, 0]) < 1e-6:
-                continue  # both converged to one pose
+            if j == 1:
+                d = (r - rot[k, 0]).ravel()
+                if math.sqrt(d.dot(d)) < 1e-6:  # np.linalg.norm's sum, without its overhead
+                    continue  # both converged to one pose
             p, _ = cv2.projectPoints(model_k, cv2.Rodrigues(r)[0], t, k_mat, None)
             rot[k, j], trans[k, j], made[k, j] = r, t, True
             proj[k, j, ok] = p.reshape(-1, 2)
