@@ -149,7 +149,7 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
         which = np.ones(4, np.int64)  # isolated spots: the table's second peak fraction
         centroid_err.append(xy - bias_at(bias, xy, which) - truth)
         ok = np.ones(4, dtype=bool)
-        held = fit_markers(
+        held, _ = fit_markers(
             image.ravel(), 200, 120, xy, ok, ok, shape, spots, np.array(refl.offset_px),
             reflection, 40.0, 1.0, FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE,
         )  # fmt: skip
@@ -163,6 +163,69 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
     assert centroid_err[..., 1].mean() > 4 * fit_rms
     assert shape[:, 1] == pytest.approx(1.1, abs=0.03)  # the fitted blur followed
     assert shape[:, 0] == pytest.approx(3.3, abs=0.05)
+
+
+def test_a_saturated_spot_takes_the_defocus_the_others_show():
+    """A head coming closer than the focus distance blurs every spot alike (0.8 → 1.4 px over
+    ten frames, then held) and makes it larger. A saturated spot's flat top hides its own
+    blur, so its fit holds it; held at the neutral frame's, the model's edge is too sharp, and
+    with the reflection below its centre is pulled by some hundredths of a pixel. Moved by the
+    blur the unsaturated spots show (`spotkernels.follow_blur`, as tracking does each frame),
+    it fits to the truth within the 8-bit rounding."""
+    from facecap.process.spotkernels import fit_markers, follow_blur
+    from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
+    from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
+
+    def frame(xy, radius, sigma, peaks):
+        signal = np.zeros((120, 200))
+        for c, peak in zip(xy, peaks, strict=True):
+            signal += _spots_frame(c[None], radius, sigma, peak, floor=0)
+        image = np.clip(signal, 0, 255).astype(np.uint8)  # the bright ones' flat tops
+        image[image < 40] = 0
+        return image
+
+    rng = np.random.default_rng(3)
+    grid = np.array([[30, 30], [70, 30], [110, 30], [150, 30], [50, 75], [90, 75], [130, 75.0]])
+    peaks = np.array([150.0, 160.0, 140.0, 450.0, 500.0, 420.0, 480.0])  # the last 4 saturate
+    n = len(grid)
+    neutral_xy = grid + rng.random((n, 2))
+    _, refl, spots = centre_bias(
+        frame(neutral_xy, 3.5, 0.8, peaks),
+        neutral_xy,
+        (0.0, 9.0),
+        floor=40.0,
+        half=6,
+        peak_fraction=(0.35, 0.25),
+        anchors=np.arange(3),
+    )
+    assert refl is not None
+    reflection = np.array([refl.gain, refl.extra_blur_px, refl.radius_ratio])
+    errors = {}
+    for follow in (False, True):
+        shape = spots.copy()
+        err = []
+        for k in range(20):
+            truth = grid + rng.random((n, 2))
+            sigma, radius = min(0.86 + 0.06 * k, 1.4), min(3.55 + 0.05 * k, 4.0)
+            image = frame(truth, radius, sigma, peaks * min(1.0 + 0.02 * k, 1.2))
+            xy = truth + rng.normal(0.0, 0.1, (n, 2))  # as the centroid starts it
+            ok = np.ones(n, dtype=bool)
+            held, fixed = fit_markers(
+                image.ravel(), 200, 120, xy, ok, ok, shape, spots, np.array(refl.offset_px),
+                reflection, 40.0, 1.0, FIT_HALF_PX, FIT_STEPS, OVERLAPPED_FIT_STEPS, SHAPE_RANGE,
+            )  # fmt: skip
+            assert held.all()
+            assert list(fixed) == [False] * 3 + [True] * 4
+            if follow:
+                assert follow_blur(shape, spots, held & ~fixed, fixed, SHAPE_RANGE)
+            if k >= 15:  # the held blur, followed a share of the way each frame, has caught up
+                err.append(xy[3:] - truth[3:])
+        errors[follow] = float(np.sqrt((np.array(err) ** 2).sum(axis=-1).mean()))
+        if follow:
+            assert shape[3:, 1] == pytest.approx(1.4, abs=0.03)
+    assert errors[False] > 0.03
+    assert errors[True] < 0.015
+    assert errors[True] < 0.3 * errors[False]
 
 
 def test_the_reflections_shape_comes_from_every_clear_spot_not_four(tmp_path):

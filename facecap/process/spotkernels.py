@@ -21,6 +21,10 @@ DISC_U, DISC_STEPS = 6.0, 512
 #: A pixel at or above this (8-bit units) is at full scale: IR-lit markers' centres saturate, and
 #: such a pixel only says "at least this bright".
 FULL_SCALE = 254.5
+#: Fewer spots fitted with their blur free than this do not move the others' (`follow_blur`).
+MIN_FREE_BLURS = 3
+#: The share of the way to the others' blur a held blur goes each frame (`follow_blur`).
+BLUR_FOLLOW_SHARE = 0.2
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
     np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
@@ -217,7 +221,7 @@ def fit_spots(
     models: np.ndarray,
     steps: np.ndarray,
     free_shape: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each marker's spot model fitted to its (2·half + 1)² window by `steps` (n,) Gauss-Newton
     steps.
 
@@ -233,14 +237,16 @@ def fit_spots(
     fitted shape); reflection = (gain, extra blur, radius ratio) at `offset` (dx, dy), gain 0
     for a rig without; pixels: the flat frame, times `scale` in 8-bit units.
 
-    Returns the fitted centres (n, 2) and shapes (n, 4), and which fits held (n,): every step
+    Returns the fitted centres (n, 2) and shapes (n, 4), which fits held (n,): every step
     solvable, the shape in bounds and the centre within 2 px of its start (as far as a
-    centroid cut off at a neighbour that is not there any more can be off).
+    centroid cut off at a neighbour that is not there any more can be off), and which held
+    their blur (n,): not free, or saturated in the last step.
     """
     n, k = xy.shape[0], lights.shape[1]
     out_xy = xy.copy()
     out_shape = shape.copy()
     ok = np.zeros(n, dtype=np.bool_)
+    fixed_blur = np.zeros(n, dtype=np.bool_)
     jtj = np.empty((6, 6))
     jtr = np.empty(6)
     g = np.empty(6)
@@ -254,6 +260,7 @@ def fit_spots(
         x0 = min(max(int(np.rint(cx)), half), width - half - 1)
         y0 = min(max(int(np.rint(cy)), half), height - half - 1)
         held = True
+        saturated = False
         for _ in range(steps[i]):
             jtj[:, :] = 0.0
             jtr[:] = 0.0
@@ -333,11 +340,12 @@ def fit_spots(
             if not (0.5 < r < 20.0 and 0.2 < s < 5.0 and a > 0.0):
                 held = False
                 break
+        fixed_blur[i] = saturated or not free_shape[i]
         if held and math.hypot(cx - xy[i, 0], cy - xy[i, 1]) < 2.0:
             out_xy[i, 0], out_xy[i, 1] = cx, cy
             out_shape[i, 0], out_shape[i, 1], out_shape[i, 2], out_shape[i, 3] = r, s, a, b
             ok[i] = True
-    return out_xy, out_shape, ok
+    return out_xy, out_shape, ok, fixed_blur
 
 
 @njit(cache=True, nogil=True)
@@ -358,7 +366,7 @@ def fit_markers(
     steps: int,
     overlapped_steps: int,
     shape_range: np.ndarray,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """`fit_spots` for a frame's markers `todo` (n,), with the other found markers (`ok`) and
     their second reflections (`nearest_lights`, `light_models` of the last fitted `shape`s)
     held as models; `xy` (n, 2) and `shape` (n, 4) are updated in place where a fit holds.
@@ -370,10 +378,12 @@ def fit_markers(
     spot's (n, 4) does not hold. reflection_offset (dx, dy), NaN for a rig without;
     reflection: its gain, extra blur, radius ratio.
 
-    Returns which fits held (n,) bool.
+    Returns which fits held (n,) bool, and which of the markers fitted held their blur
+    (`fit_spots`; `follow_blur` moves it with the others').
     """
     n = xy.shape[0]
     held = np.zeros(n, dtype=np.bool_)
+    fixed_blur = np.zeros(n, dtype=np.bool_)
     with_reflection = not np.isnan(reflection_offset[0])
     fit_reflection = reflection.copy() if with_reflection else np.zeros(3)
     fit_offset = reflection_offset.copy() if with_reflection else np.zeros(2)
@@ -395,7 +405,7 @@ def fit_markers(
                     if d < shape[i, 0] + models[i, t, 0]:
                         free[i] = False
             count[i] = overlapped_steps if overlapped[i] and round_ == 0 else steps
-        fxy, fshape, fit = fit_spots(
+        fxy, fshape, fit, fixed = fit_spots(
             pixels, width, height, xy, shape, todo, fit_reflection, fit_offset, floor, scale,
             half, lights, models, count, free,
         )  # fmt: skip
@@ -403,6 +413,7 @@ def fit_markers(
         for i in range(n):
             if not todo[i]:
                 continue
+            fixed_blur[i] = fixed[i]
             good = fit[i]
             for p in range(2):
                 v = fshape[i, p]
@@ -416,7 +427,43 @@ def fit_markers(
             again |= todo[i]
         if not again:
             break
-    return held
+    return held, fixed_blur
+
+
+@njit(cache=True, nogil=True)
+def follow_blur(
+    shape: np.ndarray,
+    neutral: np.ndarray,
+    free: np.ndarray,
+    fixed: np.ndarray,
+    shape_range: np.ndarray,
+) -> bool:
+    """Move the blur of the spots that held it (`fixed` (n,): saturated, or a light on their
+    disc) toward their neutral blur plus what the spots fitted with their blur free (`free`
+    (n,)) have blurred since the `neutral` frame (the median, of `MIN_FREE_BLURS` or more),
+    `BLUR_FOLLOW_SHARE` of the way each frame, and only within `shape_range` of the neutral
+    blur; `shape` (n, 4) (r, s, a, b) is updated in place.
+
+    A face closer to the camera than the focus (or farther) is defocused at every marker,
+    where a saturated spot's flat top hides its own blur (`fit_spots` holds it): held at the
+    neutral frame's, the model's edge is too sharp and the reflection below pulls the centre.
+    The share per frame keeps one frame's few free spots from jolting the held ones' fits.
+
+    Returns whether there were enough free spots to measure it.
+    """
+    which = np.flatnonzero(free)
+    if which.shape[0] < MIN_FREE_BLURS:
+        return False
+    grown = np.empty(which.shape[0])
+    for u in range(which.shape[0]):
+        grown[u] = shape[which[u], 1] - neutral[which[u], 1]
+    step = np.median(grown)
+    for i in range(shape.shape[0]):
+        if fixed[i]:
+            s0 = neutral[i, 1]
+            if shape_range[0] * s0 < s0 + step < shape_range[1] * s0:
+                shape[i, 1] += BLUR_FOLLOW_SHARE * (s0 + step - shape[i, 1])
+    return True
 
 
 @njit(cache=True, nogil=True)

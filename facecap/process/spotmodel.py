@@ -188,7 +188,7 @@ def _fit_spots(
     pixels, w, h, scale = frame_pixels(image)
     with_reflection = refl.gain > 0
     ok = np.ones(n, dtype=bool)
-    held = fit_markers(
+    held, _ = fit_markers(
         pixels,
         w,
         h,

@@ -25,7 +25,7 @@ from facecap.process.kernels import (
     refine_spots,
     share_out,
 )
-from facecap.process.spotkernels import deblend, fit_markers, isolated_spots
+from facecap.process.spotkernels import deblend, fit_markers, follow_blur, isolated_spots
 
 #: How a centre was measured (`track`): a centroid with the peak fraction of spots among
 #: others, one with the isolated peak fraction, a fitted spot model, a fit that failed.
@@ -121,16 +121,19 @@ def _fit(
     m: Markers,
     p: MeasureParams,
 ) -> np.ndarray:
-    """`Tracker._fit`: the spot model fitted to the markers `which` with a known spot."""
+    """`Tracker._fit`: the spot model fitted to the markers `which` with a known spot; the
+    spots that held their blur take the others' defocus for the next frame (`follow_blur`)."""
     n = xy.shape[0]
     todo = which & m.fittable
     if not p.with_spots or not todo.any():
         return np.zeros(n, dtype=np.bool_)
-    return fit_markers(
+    held, fixed = fit_markers(
         pixels, width, height, xy, ok, todo, m.shape, m.spots, p.reflection,
         p.reflection_shape, p.pixel_floor, scale, p.fit_half_px, p.fit_steps,
         p.overlapped_fit_steps, p.shape_range,
     )  # fmt: skip
+    follow_blur(m.shape, m.spots, held & ~fixed, fixed, p.shape_range)
+    return held
 
 
 @njit(cache=True, nogil=True)
