@@ -166,20 +166,23 @@ def test_a_spot_blurred_since_the_neutral_frame_is_fitted_without_the_pull():
 
 
 def test_a_saturated_spot_takes_the_defocus_the_others_show():
-    """A head coming closer than the focus distance blurs every spot alike (0.8 → 1.4 px over
-    ten frames, then held) and makes it larger. A saturated spot's flat top hides its own
-    blur, so its fit holds it; held at the neutral frame's, the model's edge is too sharp, and
-    with the reflection below its centre is pulled by some hundredths of a pixel. Moved by the
-    blur the unsaturated spots show (`spotkernels.follow_blur`, as tracking does each frame),
-    it fits to the truth within the 8-bit rounding."""
+    """A head coming closer than the focus distance defocuses its spots and makes them larger,
+    the nearer ones more: here the saturated ones (the near side, facing the camera) grow by
+    14 % and blur 0.8 → 1.36 px over 40 frames (1.3 s), the dim ones (turned away) by 5 % and
+    0.8 → 1.0 px. A saturated spot's flat top hides its own blur, so its fit holds it; held at the
+    neutral frame's, the model's edge is too sharp, and with the reflection below its centre
+    is pulled by some hundredths of a pixel. Moved by the blur per change of image scale that
+    the unsaturated spots show, times its own (`spotkernels.follow_blur`, as tracking does
+    each frame), it fits to the truth within the 8-bit rounding."""
     from facecap.process.spotkernels import fit_markers, follow_blur
     from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
     from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
 
-    def frame(xy, radius, sigma, peaks):
+    def frame(xy, radius, peaks):
         signal = np.zeros((120, 200))
-        for c, peak in zip(xy, peaks, strict=True):
-            signal += _spots_frame(c[None], radius, sigma, peak, floor=0)
+        for c, r, peak in zip(xy, radius, peaks, strict=True):
+            sigma = 0.8 + 4.0 * (r / 3.5 - 1.0)  # the defocus, as the spot grows
+            signal += _spots_frame(c[None], r, sigma, peak, floor=0)
         image = np.clip(signal, 0, 255).astype(np.uint8)  # the bright ones' flat tops
         image[image < 40] = 0
         return image
@@ -187,10 +190,11 @@ def test_a_saturated_spot_takes_the_defocus_the_others_show():
     rng = np.random.default_rng(3)
     grid = np.array([[30, 30], [70, 30], [110, 30], [150, 30], [50, 75], [90, 75], [130, 75.0]])
     peaks = np.array([150.0, 160.0, 140.0, 450.0, 500.0, 420.0, 480.0])  # the last 4 saturate
+    growth = np.array([0.05] * 3 + [0.14] * 4)
     n = len(grid)
     neutral_xy = grid + rng.random((n, 2))
     _, refl, spots = centre_bias(
-        frame(neutral_xy, 3.5, 0.8, peaks),
+        frame(neutral_xy, np.full(n, 3.5), peaks),
         neutral_xy,
         (0.0, 9.0),
         floor=40.0,
@@ -204,10 +208,10 @@ def test_a_saturated_spot_takes_the_defocus_the_others_show():
     for follow in (False, True):
         shape = spots.copy()
         err = []
-        for k in range(20):
+        for k in range(50):
             truth = grid + rng.random((n, 2))
-            sigma, radius = min(0.86 + 0.06 * k, 1.4), min(3.55 + 0.05 * k, 4.0)
-            image = frame(truth, radius, sigma, peaks * min(1.0 + 0.02 * k, 1.2))
+            closer = min(k + 1, 40) / 40
+            image = frame(truth, 3.5 * (1.0 + closer * growth), peaks * (1.0 + closer * 0.2))
             xy = truth + rng.normal(0.0, 0.1, (n, 2))  # as the centroid starts it
             ok = np.ones(n, dtype=bool)
             held, fixed = fit_markers(
@@ -217,12 +221,14 @@ def test_a_saturated_spot_takes_the_defocus_the_others_show():
             assert held.all()
             assert list(fixed) == [False] * 3 + [True] * 4
             if follow:
-                assert follow_blur(shape, spots, held & ~fixed, fixed, SHAPE_RANGE)
-            if k >= 15:  # the held blur, followed a share of the way each frame, has caught up
+                scale = 1.0 + closer * growth  # the image scale (`track.image_scale`)
+                assert follow_blur(shape, spots, held & ~fixed, fixed, scale, SHAPE_RANGE)
+            if k >= 45:  # the held blur, followed a share of the way each frame, has caught up
                 err.append(xy[3:] - truth[3:])
         errors[follow] = float(np.sqrt((np.array(err) ** 2).sum(axis=-1).mean()))
         if follow:
-            assert shape[3:, 1] == pytest.approx(1.4, abs=0.03)
+            assert shape[:3, 1] == pytest.approx(1.0, abs=0.03)  # fitted
+            assert shape[3:, 1] == pytest.approx(1.36, abs=0.04)  # followed
     assert errors[False] > 0.03
     assert errors[True] < 0.015
     assert errors[True] < 0.3 * errors[False]

@@ -25,6 +25,9 @@ FULL_SCALE = 254.5
 MIN_FREE_BLURS = 3
 #: The share of the way to the others' blur a held blur goes each frame (`follow_blur`).
 BLUR_FOLLOW_SHARE = 0.2
+#: The least RMS change of image scale (share) of the free spots from which their blur per
+#: scale change is measured (`follow_blur`); below it, their median blur step is taken.
+MIN_GROWTH_SPREAD = 0.03
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
     np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
@@ -436,18 +439,25 @@ def follow_blur(
     neutral: np.ndarray,
     free: np.ndarray,
     fixed: np.ndarray,
+    growth: np.ndarray,
     shape_range: np.ndarray,
 ) -> bool:
     """Move the blur of the spots that held it (`fixed` (n,): saturated, or a light on their
-    disc) toward their neutral blur plus what the spots fitted with their blur free (`free`
-    (n,)) have blurred since the `neutral` frame (the median, of `MIN_FREE_BLURS` or more),
-    `BLUR_FOLLOW_SHARE` of the way each frame, and only within `shape_range` of the neutral
-    blur; `shape` (n, 4) (r, s, a, b) is updated in place.
+    disc) toward what the spots fitted with their blur free (`free` (n,)) show, of
+    `MIN_FREE_BLURS` or more: `BLUR_FOLLOW_SHARE` of the way each frame, where that stays
+    within `shape_range` of each one's blur on the `neutral` frame (else it is left); `shape`
+    (n, 4) (r, s, a, b) is updated in place.
 
-    A face closer to the camera than the focus (or farther) is defocused at every marker,
-    where a saturated spot's flat top hides its own blur (`fit_spots` holds it): held at the
-    neutral frame's, the model's edge is too sharp and the reflection below pulls the centre.
-    The share per frame keeps one frame's few free spots from jolting the held ones' fits.
+    A face closer to the camera than the focus (or farther) is defocused, where a saturated
+    spot's flat top hides its own blur (`fit_spots` holds it): held at the neutral frame's, the
+    model's edge is too sharp and the reflection below pulls the centre. The defocus grows
+    with a marker's distance from where it was on the neutral frame, which its image scale
+    against that frame's shows (`growth` (n,), NaN where unknown: `track.image_scale`): each
+    held blur is its neutral one plus the free spots' blur step per scale change (|growth - 1|,
+    least squares) times its own. The free spots are mostly those facing away, whose depth
+    changes least as the head turns; where their scales have changed too little to measure
+    that (`MIN_GROWTH_SPREAD`), or a scale is unknown, their median blur step is taken. The
+    share per frame keeps one frame's few free spots from jolting the held ones' fits.
 
     Returns whether there were enough free spots to measure it.
     """
@@ -455,14 +465,27 @@ def follow_blur(
     if which.shape[0] < MIN_FREE_BLURS:
         return False
     grown = np.empty(which.shape[0])
+    num = den = 0.0
+    known = True
     for u in range(which.shape[0]):
-        grown[u] = shape[which[u], 1] - neutral[which[u], 1]
+        j = which[u]
+        grown[u] = shape[j, 1] - neutral[j, 1]
+        x = abs(growth[j] - 1.0)
+        known &= not np.isnan(x)
+        num += x * grown[u]
+        den += x * x
     step = np.median(grown)
+    slope = -1.0
+    if known and den >= which.shape[0] * MIN_GROWTH_SPREAD**2:
+        slope = max(num / den, 0.0)
     for i in range(shape.shape[0]):
         if fixed[i]:
             s0 = neutral[i, 1]
-            if shape_range[0] * s0 < s0 + step < shape_range[1] * s0:
-                shape[i, 1] += BLUR_FOLLOW_SHARE * (s0 + step - shape[i, 1])
+            d = step
+            if slope >= 0.0 and not np.isnan(growth[i]):
+                d = slope * abs(growth[i] - 1.0)
+            if shape_range[0] * s0 < s0 + d < shape_range[1] * s0:
+                shape[i, 1] += BLUR_FOLLOW_SHARE * (s0 + d - shape[i, 1])
     return True
 
 

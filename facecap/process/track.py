@@ -154,6 +154,28 @@ def _homography_or_similarity(src: np.ndarray, dst: np.ndarray) -> np.ndarray | 
     return None
 
 
+def image_scale(neutral_xy: np.ndarray, xy: np.ndarray, use: np.ndarray) -> np.ndarray:
+    """(n,) how much larger the image is at each marker than on the neutral frame: the larger
+    singular value of the Jacobian, at its neutral position, of the homography that takes the
+    markers `use` (the reference markers found, 4 or more) from `neutral_xy` to `xy` (n, 2).
+    A head nearer the camera is imaged larger; turned, the nearer side more, and foreshortened
+    across the turn, not along it. NaN everywhere with fewer than 4 or no homography."""
+    n = len(neutral_xy)
+    if np.count_nonzero(use) < 4:
+        return np.full(n, np.nan)
+    h, _ = cv2.findHomography(neutral_xy[use], xy[use], 0)
+    if h is None:
+        return np.full(n, np.nan)
+    x, y = neutral_xy[:, 0], neutral_xy[:, 1]
+    w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
+    u = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w
+    v = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w
+    jac = np.empty((n, 2, 2))
+    jac[:, 0, 0], jac[:, 0, 1] = h[0, 0] - u * h[2, 0], h[0, 1] - u * h[2, 1]
+    jac[:, 1, 0], jac[:, 1, 1] = h[1, 0] - v * h[2, 0], h[1, 1] - v * h[2, 1]
+    return np.asarray(np.linalg.svd(jac / w[:, None, None], compute_uv=False)[:, 0])
+
+
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
     """2×3 least-squares affine map from src to dst (k ≥ 3 points, (k, 2) each)."""
     a = affine_fit(src, dst)
@@ -256,6 +278,9 @@ class Tracker:
         # Each marker's spot as last fitted (r, s, a, b), which starts the next frame's fit.
         self.shape = None if self.spots is None else self.spots.copy()
         self.fittable = np.zeros(n, dtype=bool)
+        # Each spot's image scale against the neutral frame's (`image_scale`), as of the last
+        # frame: the spot fits' defocus follows it (`spotkernels.follow_blur`).
+        self.growth = np.ones(n)
         if self.spots is not None:
             self.fittable = np.asarray(np.isfinite(self.spots).all(axis=1))
         self.pixel_floor = float(pixel_floor)
@@ -381,6 +406,7 @@ class Tracker:
         # spots run together, against the spots' size in this frame (their median growth since
         # the neutral frame): closer to the camera, every spot grows.
         image = self._frame(image)
+        self.growth[:] = image_scale(self.neutral_xy, self.xy, self.found & self.rigid)
         look = observe(
             image, self._unit(image), pred, anchors, gain, self.skin, self._markers(),
             self._measure_params,
@@ -549,6 +575,7 @@ class Tracker:
             self.found, self.xy, self.resid_xy, self.rigid, self.jaw, self.follows_jaw,
             self.diameter, self.area, self.neutral_area, self.merge_d2, self.peak,
             self.neutral_peak, self._shape, self._spots, self.fittable, self.lost_for,
+            self.growth,
         )  # fmt: skip
 
     def _resolve_conflicts(

@@ -93,6 +93,7 @@ class Markers(NamedTuple):
     spots: np.ndarray  # the neutral spots (r, s, a, b)
     fittable: np.ndarray  # bool, a spot model is known
     lost_for: np.ndarray  # int, frame periods since last found
+    growth: np.ndarray  # each spot's image scale against the neutral frame's (NaN: unknown)
 
 
 @njit(cache=True, nogil=True)
@@ -132,7 +133,7 @@ def _fit(
         p.reflection_shape, p.pixel_floor, scale, p.fit_half_px, p.fit_steps,
         p.overlapped_fit_steps, p.shape_range,
     )  # fmt: skip
-    follow_blur(m.shape, m.spots, held & ~fixed, fixed, p.shape_range)
+    follow_blur(m.shape, m.spots, held & ~fixed, fixed, m.growth, p.shape_range)
     return held
 
 
