@@ -243,7 +243,7 @@ def fit_spots(
     Returns the fitted centres (n, 2) and shapes (n, 4), which fits held (n,): every step
     solvable, the shape in bounds and the centre within 2 px of its start (as far as a
     centroid cut off at a neighbour that is not there any more can be off), and which held
-    their blur (n,): not free, or saturated in the last step.
+    their blur for being saturated (n,): in the last step, with their shape free.
     """
     n, k = xy.shape[0], lights.shape[1]
     out_xy = xy.copy()
@@ -343,7 +343,7 @@ def fit_spots(
             if not (0.5 < r < 20.0 and 0.2 < s < 5.0 and a > 0.0):
                 held = False
                 break
-        fixed_blur[i] = saturated or not free_shape[i]
+        fixed_blur[i] = saturated and free_shape[i]
         if held and math.hypot(cx - xy[i, 0], cy - xy[i, 1]) < 2.0:
             out_xy[i, 0], out_xy[i, 1] = cx, cy
             out_shape[i, 0], out_shape[i, 1], out_shape[i, 2], out_shape[i, 3] = r, s, a, b
@@ -381,8 +381,8 @@ def fit_markers(
     spot's (n, 4) does not hold. reflection_offset (dx, dy), NaN for a rig without;
     reflection: its gain, extra blur, radius ratio.
 
-    Returns which fits held (n,) bool, and which of the markers fitted held their blur
-    (`fit_spots`; `follow_blur` moves it with the others').
+    Returns which fits held (n,) bool, and which of the markers fitted held their blur for
+    being saturated (`fit_spots`; `follow_blur` moves it with the others').
     """
     n = xy.shape[0]
     held = np.zeros(n, dtype=np.bool_)
@@ -442,11 +442,11 @@ def follow_blur(
     growth: np.ndarray,
     shape_range: np.ndarray,
 ) -> bool:
-    """Move the blur of the spots that held it (`fixed` (n,): saturated, or a light on their
-    disc) toward what the spots fitted with their blur free (`free` (n,)) show, of
-    `MIN_FREE_BLURS` or more: `BLUR_FOLLOW_SHARE` of the way each frame, where that stays
-    within `shape_range` of each one's blur on the `neutral` frame (else it is left); `shape`
-    (n, 4) (r, s, a, b) is updated in place.
+    """Move the blur of the spots that held it for being saturated (`fixed` (n,); a spot with a
+    light on its disc holds its whole shape as it was) toward what the spots fitted with their
+    blur free (`free` (n,)) show, of `MIN_FREE_BLURS` or more: `BLUR_FOLLOW_SHARE` of the way
+    each frame, where that stays within `shape_range` of each one's blur on the `neutral`
+    frame (else it is left); `shape` (n, 4) (r, s, a, b) is updated in place.
 
     A face closer to the camera than the focus (or farther) is defocused, where a saturated
     spot's flat top hides its own blur (`fit_spots` holds it): held at the neutral frame's, the
