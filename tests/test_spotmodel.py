@@ -174,7 +174,7 @@ def test_a_saturated_spot_takes_the_defocus_the_others_show():
     is pulled by some hundredths of a pixel. Moved by the blur per change of image scale that
     the unsaturated spots show, times its own (`spotkernels.follow_blur`, as tracking does
     each frame), it fits to the truth within the 8-bit rounding."""
-    from facecap.process.spotkernels import fit_markers, follow_blur
+    from facecap.process.spotkernels import MIN_GROWTH_SPREAD, fit_markers, follow_blur
     from facecap.process.spotmodel import FIT_HALF_PX, SHAPE_RANGE
     from facecap.process.track import FIT_STEPS, OVERLAPPED_FIT_STEPS
 
@@ -222,7 +222,9 @@ def test_a_saturated_spot_takes_the_defocus_the_others_show():
             assert list(fixed) == [False] * 3 + [True] * 4
             if follow:
                 scale = 1.0 + closer * growth  # the image scale (`track.image_scale`)
-                assert follow_blur(shape, spots, held & ~fixed, fixed, scale, SHAPE_RANGE)
+                moved = follow_blur(shape, spots, held & ~fixed, fixed, scale, SHAPE_RANGE)
+                # Only once the free spots' scales have changed enough to measure the defocus.
+                assert moved == (closer * growth[0] >= MIN_GROWTH_SPREAD)
             if k >= 45:  # the held blur, followed a share of the way each frame, has caught up
                 err.append(xy[3:] - truth[3:])
         errors[follow] = float(np.sqrt((np.array(err) ** 2).sum(axis=-1).mean()))

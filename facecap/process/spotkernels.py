@@ -26,7 +26,7 @@ MIN_FREE_BLURS = 3
 #: The share of the way to the others' blur a held blur goes each frame (`follow_blur`).
 BLUR_FOLLOW_SHARE = 0.2
 #: The least RMS change of image scale (share) of the free spots from which their blur per
-#: scale change is measured (`follow_blur`); below it, their median blur step is taken.
+#: scale change is measured (`follow_blur`); below it, the held blurs are left.
 MIN_GROWTH_SPREAD = 0.03
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
@@ -456,34 +456,30 @@ def follow_blur(
     held blur is its neutral one plus the free spots' blur step per scale change (|growth - 1|,
     least squares) times its own. The free spots are mostly those facing away, whose depth
     changes least as the head turns; where their scales have changed too little to measure
-    that (`MIN_GROWTH_SPREAD`), or a scale is unknown, their median blur step is taken. The
-    share per frame keeps one frame's few free spots from jolting the held ones' fits.
+    that (`MIN_GROWTH_SPREAD`: a face that has not come nearer or gone farther), or a scale is
+    unknown, the held blurs are left as they are. The share per frame keeps one frame's few
+    free spots from jolting the held ones' fits.
 
-    Returns whether there were enough free spots to measure it.
+    Returns whether the held blurs were moved.
     """
     which = np.flatnonzero(free)
     if which.shape[0] < MIN_FREE_BLURS:
         return False
-    grown = np.empty(which.shape[0])
     num = den = 0.0
-    known = True
     for u in range(which.shape[0]):
         j = which[u]
-        grown[u] = shape[j, 1] - neutral[j, 1]
         x = abs(growth[j] - 1.0)
-        known &= not np.isnan(x)
-        num += x * grown[u]
+        if np.isnan(x):
+            return False
+        num += x * (shape[j, 1] - neutral[j, 1])
         den += x * x
-    step = np.median(grown)
-    slope = -1.0
-    if known and den >= which.shape[0] * MIN_GROWTH_SPREAD**2:
-        slope = max(num / den, 0.0)
+    if den < which.shape[0] * MIN_GROWTH_SPREAD**2:
+        return False
+    slope = max(num / den, 0.0)
     for i in range(shape.shape[0]):
-        if fixed[i]:
+        if fixed[i] and not np.isnan(growth[i]):
             s0 = neutral[i, 1]
-            d = step
-            if slope >= 0.0 and not np.isnan(growth[i]):
-                d = slope * abs(growth[i] - 1.0)
+            d = slope * abs(growth[i] - 1.0)
             if shape_range[0] * s0 < s0 + d < shape_range[1] * s0:
                 shape[i, 1] += BLUR_FOLLOW_SHARE * (s0 + d - shape[i, 1])
     return True
