@@ -24,6 +24,13 @@ FULL_SCALE = 254.5
 #: A fit holds only with at least this share of its neutral spot's amplitude: one fitted as
 #: hardly brighter than its background (skin under a hand, a spot gone) has no centre.
 MIN_AMPLITUDE_SHARE = 0.1
+#: Fewer spots fitted with their blur free than this do not move the others' (`follow_blur`).
+MIN_FREE_BLURS = 3
+#: The share of the way to the others' blur a held blur goes each frame (`follow_blur`).
+BLUR_FOLLOW_SHARE = 0.2
+#: The least RMS change of image scale (share) of the free spots from which their blur per
+#: scale change is measured (`follow_blur`); below it, the held blurs are left.
+MIN_GROWTH_SPREAD = 0.03
 _U = np.arange(-DISC_U * DISC_STEPS, DISC_U * DISC_STEPS + 1) / DISC_STEPS
 DISC_TABLE = np.ascontiguousarray(
     np.stack([0.5 * np.array([math.erfc(u) for u in _U]), -np.exp(-(_U**2)) / SQRT_PI], axis=1)
@@ -220,7 +227,7 @@ def fit_spots(
     models: np.ndarray,
     steps: np.ndarray,
     free_shape: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each marker's spot model fitted to its (2·half + 1)² window by `steps` (n,) Gauss-Newton
     steps.
 
@@ -236,14 +243,16 @@ def fit_spots(
     fitted shape); reflection = (gain, extra blur, radius ratio) at `offset` (dx, dy), gain 0
     for a rig without; pixels: the flat frame, times `scale` in 8-bit units.
 
-    Returns the fitted centres (n, 2) and shapes (n, 4), and which fits held (n,): every step
+    Returns the fitted centres (n, 2) and shapes (n, 4), which fits held (n,): every step
     solvable, the shape in bounds and the centre within 2 px of its start (as far as a
-    centroid cut off at a neighbour that is not there any more can be off).
+    centroid cut off at a neighbour that is not there any more can be off), and which held
+    their blur for being saturated (n,): in the last step, with their shape free.
     """
     n, k = xy.shape[0], lights.shape[1]
     out_xy = xy.copy()
     out_shape = shape.copy()
     ok = np.zeros(n, dtype=np.bool_)
+    fixed_blur = np.zeros(n, dtype=np.bool_)
     jtj = np.empty((6, 6))
     jtr = np.empty(6)
     g = np.empty(6)
@@ -257,6 +266,7 @@ def fit_spots(
         x0 = min(max(int(np.rint(cx)), half), width - half - 1)
         y0 = min(max(int(np.rint(cy)), half), height - half - 1)
         held = True
+        saturated = False
         for _ in range(steps[i]):
             jtj[:, :] = 0.0
             jtr[:] = 0.0
@@ -336,11 +346,12 @@ def fit_spots(
             if not (0.5 < r < 20.0 and 0.2 < s < 5.0 and a > 0.0):
                 held = False
                 break
+        fixed_blur[i] = saturated and free_shape[i]
         if held and math.hypot(cx - xy[i, 0], cy - xy[i, 1]) < 2.0:
             out_xy[i, 0], out_xy[i, 1] = cx, cy
             out_shape[i, 0], out_shape[i, 1], out_shape[i, 2], out_shape[i, 3] = r, s, a, b
             ok[i] = True
-    return out_xy, out_shape, ok
+    return out_xy, out_shape, ok, fixed_blur
 
 
 @njit(cache=True, nogil=True)
@@ -361,7 +372,7 @@ def fit_markers(
     steps: int,
     overlapped_steps: int,
     shape_range: np.ndarray,
-) -> np.ndarray:
+) -> tuple[np.ndarray, np.ndarray]:
     """`fit_spots` for a frame's markers `todo` (n,), with the other found markers (`ok`) and
     their second reflections (`nearest_lights`, `light_models` of the last fitted `shape`s)
     held as models; `xy` (n, 2) and `shape` (n, 4) are updated in place where a fit holds
@@ -374,10 +385,12 @@ def fit_markers(
     spot's (n, 4) does not hold. reflection_offset (dx, dy), NaN for a rig without;
     reflection: its gain, extra blur, radius ratio.
 
-    Returns which fits held (n,) bool.
+    Returns which fits held (n,) bool, and which of the markers fitted held their blur for
+    being saturated (`fit_spots`; `follow_blur` moves it with the others').
     """
     n = xy.shape[0]
     held = np.zeros(n, dtype=np.bool_)
+    fixed_blur = np.zeros(n, dtype=np.bool_)
     with_reflection = not np.isnan(reflection_offset[0])
     fit_reflection = reflection.copy() if with_reflection else np.zeros(3)
     fit_offset = reflection_offset.copy() if with_reflection else np.zeros(2)
@@ -399,7 +412,7 @@ def fit_markers(
                     if d < shape[i, 0] + models[i, t, 0]:
                         free[i] = False
             count[i] = overlapped_steps if overlapped[i] and round_ == 0 else steps
-        fxy, fshape, fit = fit_spots(
+        fxy, fshape, fit, fixed = fit_spots(
             pixels, width, height, xy, shape, todo, fit_reflection, fit_offset, floor, scale,
             half, lights, models, count, free,
         )  # fmt: skip
@@ -407,6 +420,7 @@ def fit_markers(
         for i in range(n):
             if not todo[i]:
                 continue
+            fixed_blur[i] = fixed[i]
             good = fit[i]
             for p in range(2):
                 v = fshape[i, p]
@@ -426,7 +440,59 @@ def fit_markers(
             again |= todo[i]
         if not again:
             break
-    return held
+    return held, fixed_blur
+
+
+@njit(cache=True, nogil=True)
+def follow_blur(
+    shape: np.ndarray,
+    neutral: np.ndarray,
+    free: np.ndarray,
+    fixed: np.ndarray,
+    growth: np.ndarray,
+    shape_range: np.ndarray,
+) -> bool:
+    """Move the blur of the spots that held it for being saturated (`fixed` (n,); a spot with a
+    light on its disc holds its whole shape as it was) toward what the spots fitted with their
+    blur free (`free` (n,)) show, of `MIN_FREE_BLURS` or more: `BLUR_FOLLOW_SHARE` of the way
+    each frame, where that stays within `shape_range` of each one's blur on the `neutral`
+    frame (else it is left); `shape` (n, 4) (r, s, a, b) is updated in place.
+
+    A face closer to the camera than the focus (or farther) is defocused, where a saturated
+    spot's flat top hides its own blur (`fit_spots` holds it): held at the neutral frame's, the
+    model's edge is too sharp and the reflection below pulls the centre. The defocus grows
+    with a marker's distance from where it was on the neutral frame, which its image scale
+    against that frame's shows (`growth` (n,), NaN where unknown: `track.image_scale`): each
+    held blur is its neutral one plus the free spots' blur step per scale change (|growth - 1|,
+    least squares) times its own. The free spots are mostly those facing away, whose depth
+    changes least as the head turns; where their scales have changed too little to measure
+    that (`MIN_GROWTH_SPREAD`: a face that has not come nearer or gone farther), or a scale is
+    unknown, the held blurs are left as they are. The share per frame keeps one frame's few
+    free spots from jolting the held ones' fits.
+
+    Returns whether the held blurs were moved.
+    """
+    which = np.flatnonzero(free)
+    if which.shape[0] < MIN_FREE_BLURS:
+        return False
+    num = den = 0.0
+    for u in range(which.shape[0]):
+        j = which[u]
+        x = abs(growth[j] - 1.0)
+        if np.isnan(x):
+            return False
+        num += x * (shape[j, 1] - neutral[j, 1])
+        den += x * x
+    if den < which.shape[0] * MIN_GROWTH_SPREAD**2:
+        return False
+    slope = max(num / den, 0.0)
+    for i in range(shape.shape[0]):
+        if fixed[i] and not np.isnan(growth[i]):
+            s0 = neutral[i, 1]
+            d = slope * abs(growth[i] - 1.0)
+            if shape_range[0] * s0 < s0 + d < shape_range[1] * s0:
+                shape[i, 1] += BLUR_FOLLOW_SHARE * (s0 + d - shape[i, 1])
+    return True
 
 
 @njit(cache=True, nogil=True)
