@@ -170,10 +170,12 @@ def image_scale(neutral_xy: np.ndarray, xy: np.ndarray, use: np.ndarray) -> np.n
     w = h[2, 0] * x + h[2, 1] * y + h[2, 2]
     u = (h[0, 0] * x + h[0, 1] * y + h[0, 2]) / w
     v = (h[1, 0] * x + h[1, 1] * y + h[1, 2]) / w
-    jac = np.empty((n, 2, 2))
-    jac[:, 0, 0], jac[:, 0, 1] = h[0, 0] - u * h[2, 0], h[0, 1] - u * h[2, 1]
-    jac[:, 1, 0], jac[:, 1, 1] = h[1, 0] - v * h[2, 0], h[1, 1] - v * h[2, 1]
-    return np.asarray(np.linalg.svd(jac / w[:, None, None], compute_uv=False)[:, 0])
+    a, b = (h[0, 0] - u * h[2, 0]) / w, (h[0, 1] - u * h[2, 1]) / w
+    c, d = (h[1, 0] - v * h[2, 0]) / w, (h[1, 1] - v * h[2, 1]) / w
+    # The larger singular value of [[a, b], [c, d]], in closed form.
+    t = a * a + b * b + c * c + d * d
+    det = a * d - b * c
+    return np.asarray(np.sqrt(0.5 * (t + np.sqrt(np.maximum(t * t - 4.0 * det * det, 0.0)))))
 
 
 def _affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
