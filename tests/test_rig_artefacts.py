@@ -121,3 +121,18 @@ def test_lip_markers_back_from_under_a_hand_on_a_turning_head_are_found_again(tm
     assert t.switches == 0
     assert t.on_hidden == 0
     assert t.lost_pct <= 1.0
+
+
+def test_real_spots_on_a_head_that_comes_closer(tmp_path):
+    # The artefact benchmark's take (its seed): the head comes closer and turns, and the spots
+    # defocus and grow. A small outer-brow spot whose share on the coarse grid jumped with its
+    # sub-pixel phase was judged two spots run together and stayed lost for 115 frames, though
+    # its model fitted it every frame (2.2 % of visible markers lost); saturated spots whose
+    # blur was held at the neutral frame's were centred 0.048 px off.
+    _, truth, acc = run(tmp_path, "mixed", 1102, ("spots",), seconds=8.0, seed_offset=2)
+    t = acc.tracking
+    assert truth.meta["artefacts"]["names"] == ["spots"]
+    assert t.switches == 0
+    assert t.on_hidden == 0
+    assert t.lost_pct <= 1.0
+    assert t.rms_px <= 0.035

@@ -355,10 +355,11 @@ def advance(
     A step is measured only between two sightings, and less the head's motion where the
     reference markers' affine motion moved the last points to `moved` (n, 2; empty: not
     measured, the step is the residual); a marker not found stays at its prediction `pred`
-    or the rule's `hint` (NaN: none). Each found marker's peak is kept and its recent area
-    (`area_update` of the way to `count` × 4, where there were `enough` pixels), in place in
-    `m`. Reported: found and not a failed fit, less the centre bias at its sub-pixel phase
-    (`kernels.phase_bias` of `bias` (n, f, k, k, 2); none for a fitted centre).
+    or the rule's `hint` (NaN: none). Each found marker's peak is kept, and the recent area
+    (`area_update` of the way to `count` × 4, where there were `enough` pixels) of each found
+    or FITTED one, in place in `m`. Reported: found and not a failed fit, less the centre bias
+    at its sub-pixel phase (`kernels.phase_bias` of `bias` (n, f, k, k, 2); none for a fitted
+    centre).
     """
     n = xy.shape[0]
     step = np.zeros((n, 2))
@@ -384,8 +385,11 @@ def advance(
         lost_for[i] = 0 if found[i] else m.lost_for[i] + frames
         if found[i]:
             m.peak[i] = peak[i]
-            if enough[i]:
-                m.area[i] += area_update * (4 * count[i] - m.area[i])
+        # A spot its model fitted is one spot: its area is kept even where it was judged too
+        # large (a small spot's share on the coarse grid jumps with its sub-pixel phase, and a
+        # spot that never matched its recent area would stay lost).
+        if enough[i] and (found[i] or how[i] == FITTED):
+            m.area[i] += area_update * (4 * count[i] - m.area[i])
     off = phase_bias(bias, np.minimum(how, ISOLATED_CENTROID), xy)  # by the peak fraction
     for i in range(n):
         if how[i] == FITTED:
