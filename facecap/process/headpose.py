@@ -269,6 +269,8 @@ def _viterbi_passes(node: np.ndarray, acc: np.ndarray) -> tuple[np.ndarray, np.n
     of `_viterbi` over pair states (candidate at j-1, candidate at j); M ≥ 2."""
     m = len(node)
     fwd = np.empty((m, 2, 2))
+    fwd[0] = np.inf  # no pair ends at the first frame (left uninitialized, `_viterbi`'s sum
+    # over it could meet inf − inf in whatever the memory held)
     back = np.zeros((m, 2, 2), dtype=np.int8)
     for a in range(2):
         for b in range(2):
