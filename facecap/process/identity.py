@@ -425,7 +425,8 @@ class IdentityCheck:
                     d = np.hypot(*(at[:, None] - xy[None]).transpose(2, 0, 1))
                     d[:, ~found] = np.inf
                     np.fill_diagonal(d, np.inf)
-                    taken = np.flatnonzero(d.min(axis=1) < SAME_PX)
+                    nearest = d.min(axis=1)  # px from the rule's spot to a tracked point
+                    taken = np.flatnonzero(nearest < SAME_PX)
                     cam = self.camera(xy, found)
                     if len(taken) and cam is not None:
                         # ... where the face agrees: nearer its own last place than its holder's.
@@ -439,8 +440,8 @@ class IdentityCheck:
                         # A lost marker whose spot the rule finds where no tracked marker is
                         # looks for it there, within reach of where it moves on the face (a
                         # glint elsewhere is no marker of the layout's).
-                        free = np.flatnonzero(self.soft & ~found & (d.min(axis=1) >= SAME_PX))
-                        off = self.offsets(cam, at[free])[np.arange(len(free)), free]
+                        free = np.flatnonzero(self.soft & ~found & (nearest >= SAME_PX))
+                        off = own_offsets(self.xyz, np.ascontiguousarray(at), free, cam)
                         reach2 = (SWAP_REACH * self.spacing_mm[free]) ** 2
                         near = self._beyond(off, free) <= reach2
                         hint[free[near]] = at[free[near]]
