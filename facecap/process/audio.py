@@ -83,6 +83,12 @@ class AudioExport:
         return self.samples / self.sample_rate_hz
 
 
+def _silence(count: int, channels: int) -> Iterator[np.ndarray]:
+    """`count` samples of silence (int16, `channels` wide), ``_ZEROS_CHUNK`` at a time."""
+    for start in range(0, count, _ZEROS_CHUNK):
+        yield np.zeros((min(_ZEROS_CHUNK, count - start), channels), np.int16)
+
+
 def _ns_to_samples(dt_ns: int, rate_hz: int) -> int:
     """Samples in ``dt_ns`` at ``rate_hz``, rounded half up, in exact integer arithmetic."""
     return (2 * dt_ns * rate_hz + _NS) // (2 * _NS)
@@ -149,8 +155,8 @@ class AudioStream:
         if late > self.gap_tolerance_ns:
             hole = _ns_to_samples(late, self.rate_hz)
             self._holes.append((self.position, hole))
-            for start in range(0, hole, _ZEROS_CHUNK):
-                self._append(np.zeros((min(_ZEROS_CHUNK, hole - start), self.channels), np.int16))
+            for zeros in _silence(hole, self.channels):
+                self._append(zeros)
         self._append(block.samples)
 
     def _append(self, samples: np.ndarray) -> None:
@@ -192,8 +198,8 @@ class AudioStream:
                     os.fsencode(tmp), "w", rate, channels, subtype="PCM_16", format="WAV"
                 ) as wav,
             ):
-                for start in range(0, -skip, _ZEROS_CHUNK):
-                    wav.write(np.zeros((min(_ZEROS_CHUNK, -skip - start), channels), np.int16))
+                for zeros in _silence(-skip, channels):
+                    wav.write(zeros)
                 for piece in self._pieces(dropped):
                     wav.write(piece)
         except soundfile.LibsndfileError as error:
