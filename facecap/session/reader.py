@@ -191,7 +191,6 @@ class SessionReader:
         # Read through the index only when it has chunks; else every record in file order.
         self._chunk_index = list(summary.chunk_indexes) if summary is not None else []
         self._indexed = indexed if self._chunk_index else None
-        self.indexed = self._indexed is not None
         self.damage: list[ChunkDamage] = []
         if indexed is not None and summary is not None:
             schemas, channels = summary.schemas, summary.channels
@@ -264,6 +263,11 @@ class SessionReader:
         for channel in (image, audio):
             if channel is not None:
                 self._decoder(channel)  # unsupported encodings fail now, not at frame 1
+
+    @property
+    def indexed(self) -> bool:
+        """Read through the file's index (see the class's attributes)."""
+        return self._indexed is not None
 
     def frames(
         self,
